@@ -1,0 +1,337 @@
+//! SAC hyperparameters: SB3 2.9 defaults, per-env defaults from rl-zoo3's `sac.yml` (and the
+//! paper's Table 4 where it names them), and zoo-style YAML overrides (`--hyperparams FILE`).
+//!
+//! Field names are SB3's, so a zoo file's keys map one to one. A zoo file is either keyed by
+//! env id (as rl-zoo3's `hyperparams/sac.yml`) or a flat mapping of keys for one env.
+
+use crate::error::{CoreError, Result};
+use serde::{Deserialize, Serialize};
+
+/// The entropy coefficient α: learned (`auto`, SB3: log α optimised from `init`) or fixed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "mode", rename_all = "snake_case")]
+pub enum EntCoef {
+    Auto { init: f64 },
+    Fixed { value: f64 },
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SacHyperparams {
+    /// Default training length for this env (`n_timesteps` in zoo files).
+    pub n_timesteps: usize,
+    pub learning_rate: f64,
+    pub buffer_size: usize,
+    /// Env steps of uniform random actions before learning starts.
+    pub learning_starts: usize,
+    pub batch_size: usize,
+    /// Polyak coefficient of the target critics.
+    pub tau: f64,
+    pub gamma: f64,
+    /// Env steps between training phases.
+    pub train_freq: usize,
+    /// Gradient steps per training phase.
+    pub gradient_steps: usize,
+    pub ent_coef: EntCoef,
+    /// Target entropy for `auto` α; `None` means SB3's `-dim(A)`.
+    pub target_entropy: Option<f64>,
+    pub target_update_interval: usize,
+    /// Hidden layer sizes of the actor and of each critic (`policy_kwargs.net_arch`).
+    pub net_arch: Vec<i64>,
+    /// Initial log std of the gSDE noise (`policy_kwargs.log_std_init`).
+    pub log_std_init: f64,
+    pub use_sde: bool,
+    pub sde_sample_freq: i64,
+    pub use_sde_at_warmup: bool,
+}
+
+impl Default for SacHyperparams {
+    /// Stable-Baselines3 2.9 `SAC(...)` defaults.
+    fn default() -> Self {
+        Self {
+            n_timesteps: 1_000_000,
+            learning_rate: 3e-4,
+            buffer_size: 1_000_000,
+            learning_starts: 100,
+            batch_size: 256,
+            tau: 0.005,
+            gamma: 0.99,
+            train_freq: 1,
+            gradient_steps: 1,
+            ent_coef: EntCoef::Auto { init: 1.0 },
+            target_entropy: None,
+            target_update_interval: 1,
+            net_arch: vec![256, 256],
+            log_std_init: -3.0,
+            use_sde: false,
+            sde_sample_freq: -1,
+            use_sde_at_warmup: false,
+        }
+    }
+}
+
+impl SacHyperparams {
+    /// Per-env defaults: rl-zoo3 `hyperparams/sac.yml`, SB3 defaults for the rest.
+    pub fn for_env(env_id: &str) -> Self {
+        let mut hp = Self::default();
+        match env_id {
+            // zoo: n_timesteps 20000, learning_rate 1e-3.
+            "Pendulum-v1" => {
+                hp.n_timesteps = 20_000;
+                hp.learning_rate = 1e-3;
+            }
+            // zoo and paper Table 4 (with gSDE).
+            "MountainCarContinuous-v0" => {
+                hp.n_timesteps = 50_000;
+                hp.learning_rate = 3e-4;
+                hp.buffer_size = 50_000;
+                hp.batch_size = 512;
+                hp.ent_coef = EntCoef::Fixed { value: 0.1 };
+                hp.train_freq = 32;
+                hp.gradient_steps = 32;
+                hp.gamma = 0.9999;
+                hp.tau = 0.01;
+                hp.learning_starts = 0;
+                hp.use_sde = true;
+                hp.log_std_init = -3.67;
+                hp.net_arch = vec![64, 64];
+            }
+            _ => {}
+        }
+        hp
+    }
+
+    /// Applies a zoo-style YAML document for `env_id` on top of `self`.
+    pub fn apply_yaml(&mut self, text: &str, env_id: &str) -> Result<()> {
+        let doc: serde_yaml::Value = serde_yaml::from_str(text)
+            .map_err(|e| CoreError::Hyperparams(format!("not valid YAML: {e}")))?;
+        let map = doc
+            .as_mapping()
+            .ok_or_else(|| CoreError::Hyperparams("expected a mapping of keys".into()))?;
+        // A zoo file keyed by env id, or a flat mapping of hyperparameters.
+        let section = match map.get(env_id) {
+            Some(v) => v
+                .as_mapping()
+                .ok_or_else(|| CoreError::Hyperparams(format!("`{env_id}` is not a mapping")))?,
+            None => map,
+        };
+        for (key, value) in section {
+            let key = key
+                .as_str()
+                .ok_or_else(|| CoreError::Hyperparams(format!("non-string key {key:?}")))?;
+            self.set(key, value)?;
+        }
+        self.validate()
+    }
+
+    /// Sets one hyperparameter by its SB3/zoo name.
+    pub fn set(&mut self, key: &str, value: &serde_yaml::Value) -> Result<()> {
+        let bad = |what: &str| CoreError::Hyperparams(format!("`{key}`: expected {what}, got {value:?}"));
+        let as_f64 = || yaml_f64(value).ok_or_else(|| bad("a number"));
+        let as_usize = || {
+            yaml_f64(value)
+                .filter(|v| *v >= 0.0 && v.fract() == 0.0)
+                .map(|v| v as usize)
+                .ok_or_else(|| bad("a non-negative integer"))
+        };
+        match key {
+            "n_timesteps" => self.n_timesteps = as_usize()?,
+            "learning_rate" => self.learning_rate = as_f64()?,
+            "buffer_size" => self.buffer_size = as_usize()?,
+            "learning_starts" => self.learning_starts = as_usize()?,
+            "batch_size" => self.batch_size = as_usize()?,
+            "tau" => self.tau = as_f64()?,
+            "gamma" => self.gamma = as_f64()?,
+            "gradient_steps" => self.gradient_steps = as_usize()?,
+            "target_update_interval" => self.target_update_interval = as_usize()?,
+            "sde_sample_freq" => {
+                self.sde_sample_freq = yaml_f64(value).map(|v| v as i64).ok_or_else(|| bad("an integer"))?
+            }
+            "use_sde" => self.use_sde = value.as_bool().ok_or_else(|| bad("true or false"))?,
+            "use_sde_at_warmup" => {
+                self.use_sde_at_warmup = value.as_bool().ok_or_else(|| bad("true or false"))?
+            }
+            // zoo: an int, or [n, "step"]; episodes are not supported.
+            "train_freq" => {
+                self.train_freq = match value {
+                    serde_yaml::Value::Sequence(s) if s.len() == 2 && s[1].as_str() == Some("step") => {
+                        yaml_f64(&s[0]).map(|v| v as usize).ok_or_else(|| bad("[n, \"step\"]"))?
+                    }
+                    _ => as_usize()?,
+                }
+            }
+            "ent_coef" => self.ent_coef = parse_ent_coef(value).ok_or_else(|| bad("auto, auto_X or a number"))?,
+            "target_entropy" => {
+                self.target_entropy = match value.as_str() {
+                    Some("auto") => None,
+                    _ => Some(as_f64()?),
+                }
+            }
+            "policy" => match value.as_str() {
+                Some("MlpPolicy") => {}
+                _ => return Err(bad("MlpPolicy")),
+            },
+            "policy_kwargs" => {
+                let text = value.as_str().ok_or_else(|| bad("a string like \"dict(net_arch=[64, 64])\""))?;
+                self.apply_policy_kwargs(text)?;
+            }
+            other => {
+                return Err(CoreError::Hyperparams(format!(
+                    "unsupported key `{other}` (supported: n_timesteps, policy, learning_rate, buffer_size, \
+                     learning_starts, batch_size, tau, gamma, train_freq, gradient_steps, ent_coef, \
+                     target_entropy, target_update_interval, use_sde, sde_sample_freq, use_sde_at_warmup, \
+                     policy_kwargs)"
+                )))
+            }
+        }
+        Ok(())
+    }
+
+    /// Parses rl-zoo3's Python-literal `policy_kwargs`, e.g. `dict(log_std_init=-3.67, net_arch=[64, 64])`.
+    fn apply_policy_kwargs(&mut self, text: &str) -> Result<()> {
+        let err = |m: String| CoreError::Hyperparams(format!("policy_kwargs `{text}`: {m}"));
+        let inner = text
+            .trim()
+            .strip_prefix("dict(")
+            .and_then(|t| t.strip_suffix(')'))
+            .ok_or_else(|| err("expected dict(...)".into()))?;
+        for (k, v) in split_kwargs(inner) {
+            match k.as_str() {
+                "net_arch" => {
+                    let list = v
+                        .trim()
+                        .strip_prefix('[')
+                        .and_then(|t| t.strip_suffix(']'))
+                        .ok_or_else(|| err("net_arch must be a list of ints".into()))?;
+                    self.net_arch = list
+                        .split(',')
+                        .filter(|s| !s.trim().is_empty())
+                        .map(|s| s.trim().parse::<i64>().map_err(|_| err(format!("bad layer size `{s}`"))))
+                        .collect::<Result<_>>()?;
+                }
+                "log_std_init" => {
+                    self.log_std_init = v.trim().parse().map_err(|_| err(format!("bad log_std_init `{v}`")))?
+                }
+                other => return Err(err(format!("unsupported policy_kwargs key `{other}`"))),
+            }
+        }
+        Ok(())
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let fail = |m: &str| Err(CoreError::Hyperparams(m.into()));
+        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
+            return fail("learning_rate must be > 0");
+        }
+        if self.batch_size == 0 || self.buffer_size == 0 {
+            return fail("batch_size and buffer_size must be > 0");
+        }
+        if !(0.0..=1.0).contains(&self.tau) || !(0.0..=1.0).contains(&self.gamma) {
+            return fail("tau and gamma must be in [0, 1]");
+        }
+        if self.train_freq == 0 || self.target_update_interval == 0 {
+            return fail("train_freq and target_update_interval must be >= 1");
+        }
+        if self.net_arch.is_empty() || self.net_arch.iter().any(|&h| h <= 0) {
+            return fail("net_arch must list positive layer sizes");
+        }
+        match self.ent_coef {
+            EntCoef::Auto { init } | EntCoef::Fixed { value: init } if !(init > 0.0) => {
+                fail("ent_coef must be > 0")
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+fn yaml_f64(v: &serde_yaml::Value) -> Option<f64> {
+    match v {
+        serde_yaml::Value::Number(n) => n.as_f64(),
+        // zoo files write `!!float 1e-3`, which serde_yaml may hand over as a tagged string.
+        serde_yaml::Value::String(s) => s.trim().parse().ok(),
+        serde_yaml::Value::Tagged(t) => yaml_f64(&t.value),
+        _ => None,
+    }
+}
+
+fn parse_ent_coef(v: &serde_yaml::Value) -> Option<EntCoef> {
+    if let Some(s) = v.as_str() {
+        if s == "auto" {
+            return Some(EntCoef::Auto { init: 1.0 });
+        }
+        if let Some(init) = s.strip_prefix("auto_") {
+            return init.parse().ok().map(|init| EntCoef::Auto { init });
+        }
+    }
+    yaml_f64(v).map(|value| EntCoef::Fixed { value })
+}
+
+/// Splits `a=1, b=[1, 2]` at top-level commas.
+fn split_kwargs(s: &str) -> Vec<(String, String)> {
+    let mut out = Vec::new();
+    let (mut depth, mut start) = (0i32, 0usize);
+    let bytes = s.as_bytes();
+    for i in 0..=bytes.len() {
+        let c = bytes.get(i).copied().unwrap_or(b',');
+        match c {
+            b'[' | b'(' => depth += 1,
+            b']' | b')' => depth -= 1,
+            b',' if depth == 0 => {
+                let part = s[start..i.min(s.len())].trim();
+                if let Some((k, v)) = part.split_once('=') {
+                    out.push((k.trim().to_string(), v.trim().to_string()));
+                }
+                start = i + 1;
+            }
+            _ => {}
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zoo_file_keyed_by_env() {
+        let yaml = r#"
+MountainCarContinuous-v0:
+  n_timesteps: !!float 50000
+  policy: 'MlpPolicy'
+  learning_rate: !!float 3e-4
+  buffer_size: 50000
+  batch_size: 512
+  ent_coef: 0.1
+  train_freq: 32
+  gradient_steps: 32
+  gamma: 0.9999
+  tau: 0.01
+  learning_starts: 0
+  use_sde: True
+  policy_kwargs: "dict(log_std_init=-3.67, net_arch=[64, 64])"
+Pendulum-v1:
+  n_timesteps: 20000
+  policy: 'MlpPolicy'
+  learning_rate: !!float 1e-3
+"#;
+        let mut hp = SacHyperparams::default();
+        hp.apply_yaml(yaml, "MountainCarContinuous-v0").unwrap();
+        assert_eq!(hp, SacHyperparams::for_env("MountainCarContinuous-v0"));
+        let mut hp = SacHyperparams::default();
+        hp.apply_yaml(yaml, "Pendulum-v1").unwrap();
+        assert_eq!(hp, SacHyperparams::for_env("Pendulum-v1"));
+    }
+
+    #[test]
+    fn flat_file_and_errors() {
+        let mut hp = SacHyperparams::default();
+        hp.apply_yaml("ent_coef: auto_0.5\ntrain_freq: [4, step]\n", "X").unwrap();
+        assert_eq!(hp.ent_coef, EntCoef::Auto { init: 0.5 });
+        assert_eq!(hp.train_freq, 4);
+        let err = hp.apply_yaml("frobnicate: 3\n", "X").unwrap_err().to_string();
+        assert!(err.contains("unsupported key `frobnicate`"), "{err}");
+        let err = hp.apply_yaml("batch_size: -3\n", "X").unwrap_err().to_string();
+        assert!(err.contains("batch_size"), "{err}");
+        assert!(hp.apply_yaml("[1, 2", "X").is_err());
+    }
+}

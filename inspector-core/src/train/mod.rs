@@ -1,0 +1,11 @@
+//! Training: the replay buffer, the optimisers, the SAC agent's update and the loop that
+//! collects experience and calls it (SB3 `OffPolicyAlgorithm.learn` semantics).
+
+pub mod adam;
+pub mod replay_buffer;
+pub mod sac;
+pub mod trainer;
+
+pub use replay_buffer::{Batch, ReplayBuffer};
+pub use sac::{SacAgent, UpdateStats};
+pub use trainer::{train, TrainCallback, TrainOptions, TrainProgress, TrainSummary};

@@ -1,0 +1,198 @@
+//! The SAC agent and one gradient step, in Stable-Baselines3 2.9's order (`SAC.train`):
+//!
+//! 1. sample a = π(s) with log π(a|s) (reparameterised);
+//! 2. α = exp(log α) *before* its update; L_α = −log α · (log π + H̄) (detached), Adam step;
+//! 3. y = r + γ(1 − d)(min_i Q̄_i(s', a') − α log π(a'|s')), a' ~ π(s'), no grad (eq. 4);
+//! 4. L_Q = ½ Σ_i mse(Q_i(s, a), y) (eq. 5), critic Adam step;
+//! 5. L_π = mean(α log π(a|s) − min_i Q_i(s, a)) with the *updated* critics (eq. 6), actor step;
+//! 6. Polyak update of the targets every `target_update_interval` steps.
+//!
+//! Where the time goes (measured, see `protosac bench`): the two critics run as one batched
+//! ensemble; in step 5 the critic weights stop tracking gradients, so backward computes only
+//! ∂Q/∂a instead of also the (discarded) critic weight gradients; log α has a closed-form
+//! gradient and a scalar Adam instead of an autograd graph.
+
+use super::adam::ScalarAdam;
+use super::replay_buffer::Batch;
+use crate::checkpoint::{Architecture, TensorMap};
+use crate::error::{CoreError, Result};
+use crate::hyperparams::{EntCoef, SacHyperparams};
+use crate::policy::actor::SacActor;
+use crate::policy::critic::TwinCritic;
+use tch::nn::{self, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+
+/// Losses and coefficients of one gradient step.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct UpdateStats {
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    pub ent_coef: f64,
+    pub ent_coef_loss: f64,
+    /// −mean log π over the batch: SB3's entropy estimate.
+    pub entropy: f64,
+}
+
+/// log α and how it is learned.
+#[derive(Clone, Debug)]
+enum Entropy {
+    Learned { log_alpha: ScalarAdam, target: f64 },
+    Fixed(f64),
+}
+
+pub struct SacAgent {
+    pub device: Device,
+    pub obs_dim: i64,
+    pub act_dim: i64,
+    pub hp: SacHyperparams,
+    _actor_vs: nn::VarStore,
+    pub actor: SacActor,
+    actor_opt: nn::Optimizer,
+    _critic_vs: nn::VarStore,
+    pub critic: TwinCritic,
+    critic_opt: nn::Optimizer,
+    pub critic_target: TwinCritic,
+    entropy: Entropy,
+    pub n_updates: u64,
+}
+
+impl SacAgent {
+    pub fn new(obs_dim: i64, act_dim: i64, hp: &SacHyperparams, device: Device) -> Result<Self> {
+        hp.validate()?;
+        if hp.use_sde {
+            return Err(CoreError::Hyperparams(
+                "use_sde (gSDE) is not implemented yet; set use_sde: false in --hyperparams".into(),
+            ));
+        }
+        let actor_vs = nn::VarStore::new(device);
+        let actor = SacActor::new(&actor_vs.root(), obs_dim, act_dim, &hp.net_arch);
+        let actor_opt = nn::Adam::default().build(&actor_vs, hp.learning_rate)?;
+        let critic_vs = nn::VarStore::new(device);
+        let critic = TwinCritic::new(&critic_vs.root(), obs_dim + act_dim, &hp.net_arch, 2);
+        let critic_opt = nn::Adam::default().build(&critic_vs, hp.learning_rate)?;
+        let critic_target = critic.detached_copy();
+        let entropy = match hp.ent_coef {
+            EntCoef::Auto { init } => Entropy::Learned {
+                log_alpha: ScalarAdam::new(init.ln(), hp.learning_rate),
+                // SB3: target entropy −dim(A) unless given.
+                target: hp.target_entropy.unwrap_or(-(act_dim as f64)),
+            },
+            EntCoef::Fixed { value } => Entropy::Fixed(value),
+        };
+        Ok(Self {
+            device,
+            obs_dim,
+            act_dim,
+            hp: hp.clone(),
+            _actor_vs: actor_vs,
+            actor,
+            actor_opt,
+            _critic_vs: critic_vs,
+            critic,
+            critic_opt,
+            critic_target,
+            entropy,
+            n_updates: 0,
+        })
+    }
+
+    pub fn ent_coef(&self) -> f64 {
+        match &self.entropy {
+            Entropy::Learned { log_alpha, .. } => log_alpha.value.exp(),
+            Entropy::Fixed(v) => *v,
+        }
+    }
+
+    /// Actions in [-1, 1] for a batch of observations [B, obs_dim] (no gradients).
+    pub fn act(&self, obs: &Tensor, deterministic: bool) -> Tensor {
+        tch::no_grad(|| {
+            let dist = self.actor.dist(obs);
+            if deterministic {
+                dist.mode()
+            } else {
+                dist.rsample_with_log_prob().0
+            }
+        })
+    }
+
+    /// One SAC gradient step on `batch` (see the module doc for the order).
+    pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+        // 1. a ~ π(s), log π(a|s).
+        let (actions_pi, log_prob) = self.actor.dist(&batch.obs).rsample_with_log_prob();
+        let log_prob = log_prob.unsqueeze(-1);
+
+        // 2. Entropy coefficient (α read before its update, as SB3).
+        let ent_coef = self.ent_coef();
+        let mut ent_coef_loss = 0.0;
+        let mean_log_prob = log_prob.detach().mean(Kind::Float).double_value(&[]);
+        if let Entropy::Learned { log_alpha, target } = &mut self.entropy {
+            // L_α = −mean(log α · (log π + H̄)); ∂L_α/∂log α = −(mean log π + H̄).
+            ent_coef_loss = -log_alpha.value * (mean_log_prob + *target);
+            log_alpha.step(-(mean_log_prob + *target));
+        }
+
+        // 3. Soft Bellman target (eq. 4).
+        let target_q: Tensor = tch::no_grad(|| {
+            let (next_actions, next_log_prob) = self.actor.dist(&batch.next_obs).rsample_with_log_prob();
+            let next_q = self.critic_target.min_q(&Tensor::cat(&[&batch.next_obs, &next_actions], 1));
+            let next_q = next_q - next_log_prob.unsqueeze(-1) * ent_coef;
+            &batch.rewards + (1.0 - &batch.dones) * self.hp.gamma * next_q
+        });
+
+        // 4. Critic loss (eq. 5): ½ Σ_i mean_B (Q_i − y)² = ½ · n · mean over all.
+        let q = self.critic.forward(&Tensor::cat(&[&batch.obs, &batch.actions], 1));
+        let critic_loss = (&q - &target_q).square().mean(Kind::Float) * (0.5 * self.critic.n_critics as f64);
+        self.critic_opt.backward_step(&critic_loss);
+
+        // 5. Actor loss (eq. 6) through the updated critics, whose weights are frozen here.
+        self.critic.set_requires_grad(false);
+        let min_q_pi = self.critic.min_q(&Tensor::cat(&[&batch.obs, &actions_pi], 1));
+        let actor_loss = (log_prob * ent_coef - min_q_pi).mean(Kind::Float);
+        self.actor_opt.backward_step(&actor_loss);
+        self.critic.set_requires_grad(true);
+
+        // 6. Targets.
+        self.n_updates += 1;
+        if self.n_updates % self.hp.target_update_interval as u64 == 0 {
+            self.critic_target.polyak_update_from(&self.critic, self.hp.tau);
+        }
+
+        UpdateStats {
+            critic_loss: critic_loss.double_value(&[]),
+            actor_loss: actor_loss.double_value(&[]),
+            ent_coef,
+            ent_coef_loss,
+            entropy: -mean_log_prob,
+        }
+    }
+
+    pub fn architecture(&self) -> Architecture {
+        Architecture {
+            actor_net_arch: self.hp.net_arch.clone(),
+            critic_net_arch: self.hp.net_arch.clone(),
+            n_critics: self.critic.n_critics,
+            activation: "relu".into(),
+        }
+    }
+
+    /// Every tensor of the agent under SB3 state_dict names, plus `log_ent_coef`.
+    pub fn state_dict(&self) -> Vec<(String, Tensor)> {
+        let mut out = self.actor.state_dict();
+        out.extend(self.critic.state_dict("critic"));
+        out.extend(self.critic_target.state_dict("critic_target"));
+        out.push(("log_ent_coef".into(), Tensor::from_slice(&[self.ent_coef().ln() as f32])));
+        out
+    }
+
+    /// Restores networks and α from a checkpoint (optimiser moments start fresh).
+    pub fn load_state_dict(&mut self, t: &TensorMap) -> Result<()> {
+        self.actor.load_state_dict(t)?;
+        self.critic.load_state_dict(t, "critic")?;
+        self.critic_target.load_state_dict(t, "critic_target")?;
+        let log_alpha = t.get("log_ent_coef")?.double_value(&[0]);
+        if let Entropy::Learned { log_alpha: la, .. } = &mut self.entropy {
+            la.value = log_alpha;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,218 @@
+//! The training loop (SB3 `OffPolicyAlgorithm.learn` / `collect_rollouts` semantics):
+//!
+//! - uniform random actions while `num_timesteps < learning_starts`, the stochastic policy
+//!   after; buffer actions are stored in [-1, 1], env actions rescaled to the bounds;
+//! - every `train_freq` env steps, once `num_timesteps > learning_starts`, `gradient_steps`
+//!   SAC updates;
+//! - a truncated episode bootstraps (the buffer stores `terminated` as done);
+//! - checkpoints `agent.safetensors` (latest) and `checkpoints/step_N.safetensors` every
+//!   `checkpoint_every` steps and at the end (also after a requested stop, e.g. Ctrl-C);
+//! - a final deterministic evaluation.
+
+use super::replay_buffer::ReplayBuffer;
+use super::sac::{SacAgent, UpdateStats};
+use crate::checkpoint::{self, CheckpointConfig, FORMAT_VERSION};
+use crate::envs::make_env;
+use crate::error::{CoreError, Result};
+use crate::eval::{evaluate, EvalResult, SacPolicy};
+use crate::hyperparams::SacHyperparams;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+use tch::{Device, Tensor};
+
+pub struct TrainOptions {
+    pub env_id: String,
+    pub algo: String,
+    /// Env steps to take in this run (added to a resumed checkpoint's steps, as SB3's
+    /// `reset_num_timesteps=False`).
+    pub steps: usize,
+    pub seed: u64,
+    pub out_dir: PathBuf,
+    pub hyperparams: SacHyperparams,
+    pub device: Device,
+    /// Write `checkpoints/step_N.safetensors` every this many env steps (0: only at the end).
+    pub checkpoint_every: usize,
+    pub eval_episodes: usize,
+    pub resume: Option<PathBuf>,
+    /// Set by the caller (e.g. on Ctrl-C) to stop after the current step and save.
+    pub stop: Arc<AtomicBool>,
+}
+
+/// What a callback sees after every env step.
+#[derive(Clone, Debug, Default)]
+pub struct TrainProgress {
+    pub step: u64,
+    pub run_steps: u64,
+    pub total_run_steps: u64,
+    pub episodes: u64,
+    pub last_episode_return: Option<f64>,
+    pub updates: u64,
+    pub last_update: Option<UpdateStats>,
+}
+
+pub trait TrainCallback {
+    fn on_step(&mut self, _p: &TrainProgress) {}
+    fn on_episode(&mut self, _p: &TrainProgress, _episode_return: f64, _length: usize) {}
+    fn on_checkpoint(&mut self, _path: &Path) {}
+    fn on_eval_start(&mut self, _episodes: usize) {}
+}
+
+impl TrainCallback for () {}
+
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    pub checkpoint: PathBuf,
+    pub steps: u64,
+    pub episodes: u64,
+    pub episode_returns: Vec<f64>,
+    pub run_seconds: f64,
+    pub steps_per_second: f64,
+    pub eval: Option<EvalResult>,
+    pub stopped_early: bool,
+}
+
+pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSummary> {
+    if opts.algo != "sac" {
+        return Err(CoreError::Invalid(format!("unknown algo `{}` (available: sac)", opts.algo)));
+    }
+    let hp = &opts.hyperparams;
+    hp.validate()?;
+    let mut env = make_env(&opts.env_id)?;
+    let obs_space = env.observation_space().clone();
+    let act_space = env.action_space().clone();
+    let (od, ad) = (obs_space.dim(), act_space.dim());
+
+    tch::manual_seed(opts.seed as i64);
+    let mut agent = SacAgent::new(od as i64, ad as i64, hp, opts.device)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5ac0_5ac0);
+    let (mut num_timesteps, mut episodes) = (0u64, 0u64);
+    // A resumed run has no replay buffer: learn only once it holds a batch again.
+    let mut min_buffer = 1usize;
+    if let Some(path) = &opts.resume {
+        let (cfg, tensors) = checkpoint::load(path)?;
+        checkpoint::expect_algo(path, &cfg, &["sac"])?;
+        if cfg.env_id != opts.env_id {
+            return Err(CoreError::checkpoint(path, format!("was trained on {}, not {}", cfg.env_id, opts.env_id)));
+        }
+        if cfg.architecture != agent.architecture() {
+            return Err(CoreError::checkpoint(path, "network architecture differs from the hyperparameters given"));
+        }
+        agent.load_state_dict(&tensors)?;
+        agent.n_updates = cfg.updates;
+        num_timesteps = cfg.step;
+        episodes = cfg.episodes;
+        min_buffer = hp.batch_size.max(hp.learning_starts);
+    }
+
+    let ckpt_dir = opts.out_dir.join("checkpoints");
+    std::fs::create_dir_all(&ckpt_dir).map_err(|e| CoreError::io(&ckpt_dir, e))?;
+    let latest = opts.out_dir.join("agent.safetensors");
+    let save = |agent: &SacAgent, step: u64, episodes: u64| -> Result<PathBuf> {
+        let config = CheckpointConfig {
+            format_version: FORMAT_VERSION,
+            algo: "sac".into(),
+            env_id: opts.env_id.clone(),
+            observation_space: obs_space.clone(),
+            action_space: act_space.clone(),
+            architecture: agent.architecture(),
+            hyperparams: hp.clone(),
+            step,
+            updates: agent.n_updates,
+            episodes,
+            seed: opts.seed,
+            ent_coef: agent.ent_coef(),
+            created_by: format!("protosac {}", env!("CARGO_PKG_VERSION")),
+        };
+        let tensors = agent.state_dict();
+        let step_path = ckpt_dir.join(format!("step_{step}.safetensors"));
+        checkpoint::save(&step_path, &tensors, &config)?;
+        checkpoint::save(&latest, &tensors, &config)?;
+        Ok(step_path)
+    };
+
+    let mut buffer = ReplayBuffer::new(hp.buffer_size, od, ad);
+    let mut obs = env.reset(Some(opts.seed));
+    let (mut ep_return, mut ep_len) = (0.0f64, 0usize);
+    let mut progress = TrainProgress { step: num_timesteps, total_run_steps: opts.steps as u64, episodes, updates: agent.n_updates, ..Default::default() };
+    let mut episode_returns = Vec::new();
+    let learning_starts = hp.learning_starts as u64;
+    let started = Instant::now();
+    let mut stopped_early = false;
+    let mut last_saved = None;
+
+    for run_step in 0..opts.steps as u64 {
+        if opts.stop.load(Ordering::Relaxed) {
+            stopped_early = true;
+            break;
+        }
+        // SB3 `_sample_action`: random before learning_starts (fresh runs only).
+        let buffer_action: Vec<f32> = if num_timesteps < learning_starts && opts.resume.is_none() {
+            let a: Vec<f32> = act_space.low.iter().zip(&act_space.high).map(|(&lo, &hi)| rng.gen_range(lo..=hi)).collect();
+            act_space.scale(&a)
+        } else {
+            let x = Tensor::from_slice(&obs).view([1, od as i64]).to_device(opts.device);
+            Vec::<f32>::try_from(agent.act(&x, false).to_device(Device::Cpu).flatten(0, -1)).expect("f32 action")
+        };
+        let step = env.step(&act_space.unscale(&buffer_action));
+        num_timesteps += 1;
+        buffer.add(&obs, &step.obs, &buffer_action, step.reward, step.terminated);
+        ep_return += step.reward;
+        ep_len += 1;
+        progress.step = num_timesteps;
+        progress.run_steps = run_step + 1;
+        if step.terminated || step.truncated {
+            episodes += 1;
+            episode_returns.push(ep_return);
+            progress.episodes = episodes;
+            progress.last_episode_return = Some(ep_return);
+            cb.on_episode(&progress, ep_return, ep_len);
+            ep_return = 0.0;
+            ep_len = 0;
+            obs = env.reset(None);
+        } else {
+            obs = step.obs;
+        }
+
+        if num_timesteps % hp.train_freq as u64 == 0 && num_timesteps > learning_starts && buffer.len() >= min_buffer {
+            for _ in 0..hp.gradient_steps {
+                let batch = buffer.sample(hp.batch_size, &mut rng, opts.device);
+                progress.last_update = Some(agent.update(&batch));
+            }
+            progress.updates = agent.n_updates;
+        }
+        cb.on_step(&progress);
+
+        if opts.checkpoint_every > 0 && (run_step + 1) % opts.checkpoint_every as u64 == 0 {
+            let p = save(&agent, num_timesteps, episodes)?;
+            cb.on_checkpoint(&p);
+            last_saved = Some(num_timesteps);
+        }
+    }
+    let run_seconds = started.elapsed().as_secs_f64();
+    if last_saved != Some(num_timesteps) {
+        let p = save(&agent, num_timesteps, episodes)?;
+        cb.on_checkpoint(&p);
+    }
+
+    let eval = if opts.eval_episodes > 0 && !stopped_early {
+        cb.on_eval_start(opts.eval_episodes);
+        let policy = SacPolicy::load(&latest, opts.device)?;
+        Some(evaluate(&policy, &opts.env_id, opts.eval_episodes, opts.seed + 1_000_000)?)
+    } else {
+        None
+    };
+    Ok(TrainSummary {
+        checkpoint: latest,
+        steps: num_timesteps,
+        episodes,
+        episode_returns,
+        run_seconds,
+        steps_per_second: progress.run_steps as f64 / run_seconds.max(1e-9),
+        eval,
+        stopped_early,
+    })
+}

@@ -1,0 +1,214 @@
+//! Environments with Gymnasium 1.4.0 semantics.
+//!
+//! The [`Env`] trait mirrors Gymnasium's API (`reset(seed) -> obs`,
+//! `step(action) -> (obs, reward, terminated, truncated)`, Box spaces with bounds), and
+//! [`TimeLimit`] adds the truncation Gymnasium's registry wraps each env in. Native ports live
+//! in their own modules; [`make_env`] is the registry that maps an env id to one of them.
+
+pub mod mountain_car;
+pub mod pendulum;
+pub mod render;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+pub use render::RgbImage;
+
+/// Errors of the environment layer: unknown ids, malformed actions or states.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    #[error("unknown environment id `{0}` (native envs: {known})", known = NATIVE_ENV_IDS.join(", "))]
+    UnknownEnv(String),
+    #[error("{env}: action has {got} dimensions, expected {expected}")]
+    ActionDim { env: String, got: usize, expected: usize },
+    #[error("{env}: {what} must be finite, got {value}")]
+    NotFinite { env: String, what: String, value: f64 },
+    #[error("{env}: physical state has {got} values, expected {expected} ({names})")]
+    StateDim { env: String, got: usize, expected: usize, names: String },
+    #[error("{env}: observation has {got} values, expected {expected}")]
+    ObsDim { env: String, got: usize, expected: usize },
+}
+
+/// The ids [`make_env`] builds natively.
+pub const NATIVE_ENV_IDS: &[&str] = &["Pendulum-v1", "MountainCarContinuous-v0"];
+
+/// A Gymnasium `Box` space: elementwise bounds, float32 as in Gymnasium.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BoxSpace {
+    pub low: Vec<f32>,
+    pub high: Vec<f32>,
+}
+
+impl BoxSpace {
+    pub fn new(low: Vec<f32>, high: Vec<f32>) -> Self {
+        assert_eq!(low.len(), high.len(), "Box bounds of different lengths");
+        Self { low, high }
+    }
+    pub fn dim(&self) -> usize {
+        self.low.len()
+    }
+    /// Maps an action in [-1, 1] to the bounds, as SB3's `unscale_action`.
+    pub fn unscale(&self, a: &[f32]) -> Vec<f32> {
+        a.iter()
+            .zip(self.low.iter().zip(&self.high))
+            .map(|(&x, (&lo, &hi))| lo + 0.5 * (x + 1.0) * (hi - lo))
+            .collect()
+    }
+    /// Maps an action in env units to [-1, 1], as SB3's `scale_action`.
+    pub fn scale(&self, a: &[f32]) -> Vec<f32> {
+        a.iter()
+            .zip(self.low.iter().zip(&self.high))
+            .map(|(&x, (&lo, &hi))| 2.0 * (x - lo) / (hi - lo) - 1.0)
+            .collect()
+    }
+}
+
+/// What one `step` returns, as Gymnasium's 5-tuple without `info`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Step {
+    pub obs: Vec<f32>,
+    pub reward: f64,
+    pub terminated: bool,
+    pub truncated: bool,
+}
+
+/// An environment with Gymnasium semantics.
+pub trait Env: Send {
+    /// The Gymnasium id, e.g. `Pendulum-v1`.
+    fn id(&self) -> &str;
+    fn observation_space(&self) -> &BoxSpace;
+    fn action_space(&self) -> &BoxSpace;
+    /// Reseeds the env's generator when `seed` is given (Gymnasium: `reset(seed=...)`), then
+    /// samples an initial state from the documented distribution.
+    fn reset(&mut self, seed: Option<u64>) -> Vec<f32>;
+    /// Advances one step with an action in env units. Panics never: a wrong-length action is
+    /// reported by [`Env::check_action`], which callers taking user input run first.
+    fn step(&mut self, action: &[f32]) -> Step;
+    /// Names of the physical state variables that [`Env::set_state`] takes.
+    fn state_names(&self) -> &'static [&'static str];
+    /// Sets the physical state (Pendulum: theta, thetadot; MountainCar: position, velocity)
+    /// and returns the matching observation.
+    fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError>;
+    /// The physical state that produced an observation (the inverse of the observation map).
+    fn state_from_obs(&self, obs: &[f32]) -> Result<Vec<f64>, EnvError>;
+    /// Renders the physical state like Gymnasium's `rgb_array` frame.
+    fn render_state(&self, state: &[f64]) -> Result<RgbImage, EnvError>;
+    /// Episode length at which [`TimeLimit`] truncates (the registry's `max_episode_steps`).
+    fn max_episode_steps(&self) -> usize;
+
+    /// Renders the state behind an observation (prototype galleries show these).
+    fn render_obs(&self, obs: &[f32]) -> Result<RgbImage, EnvError> {
+        let state = self.state_from_obs(obs)?;
+        self.render_state(&state)
+    }
+
+    /// Checks an action's length and finiteness before it reaches `step`.
+    fn check_action(&self, action: &[f32]) -> Result<(), EnvError> {
+        let expected = self.action_space().dim();
+        if action.len() != expected {
+            return Err(EnvError::ActionDim { env: self.id().into(), got: action.len(), expected });
+        }
+        if let Some(&v) = action.iter().find(|v| !v.is_finite()) {
+            return Err(EnvError::NotFinite {
+                env: self.id().into(),
+                what: "action".into(),
+                value: v as f64,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// Gymnasium's `TimeLimit` wrapper: `truncated` becomes true at `max_episode_steps`.
+pub struct TimeLimit<E: Env> {
+    inner: E,
+    elapsed: usize,
+}
+
+impl<E: Env> TimeLimit<E> {
+    pub fn new(inner: E) -> Self {
+        Self { inner, elapsed: 0 }
+    }
+    pub fn elapsed(&self) -> usize {
+        self.elapsed
+    }
+}
+
+impl<E: Env> Env for TimeLimit<E> {
+    fn id(&self) -> &str {
+        self.inner.id()
+    }
+    fn observation_space(&self) -> &BoxSpace {
+        self.inner.observation_space()
+    }
+    fn action_space(&self) -> &BoxSpace {
+        self.inner.action_space()
+    }
+    fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
+        self.elapsed = 0;
+        self.inner.reset(seed)
+    }
+    fn step(&mut self, action: &[f32]) -> Step {
+        let mut step = self.inner.step(action);
+        self.elapsed += 1;
+        if self.elapsed >= self.inner.max_episode_steps() {
+            step.truncated = true;
+        }
+        step
+    }
+    fn state_names(&self) -> &'static [&'static str] {
+        self.inner.state_names()
+    }
+    fn set_state(&mut self, state: &[f64]) -> Result<Vec<f32>, EnvError> {
+        self.elapsed = 0;
+        self.inner.set_state(state)
+    }
+    fn state_from_obs(&self, obs: &[f32]) -> Result<Vec<f64>, EnvError> {
+        self.inner.state_from_obs(obs)
+    }
+    fn render_state(&self, state: &[f64]) -> Result<RgbImage, EnvError> {
+        self.inner.render_state(state)
+    }
+    fn max_episode_steps(&self) -> usize {
+        self.inner.max_episode_steps()
+    }
+}
+
+/// The env registry: builds a native env by Gymnasium id, wrapped in [`TimeLimit`].
+pub fn make_env(id: &str) -> Result<Box<dyn Env>, EnvError> {
+    match id {
+        "Pendulum-v1" => Ok(Box::new(TimeLimit::new(pendulum::Pendulum::new()))),
+        "MountainCarContinuous-v0" => {
+            Ok(Box::new(TimeLimit::new(mountain_car::MountainCarContinuous::new())))
+        }
+        other => Err(EnvError::UnknownEnv(other.to_string())),
+    }
+}
+
+/// The generator each env owns; `reset(Some(seed))` replaces it as Gymnasium's `np_random`.
+pub(crate) fn seeded_rng(seed: Option<u64>) -> ChaCha8Rng {
+    match seed {
+        Some(s) => ChaCha8Rng::seed_from_u64(s),
+        None => ChaCha8Rng::from_entropy(),
+    }
+}
+
+pub(crate) fn check_state_len(
+    env: &str,
+    state: &[f64],
+    names: &'static [&'static str],
+) -> Result<(), EnvError> {
+    if state.len() != names.len() {
+        return Err(EnvError::StateDim {
+            env: env.into(),
+            got: state.len(),
+            expected: names.len(),
+            names: names.join(", "),
+        });
+    }
+    if let Some(&v) = state.iter().find(|v| !v.is_finite()) {
+        return Err(EnvError::NotFinite { env: env.into(), what: "state".into(), value: v });
+    }
+    Ok(())
+}

@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Creates (when missing) the versioned Python venv that holds the PyTorch that tch 0.26 links
+# against, plus the Python tools the test suite uses (Gymnasium reference for env parity).
+# Kept outside the work tree so fresh clones and CI reuse it.
+set -euo pipefail
+TORCH_VERSION=2.13.0
+VENV="${PROTOSAC_VENV:-$HOME/.cache/protosac/torch-$TORCH_VERSION}"
+STAMP="$VENV/.protosac-ready"
+want_extras="${1:-}"
+
+if [ ! -f "$STAMP" ]; then
+  echo "setup: creating $VENV (pip torch==$TORCH_VERSION, ~4.7 GB, ~80 s)" >&2
+  python3 -m venv "$VENV"
+  "$VENV/bin/pip" install --quiet --upgrade pip
+  "$VENV/bin/pip" install --quiet "torch==$TORCH_VERSION" numpy
+  touch "$STAMP"
+fi
+if [ "$want_extras" = "--test" ] && [ ! -f "$VENV/.protosac-test-ready" ]; then
+  echo "setup: installing test tools into $VENV (gymnasium==1.4.0)" >&2
+  "$VENV/bin/pip" install --quiet "gymnasium==1.4.0"
+  touch "$VENV/.protosac-test-ready"
+fi
+echo "$VENV"

@@ -1,0 +1,199 @@
+//! `protosac bench`: the benchmarks behind the issues' "done when" figures.
+//!
+//! - `throughput`: env steps/s of training with one gradient step per env step, plus the
+//!   time of one SAC update and one action selection measured in isolation;
+//! - `learn`: trains several seeds and reports each one's 30-episode deterministic return.
+
+use anyhow::Result;
+use inspector_core::device::parse_device;
+use inspector_core::envs::make_env;
+use inspector_core::train::{train, ReplayBuffer, SacAgent, TrainCallback, TrainOptions, TrainProgress};
+use rand::{Rng, SeedableRng};
+use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    which: Which,
+}
+
+#[derive(clap::Subcommand)]
+enum Which {
+    /// Training throughput (1 gradient step per env step).
+    Throughput {
+        #[arg(long, default_value = "Pendulum-v1")]
+        env: String,
+        #[arg(long, default_value = "sac")]
+        algo: String,
+        /// Env steps timed after learning starts.
+        #[arg(long, default_value_t = 2000)]
+        steps: usize,
+        #[arg(long, default_value = "cpu")]
+        device: String,
+    },
+    /// Learning results over seeds: train, then a deterministic evaluation per seed.
+    Learn {
+        #[arg(long, default_value = "Pendulum-v1")]
+        env: String,
+        #[arg(long, default_value = "sac")]
+        algo: String,
+        #[arg(long, value_delimiter = ',', default_value = "0,1,2")]
+        seeds: Vec<u64>,
+        #[arg(long)]
+        steps: Option<usize>,
+        #[arg(long, default_value_t = 30)]
+        episodes: usize,
+        /// Pass mark for each seed's mean return.
+        #[arg(long)]
+        threshold: Option<f64>,
+        #[arg(long, default_value = "recordings/bench")]
+        out: PathBuf,
+        #[arg(long, default_value = "cpu")]
+        device: String,
+    },
+}
+
+pub fn run(a: BenchArgs) -> Result<()> {
+    match a.which {
+        Which::Throughput { env, algo, steps, device } => throughput(&env, &algo, steps, &device),
+        Which::Learn { env, algo, seeds, steps, episodes, threshold, out, device } => {
+            learn(&env, &algo, &seeds, steps, episodes, threshold, &out, &device)
+        }
+    }
+}
+
+/// Records when learning starts so throughput excludes the random warm-up.
+#[derive(Default)]
+struct Timer {
+    learn_start: Option<(Instant, u64)>,
+    end: Option<(Instant, u64)>,
+}
+
+impl TrainCallback for Timer {
+    fn on_step(&mut self, p: &TrainProgress) {
+        if p.updates > 0 && self.learn_start.is_none() {
+            self.learn_start = Some((Instant::now(), p.run_steps));
+        }
+        self.end = Some((Instant::now(), p.run_steps));
+    }
+}
+
+fn throughput(env_id: &str, algo: &str, steps: usize, device: &str) -> Result<()> {
+    let device = parse_device(device)?;
+    let mut hp = super::train::hyperparams(env_id, None, &["train_freq=1".into(), "gradient_steps=1".into()])?;
+    hp.batch_size = 256;
+    hp.net_arch = vec![256, 256];
+    let warmup = hp.learning_starts;
+    let dir = tempdir()?;
+    let opts = TrainOptions {
+        env_id: env_id.into(),
+        algo: algo.into(),
+        steps: warmup + steps,
+        seed: 0,
+        out_dir: dir.clone(),
+        hyperparams: hp.clone(),
+        device,
+        checkpoint_every: 0,
+        eval_episodes: 0,
+        resume: None,
+        stop: Arc::new(AtomicBool::new(false)),
+    };
+    let mut timer = Timer::default();
+    train(&opts, &mut timer)?;
+    let _ = std::fs::remove_dir_all(&dir);
+    let ((t0, s0), (t1, s1)) = (timer.learn_start.expect("learning started"), timer.end.expect("ran"));
+    let train_sps = (s1 - s0) as f64 / (t1 - t0).as_secs_f64();
+
+    // The same update and action selection in isolation.
+    let env = make_env(env_id)?;
+    let (od, ad) = (env.observation_space().dim(), env.action_space().dim());
+    let mut agent = SacAgent::new(od as i64, ad as i64, &hp, device)?;
+    let mut rb = ReplayBuffer::new(10_000, od, ad);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+    for _ in 0..10_000 {
+        let o: Vec<f32> = (0..od).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let a: Vec<f32> = (0..ad).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        rb.add(&o, &o, &a, rng.gen_range(-10.0..0.0), false);
+    }
+    let n = 300;
+    for _ in 0..20 {
+        agent.update(&rb.sample(256, &mut rng, device));
+    }
+    let t = Instant::now();
+    for _ in 0..n {
+        agent.update(&rb.sample(256, &mut rng, device));
+    }
+    let update_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
+    let t = Instant::now();
+    for _ in 0..n {
+        let _ = rb.sample(256, &mut rng, device);
+    }
+    let sample_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
+    let obs = tch::Tensor::from_slice(rb.observation(0)).view([1, od as i64]).to_device(device);
+    let t = Instant::now();
+    for _ in 0..2000 {
+        let _ = Vec::<f32>::try_from(agent.act(&obs, false).flatten(0, -1));
+    }
+    let act_us = t.elapsed().as_secs_f64() * 1e6 / 2000.0;
+    println!("bench throughput: {algo} on {env_id}, batch 256, net [256, 256], 1 gradient step per env step, device {device:?}, torch threads {}", tch::get_num_threads());
+    println!("  training: {train_sps:.1} env steps/s ({} timed steps after {warmup} warm-up steps)", s1 - s0);
+    println!("  one update: {update_ms:.3} ms (of which batch sampling {sample_ms:.3} ms)  ->  {:.1} updates/s", 1e3 / update_ms);
+    println!("  one action selection: {act_us:.1} us");
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn learn(
+    env_id: &str,
+    algo: &str,
+    seeds: &[u64],
+    steps: Option<usize>,
+    episodes: usize,
+    threshold: Option<f64>,
+    out: &std::path::Path,
+    device: &str,
+) -> Result<()> {
+    let device = parse_device(device)?;
+    let hp = super::train::hyperparams(env_id, None, &[])?;
+    let steps = steps.unwrap_or(hp.n_timesteps);
+    let mut rows = Vec::new();
+    for &seed in seeds {
+        let opts = TrainOptions {
+            env_id: env_id.into(),
+            algo: algo.into(),
+            steps,
+            seed,
+            out_dir: out.join(format!("{env_id}-{algo}-seed{seed}")),
+            hyperparams: hp.clone(),
+            device,
+            checkpoint_every: 0,
+            eval_episodes: episodes,
+            resume: None,
+            stop: Arc::new(AtomicBool::new(false)),
+        };
+        let s = train(&opts, &mut ())?;
+        let e = s.eval.expect("evaluated");
+        println!(
+            "seed {seed}: {:.2} ± {:.2} over {episodes} episodes after {} steps ({:.1} s, {:.1} env steps/s){}",
+            e.mean,
+            e.std,
+            s.steps,
+            s.run_seconds,
+            s.steps_per_second,
+            threshold.map(|t| if e.mean >= t { "  PASS" } else { "  FAIL" }).unwrap_or("")
+        );
+        rows.push(e.mean);
+    }
+    let (m, sd) = inspector_core::eval::mean_std(&rows);
+    println!("bench learn: {algo} on {env_id}, {steps} steps: across seeds {m:.2} ± {sd:.2}");
+    Ok(())
+}
+
+fn tempdir() -> Result<PathBuf> {
+    let d = std::env::temp_dir().join(format!("protosac-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&d)?;
+    Ok(d)
+}

@@ -1,0 +1,134 @@
+//! `protosac train`: trains an agent into `--out`, with a progress bar (steps/s, last episode
+//! return, ETA) and a final deterministic evaluation. Ctrl-C stops after the current step and
+//! still writes the final checkpoint.
+
+use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use inspector_core::device::parse_device;
+use inspector_core::hyperparams::SacHyperparams;
+use inspector_core::train::{train, TrainCallback, TrainOptions, TrainProgress};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+#[derive(clap::Args)]
+pub struct TrainArgs {
+    #[arg(long, default_value = "Pendulum-v1")]
+    pub env: String,
+    #[arg(long, default_value = "sac")]
+    pub algo: String,
+    /// Env steps (default: the env's `n_timesteps`; added to the checkpoint's steps with --resume).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Run directory (default: recordings/<env>-<algo>-seed<seed>).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Zoo-style YAML (rl-zoo3 `sac.yml` keys), keyed by env id or flat.
+    #[arg(long)]
+    pub hyperparams: Option<PathBuf>,
+    /// Override one hyperparameter, e.g. `--hp learning_rate=3e-4` (repeatable; applied after --hyperparams).
+    #[arg(long = "hp", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Also write checkpoints/step_N.safetensors every N env steps (0: only at the end).
+    #[arg(long, default_value_t = 0)]
+    pub checkpoint_every: usize,
+    /// Episodes of the final deterministic evaluation (0: skip).
+    #[arg(long, default_value_t = 30)]
+    pub eval_episodes: usize,
+    /// Continue from a checkpoint (networks, α and counters; not the replay buffer).
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+}
+
+/// Builds the hyperparameters: env defaults, then the YAML file, then `--hp` overrides.
+pub fn hyperparams(env: &str, file: Option<&Path>, overrides: &[String]) -> Result<SacHyperparams> {
+    let mut hp = SacHyperparams::for_env(env);
+    if let Some(f) = file {
+        let text = std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
+        hp.apply_yaml(&text, env).with_context(|| f.display().to_string())?;
+    }
+    for o in overrides {
+        let (k, v) = o.split_once('=').with_context(|| format!("--hp `{o}`: expected KEY=VALUE"))?;
+        let value: serde_yaml::Value = serde_yaml::from_str(v).with_context(|| format!("--hp `{o}`"))?;
+        hp.set(k.trim(), &value)?;
+    }
+    hp.validate()?;
+    Ok(hp)
+}
+
+struct Bar(ProgressBar);
+
+impl TrainCallback for Bar {
+    fn on_step(&mut self, p: &TrainProgress) {
+        // Redrawing costs microseconds; every 32 steps keeps it off the hot path.
+        if p.run_steps % 32 == 0 {
+            self.0.set_position(p.run_steps);
+        }
+    }
+    fn on_episode(&mut self, p: &TrainProgress, ret: f64, _len: usize) {
+        self.0.set_message(format!("ep {} return {ret:.1}", p.episodes));
+    }
+    fn on_eval_start(&mut self, episodes: usize) {
+        self.0.finish_and_clear();
+        eprintln!("evaluating {episodes} deterministic episodes…");
+    }
+}
+
+pub fn run(a: TrainArgs) -> Result<()> {
+    let hp = hyperparams(&a.env, a.hyperparams.as_deref(), &a.overrides)?;
+    let steps = a.steps.unwrap_or(hp.n_timesteps);
+    let out = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("recordings/{}-{}-seed{}", a.env, a.algo, a.seed)));
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // First Ctrl-C: finish the step, save, exit. Second: exit now.
+        let _ = ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+            eprintln!("\nstopping: writing the final checkpoint (Ctrl-C again to abort)");
+        });
+    }
+    let opts = TrainOptions {
+        env_id: a.env.clone(),
+        algo: a.algo.clone(),
+        steps,
+        seed: a.seed,
+        out_dir: out.clone(),
+        hyperparams: hp,
+        device: parse_device(&a.device)?,
+        checkpoint_every: a.checkpoint_every,
+        eval_episodes: a.eval_episodes,
+        resume: a.resume.clone(),
+        stop,
+    };
+    let bar = ProgressBar::new(steps as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{bar:30}] {pos}/{len} steps  {per_sec}  ETA {eta}  {msg}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    eprintln!("training {} on {} for {steps} steps (seed {}) into {}", a.algo, a.env, a.seed, out.display());
+    let mut cb = Bar(bar);
+    let summary = train(&opts, &mut cb)?;
+    cb.0.finish_and_clear();
+    println!(
+        "trained {} steps, {} episodes in {:.1} s ({:.0} env steps/s); checkpoint {}",
+        summary.steps,
+        summary.episodes,
+        summary.run_seconds,
+        summary.steps_per_second,
+        summary.checkpoint.display()
+    );
+    if let Some(e) = summary.eval {
+        println!("eval: {:.2} ± {:.2} over {} deterministic episodes", e.mean, e.std, e.returns.len());
+    }
+    if summary.stopped_early {
+        println!("stopped early at step {}; resume with --resume {}", summary.steps, summary.checkpoint.display());
+    }
+    Ok(())
+}
