@@ -15,9 +15,13 @@ if [ ! -f "$STAMP" ]; then
   "$VENV/bin/pip" install --quiet "torch==$TORCH_VERSION" numpy
   touch "$STAMP"
 fi
-if [ "$want_extras" = "--test" ] && [ ! -f "$VENV/.protosac-test-ready" ]; then
-  echo "setup: installing test tools into $VENV (gymnasium==1.4.0)" >&2
-  "$VENV/bin/pip" install --quiet "gymnasium==1.4.0"
-  touch "$VENV/.protosac-test-ready"
+# Python packages the test suite and its fixture scripts use; the stamp names their hash, so
+# changing the list reinstalls.
+TEST_REQS=("gymnasium==1.4.0" "pygame==2.6.1")
+TEST_STAMP="$VENV/.protosac-test-$(printf '%s\n' "${TEST_REQS[@]}" | md5sum | cut -c1-12)"
+if [ "$want_extras" = "--test" ] && [ ! -f "$TEST_STAMP" ]; then
+  echo "setup: installing test tools into $VENV (${TEST_REQS[*]})" >&2
+  "$VENV/bin/pip" install --quiet "${TEST_REQS[@]}"
+  touch "$TEST_STAMP"
 fi
 echo "$VENV"

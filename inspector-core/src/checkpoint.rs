@@ -106,7 +106,8 @@ pub fn save(path: &Path, tensors: &[(String, Tensor)], config: &CheckpointConfig
         })
         .collect::<Result<Vec<_>>>()?;
     let config_json = serde_json::to_string(config).map_err(|e| CoreError::Invalid(e.to_string()))?;
-    let metadata = HashMap::from([("config".to_string(), config_json), ("format".to_string(), "pt".to_string())]);
+    let metadata =
+        HashMap::from([("config".to_string(), config_json), ("format".to_string(), "pt".to_string())]);
     let bytes = safetensors::serialize(views, &Some(metadata))
         .map_err(|e| CoreError::checkpoint(path, format!("serialising: {e}")))?;
     write_atomic(path, &bytes)
@@ -139,12 +140,10 @@ pub fn read_config(path: &Path) -> Result<CheckpointConfig> {
 
 fn parse_config(path: &Path, bytes: &[u8]) -> Result<CheckpointConfig> {
     let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
-        .map_err(|e| CoreError::checkpoint(path, format!("not a readable safetensors file ({e})")))?;
-    let config = meta
-        .metadata()
-        .as_ref()
-        .and_then(|m| m.get("config"))
-        .ok_or_else(|| CoreError::checkpoint(path, "no `config` in the safetensors __metadata__; not a protosac checkpoint"))?;
+        .map_err(|e| CoreError::checkpoint(path, describe(&e, bytes)))?;
+    let config = meta.metadata().as_ref().and_then(|m| m.get("config")).ok_or_else(|| {
+        CoreError::checkpoint(path, "no `config` in the safetensors __metadata__; not a protosac checkpoint")
+    })?;
     let value: serde_json::Value = serde_json::from_str(config)
         .map_err(|e| CoreError::checkpoint(path, format!("config is not valid JSON: {e}")))?;
     let version = value.get("format_version").and_then(|v| v.as_u64());
@@ -160,18 +159,37 @@ fn parse_config(path: &Path, bytes: &[u8]) -> Result<CheckpointConfig> {
     serde_json::from_value(value).map_err(|e| CoreError::checkpoint(path, format!("config: {e}")))
 }
 
+/// Says in words what is wrong with a file safetensors refused.
+fn describe(e: &safetensors::SafeTensorError, bytes: &[u8]) -> String {
+    use safetensors::SafeTensorError as E;
+    match e {
+        E::HeaderTooSmall => format!("not a readable safetensors file: only {} bytes", bytes.len()),
+        E::MetadataIncompleteBuffer | E::InvalidHeaderLength => {
+            format!("truncated or corrupt: the file ({} bytes) is shorter than its header says", bytes.len())
+        }
+        E::InvalidHeader | E::InvalidHeaderStart | E::InvalidHeaderDeserialization | E::HeaderTooLarge => {
+            "not a readable safetensors file: its header is not a safetensors JSON header".into()
+        }
+        other => format!("corrupt tensor data ({other:?})"),
+    }
+}
+
 /// Reads a checkpoint: its config and every tensor (as f32 CPU tensors).
 pub fn load(path: &Path) -> Result<(CheckpointConfig, TensorMap)> {
     let bytes = std::fs::read(path).map_err(|e| CoreError::io(path, e))?;
     let config = parse_config(path, &bytes)?;
     let st = safetensors::SafeTensors::deserialize(&bytes)
-        .map_err(|e| CoreError::checkpoint(path, format!("corrupt tensor data ({e})")))?;
+        .map_err(|e| CoreError::checkpoint(path, describe(&e, &bytes)))?;
     let mut tensors = HashMap::new();
     for (name, view) in st.tensors() {
         if view.dtype() != Dtype::F32 {
-            return Err(CoreError::checkpoint(path, format!("tensor `{name}` is {:?}, expected F32", view.dtype())));
+            return Err(CoreError::checkpoint(
+                path,
+                format!("tensor `{name}` is {:?}, expected F32", view.dtype()),
+            ));
         }
-        let values: Vec<f32> = view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let values: Vec<f32> =
+            view.data().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
         let shape: Vec<i64> = view.shape().iter().map(|&d| d as i64).collect();
         tensors.insert(name, Tensor::from_slice(&values).view(shape.as_slice()));
     }

@@ -102,7 +102,8 @@ pub fn evaluate(policy: &dyn Policy, env_id: &str, episodes: usize, seed: u64) -
             envs[0].action_space().dim()
         )));
     }
-    let mut obs: Vec<Vec<f32>> = envs.iter_mut().enumerate().map(|(i, e)| e.reset(Some(seed + i as u64))).collect();
+    let mut obs: Vec<Vec<f32>> =
+        envs.iter_mut().enumerate().map(|(i, e)| e.reset(Some(seed + i as u64))).collect();
     let mut returns = vec![0.0; episodes];
     let mut lengths = vec![0usize; episodes];
     let mut running: Vec<usize> = (0..episodes).collect();

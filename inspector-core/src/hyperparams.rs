@@ -102,11 +102,10 @@ impl SacHyperparams {
 
     /// Applies a zoo-style YAML document for `env_id` on top of `self`.
     pub fn apply_yaml(&mut self, text: &str, env_id: &str) -> Result<()> {
-        let doc: serde_yaml::Value = serde_yaml::from_str(text)
-            .map_err(|e| CoreError::Hyperparams(format!("not valid YAML: {e}")))?;
-        let map = doc
-            .as_mapping()
-            .ok_or_else(|| CoreError::Hyperparams("expected a mapping of keys".into()))?;
+        let doc: serde_yaml::Value =
+            serde_yaml::from_str(text).map_err(|e| CoreError::Hyperparams(format!("not valid YAML: {e}")))?;
+        let map =
+            doc.as_mapping().ok_or_else(|| CoreError::Hyperparams("expected a mapping of keys".into()))?;
         // A zoo file keyed by env id, or a flat mapping of hyperparameters.
         let section = match map.get(env_id) {
             Some(v) => v
@@ -115,9 +114,8 @@ impl SacHyperparams {
             None => map,
         };
         for (key, value) in section {
-            let key = key
-                .as_str()
-                .ok_or_else(|| CoreError::Hyperparams(format!("non-string key {key:?}")))?;
+            let key =
+                key.as_str().ok_or_else(|| CoreError::Hyperparams(format!("non-string key {key:?}")))?;
             self.set(key, value)?;
         }
         self.validate()
@@ -159,7 +157,9 @@ impl SacHyperparams {
                     _ => as_usize()?,
                 }
             }
-            "ent_coef" => self.ent_coef = parse_ent_coef(value).ok_or_else(|| bad("auto, auto_X or a number"))?,
+            "ent_coef" => {
+                self.ent_coef = parse_ent_coef(value).ok_or_else(|| bad("auto, auto_X or a number"))?
+            }
             "target_entropy" => {
                 self.target_entropy = match value.as_str() {
                     Some("auto") => None,
@@ -209,7 +209,8 @@ impl SacHyperparams {
                         .collect::<Result<_>>()?;
                 }
                 "log_std_init" => {
-                    self.log_std_init = v.trim().parse().map_err(|_| err(format!("bad log_std_init `{v}`")))?
+                    self.log_std_init =
+                        v.trim().parse().map_err(|_| err(format!("bad log_std_init `{v}`")))?
                 }
                 other => return Err(err(format!("unsupported policy_kwargs key `{other}`"))),
             }
@@ -235,7 +236,9 @@ impl SacHyperparams {
             return fail("net_arch must list positive layer sizes");
         }
         match self.ent_coef {
-            EntCoef::Auto { init } | EntCoef::Fixed { value: init } if !(init > 0.0) => {
+            EntCoef::Auto { init } | EntCoef::Fixed { value: init }
+                if init.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) =>
+            {
                 fail("ent_coef must be > 0")
             }
             _ => Ok(()),

@@ -111,8 +111,16 @@ impl TwinCritic {
                     ws.push(t.get(&format!("{name}.weight"))?.tr());
                     bs.push(t.get(&format!("{name}.bias"))?.unsqueeze(0));
                 }
-                crate::checkpoint::copy_checked(&format!("{prefix} layer {k} weights"), &Tensor::stack(&ws, 0), w)?;
-                crate::checkpoint::copy_checked(&format!("{prefix} layer {k} biases"), &Tensor::stack(&bs, 0), b)?;
+                crate::checkpoint::copy_checked(
+                    &format!("{prefix} layer {k} weights"),
+                    &Tensor::stack(&ws, 0),
+                    w,
+                )?;
+                crate::checkpoint::copy_checked(
+                    &format!("{prefix} layer {k} biases"),
+                    &Tensor::stack(&bs, 0),
+                    b,
+                )?;
             }
             Ok(())
         })

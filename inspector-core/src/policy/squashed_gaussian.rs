@@ -38,7 +38,11 @@ impl SquashedGaussian {
     pub fn squash_with_log_prob(&self, noise: &Tensor) -> (Tensor, Tensor) {
         let u = &self.mean + self.log_std.exp() * noise;
         let action = u.tanh();
-        let gaussian = (noise.square() * -0.5 - &self.log_std - HALF_LOG_2PI).sum_dim_intlist(-1, false, tch::Kind::Float);
+        let gaussian = (noise.square() * -0.5 - &self.log_std - HALF_LOG_2PI).sum_dim_intlist(
+            -1,
+            false,
+            tch::Kind::Float,
+        );
         (action.shallow_clone(), gaussian - tanh_log_det(&action))
     }
 
@@ -49,7 +53,8 @@ impl SquashedGaussian {
         let a = action.clamp(-1.0 + eps, 1.0 - eps);
         let u = a.atanh();
         let z = (&u - &self.mean) / self.log_std.exp();
-        let gaussian = (z.square() * -0.5 - &self.log_std - HALF_LOG_2PI).sum_dim_intlist(-1, false, tch::Kind::Float);
+        let gaussian =
+            (z.square() * -0.5 - &self.log_std - HALF_LOG_2PI).sum_dim_intlist(-1, false, tch::Kind::Float);
         gaussian - tanh_log_det(action)
     }
 
@@ -74,7 +79,8 @@ mod tests {
         u.iter()
             .zip(m.iter().zip(s))
             .map(|(&u, (&m, &s))| {
-                let g = -((u - m) * (u - m)) / (2.0 * s * s) - s.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
+                let g =
+                    -((u - m) * (u - m)) / (2.0 * s * s) - s.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
                 g - (1.0 - u.tanh().powi(2) + TANH_EPS).ln()
             })
             .sum()

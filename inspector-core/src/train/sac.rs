@@ -153,7 +153,7 @@ impl SacAgent {
 
         // 6. Targets.
         self.n_updates += 1;
-        if self.n_updates % self.hp.target_update_interval as u64 == 0 {
+        if self.n_updates.is_multiple_of(self.hp.target_update_interval as u64) {
             self.critic_target.polyak_update_from(&self.critic, self.hp.tau);
         }
 

@@ -55,6 +55,8 @@ pub struct TrainProgress {
 }
 
 pub trait TrainCallback {
+    /// Called once the options are validated and the env and agent are built.
+    fn on_start(&mut self, _opts: &TrainOptions) {}
     fn on_step(&mut self, _p: &TrainProgress) {}
     fn on_episode(&mut self, _p: &TrainProgress, _episode_return: f64, _length: usize) {}
     fn on_checkpoint(&mut self, _path: &Path) {}
@@ -96,10 +98,16 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         let (cfg, tensors) = checkpoint::load(path)?;
         checkpoint::expect_algo(path, &cfg, &["sac"])?;
         if cfg.env_id != opts.env_id {
-            return Err(CoreError::checkpoint(path, format!("was trained on {}, not {}", cfg.env_id, opts.env_id)));
+            return Err(CoreError::checkpoint(
+                path,
+                format!("was trained on {}, not {}", cfg.env_id, opts.env_id),
+            ));
         }
         if cfg.architecture != agent.architecture() {
-            return Err(CoreError::checkpoint(path, "network architecture differs from the hyperparameters given"));
+            return Err(CoreError::checkpoint(
+                path,
+                "network architecture differs from the hyperparameters given",
+            ));
         }
         agent.load_state_dict(&tensors)?;
         agent.n_updates = cfg.updates;
@@ -108,6 +116,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         min_buffer = hp.batch_size.max(hp.learning_starts);
     }
 
+    cb.on_start(opts);
     let ckpt_dir = opts.out_dir.join("checkpoints");
     std::fs::create_dir_all(&ckpt_dir).map_err(|e| CoreError::io(&ckpt_dir, e))?;
     let latest = opts.out_dir.join("agent.safetensors");
@@ -137,7 +146,13 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let mut buffer = ReplayBuffer::new(hp.buffer_size, od, ad);
     let mut obs = env.reset(Some(opts.seed));
     let (mut ep_return, mut ep_len) = (0.0f64, 0usize);
-    let mut progress = TrainProgress { step: num_timesteps, total_run_steps: opts.steps as u64, episodes, updates: agent.n_updates, ..Default::default() };
+    let mut progress = TrainProgress {
+        step: num_timesteps,
+        total_run_steps: opts.steps as u64,
+        episodes,
+        updates: agent.n_updates,
+        ..Default::default()
+    };
     let mut episode_returns = Vec::new();
     let learning_starts = hp.learning_starts as u64;
     let started = Instant::now();
@@ -151,11 +166,13 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         }
         // SB3 `_sample_action`: random before learning_starts (fresh runs only).
         let buffer_action: Vec<f32> = if num_timesteps < learning_starts && opts.resume.is_none() {
-            let a: Vec<f32> = act_space.low.iter().zip(&act_space.high).map(|(&lo, &hi)| rng.gen_range(lo..=hi)).collect();
+            let a: Vec<f32> =
+                act_space.low.iter().zip(&act_space.high).map(|(&lo, &hi)| rng.gen_range(lo..=hi)).collect();
             act_space.scale(&a)
         } else {
             let x = Tensor::from_slice(&obs).view([1, od as i64]).to_device(opts.device);
-            Vec::<f32>::try_from(agent.act(&x, false).to_device(Device::Cpu).flatten(0, -1)).expect("f32 action")
+            Vec::<f32>::try_from(agent.act(&x, false).to_device(Device::Cpu).flatten(0, -1))
+                .expect("f32 action")
         };
         let step = env.step(&act_space.unscale(&buffer_action));
         num_timesteps += 1;
@@ -177,7 +194,10 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             obs = step.obs;
         }
 
-        if num_timesteps % hp.train_freq as u64 == 0 && num_timesteps > learning_starts && buffer.len() >= min_buffer {
+        if num_timesteps % hp.train_freq as u64 == 0
+            && num_timesteps > learning_starts
+            && buffer.len() >= min_buffer
+        {
             for _ in 0..hp.gradient_steps {
                 let batch = buffer.sample(hp.batch_size, &mut rng, opts.device);
                 progress.last_update = Some(agent.update(&batch));

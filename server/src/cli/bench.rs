@@ -83,7 +83,8 @@ impl TrainCallback for Timer {
 
 fn throughput(env_id: &str, algo: &str, steps: usize, device: &str) -> Result<()> {
     let device = parse_device(device)?;
-    let mut hp = super::train::hyperparams(env_id, None, &["train_freq=1".into(), "gradient_steps=1".into()])?;
+    let mut hp =
+        super::train::hyperparams(env_id, None, &["train_freq=1".into(), "gradient_steps=1".into()])?;
     hp.batch_size = 256;
     hp.net_arch = vec![256, 256];
     let warmup = hp.learning_starts;
@@ -140,7 +141,10 @@ fn throughput(env_id: &str, algo: &str, steps: usize, device: &str) -> Result<()
     let act_us = t.elapsed().as_secs_f64() * 1e6 / 2000.0;
     println!("bench throughput: {algo} on {env_id}, batch 256, net [256, 256], 1 gradient step per env step, device {device:?}, torch threads {}", tch::get_num_threads());
     println!("  training: {train_sps:.1} env steps/s ({} timed steps after {warmup} warm-up steps)", s1 - s0);
-    println!("  one update: {update_ms:.3} ms (of which batch sampling {sample_ms:.3} ms)  ->  {:.1} updates/s", 1e3 / update_ms);
+    println!(
+        "  one update: {update_ms:.3} ms (of which batch sampling {sample_ms:.3} ms)  ->  {:.1} updates/s",
+        1e3 / update_ms
+    );
     println!("  one action selection: {act_us:.1} us");
     Ok(())
 }

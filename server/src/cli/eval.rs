@@ -1,9 +1,9 @@
 //! `protosac eval`: mean ± std of deterministic episode returns of a checkpoint.
 
 use anyhow::Result;
+use inspector_core::checkpoint;
 use inspector_core::device::parse_device;
 use inspector_core::eval::{evaluate, load_policy};
-use inspector_core::checkpoint;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]

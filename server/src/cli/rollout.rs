@@ -23,9 +23,11 @@ pub struct RolloutArgs {
 
 pub fn run(a: RolloutArgs) -> Result<()> {
     let mut env = make_env(&a.env)?;
-    let text = std::fs::read_to_string(&a.actions).with_context(|| format!("reading {}", a.actions.display()))?;
-    let actions: Vec<Vec<f64>> = serde_json::from_str(&text)
-        .with_context(|| format!("{}: expected a JSON list of action vectors like [[0.5], [-1.0]]", a.actions.display()))?;
+    let text =
+        std::fs::read_to_string(&a.actions).with_context(|| format!("reading {}", a.actions.display()))?;
+    let actions: Vec<Vec<f64>> = serde_json::from_str(&text).with_context(|| {
+        format!("{}: expected a JSON list of action vectors like [[0.5], [-1.0]]", a.actions.display())
+    })?;
     let dim = env.action_space().dim();
     for (i, act) in actions.iter().enumerate() {
         if act.len() != dim {
@@ -47,7 +49,11 @@ pub fn run(a: RolloutArgs) -> Result<()> {
         writeln!(out)?;
         if step.terminated || step.truncated {
             if i + 1 < actions.len() {
-                eprintln!("episode ended after {} steps; {} actions left unused", i + 1, actions.len() - i - 1);
+                eprintln!(
+                    "episode ended after {} steps; {} actions left unused",
+                    i + 1,
+                    actions.len() - i - 1
+                );
             }
             break;
         }

@@ -63,9 +63,20 @@ pub fn hyperparams(env: &str, file: Option<&Path>, overrides: &[String]) -> Resu
 struct Bar(ProgressBar);
 
 impl TrainCallback for Bar {
+    fn on_start(&mut self, o: &TrainOptions) {
+        let resumed = o.resume.as_ref().map(|r| format!(", resuming {}", r.display())).unwrap_or_default();
+        self.0.println(format!(
+            "training {} on {} for {} steps (seed {}{resumed}) into {}",
+            o.algo,
+            o.env_id,
+            o.steps,
+            o.seed,
+            o.out_dir.display()
+        ));
+    }
     fn on_step(&mut self, p: &TrainProgress) {
         // Redrawing costs microseconds; every 32 steps keeps it off the hot path.
-        if p.run_steps % 32 == 0 {
+        if p.run_steps.is_multiple_of(32) {
             self.0.set_position(p.run_steps);
         }
     }
@@ -81,7 +92,10 @@ impl TrainCallback for Bar {
 pub fn run(a: TrainArgs) -> Result<()> {
     let hp = hyperparams(&a.env, a.hyperparams.as_deref(), &a.overrides)?;
     let steps = a.steps.unwrap_or(hp.n_timesteps);
-    let out = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("recordings/{}-{}-seed{}", a.env, a.algo, a.seed)));
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("recordings/{}-{}-seed{}", a.env, a.algo, a.seed)));
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -112,7 +126,6 @@ pub fn run(a: TrainArgs) -> Result<()> {
             .expect("valid template")
             .progress_chars("=> "),
     );
-    eprintln!("training {} on {} for {steps} steps (seed {}) into {}", a.algo, a.env, a.seed, out.display());
     let mut cb = Bar(bar);
     let summary = train(&opts, &mut cb)?;
     cb.0.finish_and_clear();
@@ -128,7 +141,11 @@ pub fn run(a: TrainArgs) -> Result<()> {
         println!("eval: {:.2} ± {:.2} over {} deterministic episodes", e.mean, e.std, e.returns.len());
     }
     if summary.stopped_early {
-        println!("stopped early at step {}; resume with --resume {}", summary.steps, summary.checkpoint.display());
+        println!(
+            "stopped early at step {}; resume with --resume {}",
+            summary.steps,
+            summary.checkpoint.display()
+        );
     }
     Ok(())
 }

@@ -1,0 +1,37 @@
+# Two commands for a newcomer (see README):
+#   make demo   set up what is missing, train SAC on Pendulum-v1 into recordings/demo, evaluate it
+#   make test   set up what is missing, run the whole test suite
+# Setup is idempotent: the PyTorch venv lives in ~/.cache/protosac/torch-2.13.0 (or
+# $PROTOSAC_VENV) and is created only when missing.
+
+SHELL := /bin/bash
+CARGO ?= cargo
+DEMO_ENV ?= Pendulum-v1
+DEMO_STEPS ?= 20000
+DEMO_SEED ?= 0
+
+.PHONY: setup setup-test build demo test lint bench
+
+setup:
+	@scripts/setup-venv.sh >/dev/null
+
+setup-test:
+	@scripts/setup-venv.sh --test >/dev/null
+
+build: setup
+	$(CARGO) build --release
+
+demo: build
+	./target/release/protosac train --env $(DEMO_ENV) --algo sac --steps $(DEMO_STEPS) --seed $(DEMO_SEED) --out recordings/demo
+	./target/release/protosac eval --model recordings/demo/agent.safetensors --episodes 30 --seed 0
+
+test: setup-test
+	$(CARGO) test --release --workspace
+
+lint:
+	$(CARGO) fmt --all -- --check
+	$(CARGO) clippy --release --workspace --all-targets -- -D warnings
+
+bench: build
+	./target/release/protosac bench throughput --env Pendulum-v1 --steps 2000
+	./target/release/protosac bench learn --env Pendulum-v1 --algo sac --seeds 0,1,2 --steps 20000 --episodes 30 --threshold -200

@@ -1,0 +1,40 @@
+"""Recomputes a checkpoint's deterministic actions with NumPy only (docs/checkpoint-format.md).
+
+usage: numpy_policy.py CHECKPOINT OBS_JSON   ->  prints a JSON list of env-unit actions
+OBS_JSON is a JSON list of observations. The test suite compares this to the Rust policy.
+"""
+import json
+import struct
+import sys
+
+import numpy as np
+
+
+def read(path):
+    raw = open(path, "rb").read()
+    n = struct.unpack("<Q", raw[:8])[0]
+    header = json.loads(raw[8 : 8 + n])
+    meta = header.pop("__metadata__")
+    data = raw[8 + n :]
+    tensors = {
+        k: np.frombuffer(data[v["data_offsets"][0] : v["data_offsets"][1]], dtype="<f4").reshape(v["shape"])
+        for k, v in header.items()
+    }
+    return json.loads(meta["config"]), tensors
+
+
+def deterministic_action(config, t, obs):
+    h = np.asarray(obs, dtype=np.float32)
+    for k in range(len(config["architecture"]["actor_net_arch"])):
+        h = np.maximum(h @ t[f"actor.latent_pi.{2 * k}.weight"].T + t[f"actor.latent_pi.{2 * k}.bias"], 0)
+    mean = h @ t["actor.mu.weight"].T + t["actor.mu.bias"]
+    a = np.tanh(mean)
+    low = np.array(config["action_space"]["low"], dtype=np.float32)
+    high = np.array(config["action_space"]["high"], dtype=np.float32)
+    return low + 0.5 * (a + 1.0) * (high - low)
+
+
+if __name__ == "__main__":
+    config, tensors = read(sys.argv[1])
+    observations = json.load(open(sys.argv[2]))
+    print(json.dumps([deterministic_action(config, tensors, o).tolist() for o in observations]))
