@@ -25,6 +25,10 @@ fn agent_and_config() -> (SacAgent, CheckpointConfig) {
             critic_net_arch: vec![32, 32],
             n_critics: 2,
             activation: "relu".into(),
+            encoder: None,
+            action_encoder: None,
+            n_prototypes: None,
+            latent_dim: None,
         },
         hyperparams: hp,
         step: 123,
@@ -33,6 +37,9 @@ fn agent_and_config() -> (SacAgent, CheckpointConfig) {
         seed: 7,
         ent_coef: agent.ent_coef(),
         created_by: "test".into(),
+        sim_eps: None,
+        protosac: None,
+        observation_normalization: "none".into(),
     };
     (agent, config)
 }

@@ -7,7 +7,7 @@
 
 use crate::envs::BoxSpace;
 use crate::error::{CoreError, Result};
-use crate::hyperparams::SacHyperparams;
+use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
 use safetensors::tensor::{Dtype, TensorView};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
@@ -26,6 +26,25 @@ pub struct Architecture {
     /// Hidden sizes of each critic (`critic.qf{i}.*`), ReLU between layers.
     pub critic_net_arch: Vec<i64>,
     pub n_critics: i64,
+    pub activation: String,
+    /// ProtoSAC: the state encoder f_s, layer by layer (`encoder.{k}.*`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub encoder: Option<Vec<LayerSpec>>,
+    /// ProtoSAC: the action encoder f_a (`critic.action_encoder.*`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_encoder: Option<LayerSpec>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n_prototypes: Option<i64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latent_dim: Option<i64>,
+}
+
+/// One linear layer y = act(x Wᵀ + b) of an encoder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LayerSpec {
+    pub input: i64,
+    pub output: i64,
+    /// `relu` or `identity`.
     pub activation: String,
 }
 
@@ -50,6 +69,19 @@ pub struct CheckpointConfig {
     pub ent_coef: f64,
     /// Which program wrote the file, e.g. `protosac 0.1.0`.
     pub created_by: String,
+    /// ProtoSAC: ε of eq. 8.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sim_eps: Option<f64>,
+    /// ProtoSAC: its own hyperparameters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub protosac: Option<ProtoHyperparams>,
+    /// Observation normalisation the encoder expects; `none` (raw observations) for now.
+    #[serde(default = "no_normalization")]
+    pub observation_normalization: String,
+}
+
+fn no_normalization() -> String {
+    "none".into()
 }
 
 /// Tensors of a loaded checkpoint, by name, with the file they came from for error messages.

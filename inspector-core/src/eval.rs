@@ -8,6 +8,8 @@ use crate::checkpoint::{self, CheckpointConfig};
 use crate::envs::{make_env, Env};
 use crate::error::{CoreError, Result};
 use crate::policy::actor::SacActor;
+use crate::policy::encoders::StateEncoder;
+use crate::policy::proto_actor::{mixture, ProtoOutput};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use tch::{nn, Device, Tensor};
@@ -57,6 +59,82 @@ impl Policy for SacPolicy {
     fn deterministic_actions(&self, obs: &[f32], n: usize) -> Vec<f32> {
         let x = Tensor::from_slice(obs).view([n as i64, self.obs_dim() as i64]).to_device(self.device);
         let a = tch::no_grad(|| self.actor.dist(&x).mode());
+        Vec::<f32>::try_from(a.to_device(Device::Cpu).flatten(0, -1)).expect("f32 actions")
+    }
+}
+
+/// A ProtoSAC policy rebuilt from a checkpoint's interpretable tensors only (`encoder.*`,
+/// `actor.prototypes`, `actor.tau`, `actor.mu`, `actor.sigma`, `config.sim_eps`): exactly what
+/// docs/checkpoint-format.md tells a NumPy user to compute.
+pub struct ProtoPolicy {
+    pub config: CheckpointConfig,
+    _vs: nn::VarStore,
+    encoder: StateEncoder,
+    pub prototypes: Tensor,
+    pub tau: Tensor,
+    pub mu: Tensor,
+    pub sigma: Tensor,
+    pub sim_eps: f64,
+    device: Device,
+}
+
+impl ProtoPolicy {
+    pub fn load(path: &Path, device: Device) -> Result<Self> {
+        let (config, t) = checkpoint::load(path)?;
+        checkpoint::expect_algo(path, &config, &["protosac"])?;
+        let bad = |m: &str| CoreError::checkpoint(path, m.to_string());
+        let layers = config.architecture.encoder.clone().ok_or_else(|| bad("config has no architecture.encoder"))?;
+        let sim_eps = config.sim_eps.ok_or_else(|| bad("config has no sim_eps"))?;
+        if layers.is_empty() || layers.iter().any(|l| !["relu", "identity"].contains(&l.activation.as_str())) {
+            return Err(bad("architecture.encoder must list layers with activation relu or identity"));
+        }
+        let hidden: Vec<i64> = layers[..layers.len() - 1].iter().map(|l| l.output).collect();
+        let vs = nn::VarStore::new(device);
+        let mut encoder =
+            StateEncoder::new(&vs.root(), config.observation_space.dim() as i64, &hidden, layers[layers.len() - 1].output);
+        encoder.load_state_dict(&t, "encoder").map_err(|e| match e {
+            CoreError::Invalid(m) => CoreError::checkpoint(path, m),
+            other => other,
+        })?;
+        let get = |name: &str| t.get(name).map(|x| x.to_device(device));
+        let (prototypes, tau, mu, sigma) =
+            (get("actor.prototypes")?, get("actor.tau")?, get("actor.mu")?, get("actor.sigma")?);
+        let (n, h) = (prototypes.size()[0], prototypes.size()[1]);
+        let a = config.action_space.dim() as i64;
+        if tau.size() != [n] || mu.size() != [n, a] || sigma.size() != [n, a] || h != layers[layers.len() - 1].output {
+            return Err(bad("prototype tensors have inconsistent shapes"));
+        }
+        Ok(Self { config, _vs: vs, encoder, prototypes, tau, mu, sigma, sim_eps, device })
+    }
+
+    pub fn n_prototypes(&self) -> i64 {
+        self.prototypes.size()[0]
+    }
+
+    /// z = f_s(s) for observations [B, obs_dim].
+    pub fn encode(&self, obs: &Tensor) -> Tensor {
+        tch::no_grad(|| self.encoder.forward(&obs.to_device(self.device)))
+    }
+
+    /// Eq. 8–11 for observations [B, obs_dim], optionally without some prototypes.
+    pub fn mixture(&self, obs: &Tensor, keep: Option<&Tensor>) -> ProtoOutput {
+        tch::no_grad(|| {
+            let z = self.encode(obs);
+            mixture(&z, &self.prototypes, &self.tau, &self.mu, &self.sigma, self.sim_eps, keep)
+        })
+    }
+}
+
+impl Policy for ProtoPolicy {
+    fn obs_dim(&self) -> usize {
+        self.config.observation_space.dim()
+    }
+    fn act_dim(&self) -> usize {
+        self.config.action_space.dim()
+    }
+    fn deterministic_actions(&self, obs: &[f32], n: usize) -> Vec<f32> {
+        let x = Tensor::from_slice(obs).view([n as i64, self.obs_dim() as i64]);
+        let a = self.mixture(&x, None).mean.tanh();
         Vec::<f32>::try_from(a.to_device(Device::Cpu).flatten(0, -1)).expect("f32 actions")
     }
 }
@@ -132,6 +210,7 @@ pub fn load_policy(path: &Path, device: Device) -> Result<Box<dyn Policy>> {
     let config = checkpoint::read_config(path)?;
     match config.algo.as_str() {
         "sac" => Ok(Box::new(SacPolicy::load(path, device)?)),
+        "protosac" => Ok(Box::new(ProtoPolicy::load(path, device)?)),
         other => Err(CoreError::checkpoint(path, format!("unsupported algo `{other}`"))),
     }
 }

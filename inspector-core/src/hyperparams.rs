@@ -70,6 +70,16 @@ impl Default for SacHyperparams {
 }
 
 impl SacHyperparams {
+    /// Per-env defaults for an algorithm: ProtoSAC takes the paper's Table 4 where it differs
+    /// from rl-zoo3 (Pendulum-v1: learning_starts 200).
+    pub fn for_env_algo(env_id: &str, algo: &str) -> Self {
+        let mut hp = Self::for_env(env_id);
+        if algo == "protosac" && env_id == "Pendulum-v1" {
+            hp.learning_starts = 200;
+        }
+        hp
+    }
+
     /// Per-env defaults: rl-zoo3 `hyperparams/sac.yml`, SB3 defaults for the rest.
     pub fn for_env(env_id: &str) -> Self {
         let mut hp = Self::default();
@@ -100,8 +110,9 @@ impl SacHyperparams {
         hp
     }
 
-    /// Applies a zoo-style YAML document for `env_id` on top of `self`.
-    pub fn apply_yaml(&mut self, text: &str, env_id: &str) -> Result<()> {
+    /// Applies a zoo-style YAML document for `env_id` on top of `self` (and of `proto`, which
+    /// takes the ProtoSAC keys, when given).
+    pub fn apply_yaml(&mut self, text: &str, env_id: &str, mut proto: Option<&mut ProtoHyperparams>) -> Result<()> {
         let doc: serde_yaml::Value =
             serde_yaml::from_str(text).map_err(|e| CoreError::Hyperparams(format!("not valid YAML: {e}")))?;
         let map =
@@ -116,7 +127,15 @@ impl SacHyperparams {
         for (key, value) in section {
             let key =
                 key.as_str().ok_or_else(|| CoreError::Hyperparams(format!("non-string key {key:?}")))?;
+            if let Some(p) = proto.as_deref_mut() {
+                if p.set(key, value)? {
+                    continue;
+                }
+            }
             self.set(key, value)?;
+        }
+        if let Some(p) = proto {
+            p.validate()?;
         }
         self.validate()
     }
@@ -246,6 +265,122 @@ impl SacHyperparams {
     }
 }
 
+/// ProtoSAC's own hyperparameters (paper Sections 4–5, Appendix B); everything else is SAC's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ProtoHyperparams {
+    /// N prototypes (paper: 30; 60 on InvertedPendulum).
+    pub n_prototypes: i64,
+    /// Hidden sizes of the state encoder f_s (ReLU after each); its last layer maps to
+    /// `latent_dim` with no activation.
+    pub encoder_arch: Vec<i64>,
+    /// H, the dimension of z and of the prototypes. L_orth can only reach 0 when N ≤ H.
+    pub latent_dim: i64,
+    /// Width of the action encoder f_a (one linear layer, ReLU).
+    pub action_latent_dim: i64,
+    /// ε of eq. 8 (and of eq. 12).
+    pub sim_eps: f64,
+    /// Critic-only updates before actor updates start (paper: 3000).
+    pub warmup_updates: u64,
+    /// M: replace prototypes every M episodes (paper: 20; 0 disables).
+    pub replace_every_episodes: u64,
+    /// q: prototypes with τ below this quantile are replaced (paper: 0.5).
+    pub replace_quantile: f64,
+    /// γ of eq. 16 for L_orth and L_τ (paper: 1e-4).
+    pub reg_gamma: f64,
+    pub orth_loss: bool,
+    pub ent_loss: bool,
+    /// Every K updates project each prototype onto its nearest encoded replay state (0: never).
+    pub project_every: u64,
+    /// Replay states encoded when choosing, replacing or projecting prototypes and measuring drift.
+    pub candidate_pool: usize,
+}
+
+impl Default for ProtoHyperparams {
+    fn default() -> Self {
+        Self {
+            n_prototypes: 30,
+            encoder_arch: vec![256],
+            latent_dim: 32,
+            action_latent_dim: 16,
+            sim_eps: 1e-4,
+            warmup_updates: 3000,
+            replace_every_episodes: 20,
+            replace_quantile: 0.5,
+            reg_gamma: 1e-4,
+            orth_loss: true,
+            ent_loss: true,
+            project_every: 0,
+            candidate_pool: 4096,
+        }
+    }
+}
+
+impl ProtoHyperparams {
+    pub fn for_env(env_id: &str) -> Self {
+        let mut hp = Self::default();
+        if env_id.starts_with("InvertedPendulum") {
+            hp.n_prototypes = 60;
+        }
+        hp
+    }
+
+    /// Sets one ProtoSAC hyperparameter by name; `Ok(false)` when `key` is not one of them.
+    pub fn set(&mut self, key: &str, value: &serde_yaml::Value) -> Result<bool> {
+        let bad = |what: &str| CoreError::Hyperparams(format!("`{key}`: expected {what}, got {value:?}"));
+        let num = || yaml_f64(value).ok_or_else(|| bad("a number"));
+        let int = || {
+            yaml_f64(value).filter(|v| *v >= 0.0 && v.fract() == 0.0).ok_or_else(|| bad("a non-negative integer"))
+        };
+        let flag = || value.as_bool().ok_or_else(|| bad("true or false"));
+        match key {
+            "n_prototypes" => self.n_prototypes = int()? as i64,
+            "latent_dim" => self.latent_dim = int()? as i64,
+            "action_latent_dim" => self.action_latent_dim = int()? as i64,
+            "sim_eps" => self.sim_eps = num()?,
+            "warmup_updates" => self.warmup_updates = int()? as u64,
+            "replace_every_episodes" => self.replace_every_episodes = int()? as u64,
+            "replace_quantile" => self.replace_quantile = num()?,
+            "reg_gamma" => self.reg_gamma = num()?,
+            "orth_loss" => self.orth_loss = flag()?,
+            "ent_loss" => self.ent_loss = flag()?,
+            "project_every" => self.project_every = int()? as u64,
+            "candidate_pool" => self.candidate_pool = int()? as usize,
+            "encoder_arch" => {
+                let seq = value.as_sequence().ok_or_else(|| bad("a list of layer sizes"))?;
+                self.encoder_arch = seq
+                    .iter()
+                    .map(|v| yaml_f64(v).filter(|x| *x >= 1.0).map(|x| x as i64).ok_or_else(|| bad("positive sizes")))
+                    .collect::<Result<_>>()?;
+            }
+            _ => return Ok(false),
+        }
+        Ok(true)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let fail = |m: &str| Err(CoreError::Hyperparams(m.into()));
+        if self.n_prototypes < 2 {
+            return fail("n_prototypes must be at least 2");
+        }
+        if self.latent_dim < 1 || self.action_latent_dim < 1 {
+            return fail("latent_dim and action_latent_dim must be >= 1");
+        }
+        if !(self.sim_eps > 0.0 && self.sim_eps < 1.0) {
+            return fail("sim_eps must be in (0, 1)");
+        }
+        if !(0.0..=1.0).contains(&self.replace_quantile) {
+            return fail("replace_quantile must be in [0, 1]");
+        }
+        if self.reg_gamma < 0.0 || !self.reg_gamma.is_finite() {
+            return fail("reg_gamma must be >= 0");
+        }
+        if (self.candidate_pool as i64) < self.n_prototypes {
+            return fail("candidate_pool must be at least n_prototypes");
+        }
+        Ok(())
+    }
+}
+
 fn yaml_f64(v: &serde_yaml::Value) -> Option<f64> {
     match v {
         serde_yaml::Value::Number(n) => n.as_f64(),
@@ -318,23 +453,27 @@ Pendulum-v1:
   learning_rate: !!float 1e-3
 "#;
         let mut hp = SacHyperparams::default();
-        hp.apply_yaml(yaml, "MountainCarContinuous-v0").unwrap();
+        hp.apply_yaml(yaml, "MountainCarContinuous-v0", None).unwrap();
         assert_eq!(hp, SacHyperparams::for_env("MountainCarContinuous-v0"));
         let mut hp = SacHyperparams::default();
-        hp.apply_yaml(yaml, "Pendulum-v1").unwrap();
+        hp.apply_yaml(yaml, "Pendulum-v1", None).unwrap();
         assert_eq!(hp, SacHyperparams::for_env("Pendulum-v1"));
     }
 
     #[test]
     fn flat_file_and_errors() {
         let mut hp = SacHyperparams::default();
-        hp.apply_yaml("ent_coef: auto_0.5\ntrain_freq: [4, step]\n", "X").unwrap();
+        hp.apply_yaml("ent_coef: auto_0.5\ntrain_freq: [4, step]\n", "X", None).unwrap();
         assert_eq!(hp.ent_coef, EntCoef::Auto { init: 0.5 });
         assert_eq!(hp.train_freq, 4);
-        let err = hp.apply_yaml("frobnicate: 3\n", "X").unwrap_err().to_string();
+        let err = hp.apply_yaml("frobnicate: 3\n", "X", None).unwrap_err().to_string();
         assert!(err.contains("unsupported key `frobnicate`"), "{err}");
-        let err = hp.apply_yaml("batch_size: -3\n", "X").unwrap_err().to_string();
+        let err = hp.apply_yaml("batch_size: -3\n", "X", None).unwrap_err().to_string();
         assert!(err.contains("batch_size"), "{err}");
-        assert!(hp.apply_yaml("[1, 2", "X").is_err());
+        assert!(hp.apply_yaml("[1, 2", "X", None).is_err());
+        let mut proto = ProtoHyperparams::default();
+        hp.apply_yaml("n_prototypes: 10\northo_loss: false\n", "X", Some(&mut proto)).unwrap_err();
+        hp.apply_yaml("n_prototypes: 10\north_loss: false\nencoder_arch: [64, 64]\n", "X", Some(&mut proto)).unwrap();
+        assert_eq!((proto.n_prototypes, proto.orth_loss, proto.encoder_arch.clone()), (10, false, vec![64, 64]));
     }
 }

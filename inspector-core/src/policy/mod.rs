@@ -2,9 +2,13 @@
 //! - [`squashed_gaussian`]: the tanh-squashed diagonal Gaussian and its log-prob;
 //! - [`mlp`]: PyTorch-initialised linear layers and MLP stacks;
 //! - [`actor`]: the SAC actor (MLP → mean, log std);
-//! - [`critic`]: twin Q-networks evaluated as one batched ensemble.
+//! - [`critic`]: twin Q-networks evaluated as one batched ensemble;
+//! - [`proto_actor`]: the ProtoActor of ProtoSAC (eq. 8–11, 13–15);
+//! - [`encoders`]: ProtoSAC's state encoder f_s and action encoder f_a.
 
 pub mod actor;
 pub mod critic;
+pub mod encoders;
 pub mod mlp;
+pub mod proto_actor;
 pub mod squashed_gaussian;

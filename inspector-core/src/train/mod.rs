@@ -2,10 +2,17 @@
 //! collects experience and calls it (SB3 `OffPolicyAlgorithm.learn` semantics).
 
 pub mod adam;
+pub mod agent;
+pub mod bellman;
+pub mod entropy;
+pub mod prototypes;
+pub mod protosac;
 pub mod replay_buffer;
 pub mod sac;
 pub mod trainer;
 
+pub use agent::{Agent, AgentEvent, MaintainContext, PrototypeChange};
+pub use protosac::ProtoSacAgent;
 pub use replay_buffer::{Batch, ReplayBuffer};
 pub use sac::{SacAgent, UpdateStats};
 pub use trainer::{train, TrainCallback, TrainOptions, TrainProgress, TrainSummary};

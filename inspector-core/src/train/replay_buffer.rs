@@ -25,6 +25,8 @@ pub struct ReplayBuffer {
     actions: Vec<f32>,
     rewards: Vec<f32>,
     dones: Vec<f32>,
+    /// Env step at which each transition's observation was seen (prototype sources).
+    steps: Vec<u64>,
     /// Next row to overwrite once the ring is full.
     pos: usize,
     len: usize,
@@ -42,6 +44,7 @@ impl ReplayBuffer {
             actions: Vec::new(),
             rewards: Vec::new(),
             dones: Vec::new(),
+            steps: Vec::new(),
             pos: 0,
             len: 0,
         }
@@ -55,7 +58,7 @@ impl ReplayBuffer {
     }
 
     /// Stores one transition; `action` is in the policy's [-1, 1] units.
-    pub fn add(&mut self, obs: &[f32], next_obs: &[f32], action: &[f32], reward: f64, terminated: bool) {
+    pub fn add(&mut self, obs: &[f32], next_obs: &[f32], action: &[f32], reward: f64, terminated: bool, step: u64) {
         debug_assert_eq!(obs.len(), self.obs_dim);
         debug_assert_eq!(action.len(), self.act_dim);
         let done = if terminated { 1.0 } else { 0.0 };
@@ -65,6 +68,7 @@ impl ReplayBuffer {
             self.actions.extend_from_slice(action);
             self.rewards.push(reward as f32);
             self.dones.push(done);
+            self.steps.push(step);
             self.len += 1;
         } else {
             let (o, a) = (self.pos * self.obs_dim, self.pos * self.act_dim);
@@ -73,6 +77,7 @@ impl ReplayBuffer {
             self.actions[a..a + self.act_dim].copy_from_slice(action);
             self.rewards[self.pos] = reward as f32;
             self.dones[self.pos] = done;
+            self.steps[self.pos] = step;
         }
         self.pos = (self.pos + 1) % self.capacity;
     }
@@ -80,6 +85,25 @@ impl ReplayBuffer {
     /// Observation row `i` (in storage order).
     pub fn observation(&self, i: usize) -> &[f32] {
         &self.obs[i * self.obs_dim..(i + 1) * self.obs_dim]
+    }
+
+    /// The env step at which row `i`'s observation was seen.
+    pub fn step_of(&self, i: usize) -> u64 {
+        self.steps[i]
+    }
+
+    /// Up to `n` distinct stored rows, chosen uniformly (all rows when `n >= len`).
+    pub fn distinct_indices(&self, n: usize, rng: &mut impl Rng) -> Vec<usize> {
+        if n >= self.len {
+            return (0..self.len).collect();
+        }
+        rand::seq::index::sample(rng, self.len, n).into_vec()
+    }
+
+    /// Observations of rows `idx` as a [len, obs_dim] tensor.
+    pub fn observations(&self, idx: &[usize], device: Device) -> Tensor {
+        let flat: Vec<f32> = idx.iter().flat_map(|&i| self.observation(i).iter().copied()).collect();
+        Tensor::from_slice(&flat).view([idx.len() as i64, self.obs_dim as i64]).to_device(device)
     }
 
     /// Uniform sample of `batch_size` transitions with replacement.
@@ -121,12 +145,13 @@ mod tests {
         let mut rb = ReplayBuffer::new(3, 1, 1);
         for k in 0..5 {
             let x = k as f32;
-            rb.add(&[x], &[x + 0.5], &[-x], x as f64, k == 4);
+            rb.add(&[x], &[x + 0.5], &[-x], x as f64, k == 4, k as u64);
         }
         assert_eq!(rb.len(), 3);
         // Rows 0 and 1 were overwritten by transitions 3 and 4.
         let stored: Vec<f32> = (0..3).map(|i| rb.observation(i)[0]).collect();
         assert_eq!(stored, vec![3.0, 4.0, 2.0]);
+        assert_eq!((rb.step_of(0), rb.step_of(2)), (3, 2));
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         let batch = rb.sample(64, &mut rng, Device::Cpu);
         let obs = Vec::<f32>::try_from(batch.obs.flatten(0, -1)).unwrap();

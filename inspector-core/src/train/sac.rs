@@ -12,11 +12,13 @@
 //! ∂Q/∂a instead of also the (discarded) critic weight gradients; log α has a closed-form
 //! gradient and a scalar Adam instead of an autograd graph.
 
-use super::adam::ScalarAdam;
-use super::replay_buffer::Batch;
+use super::agent::Agent;
+use super::bellman::{critic_loss, soft_target};
+use super::entropy::EntropyCoef;
+use super::replay_buffer::{Batch, ReplayBuffer};
 use crate::checkpoint::{Architecture, TensorMap};
 use crate::error::{CoreError, Result};
-use crate::hyperparams::{EntCoef, SacHyperparams};
+use crate::hyperparams::SacHyperparams;
 use crate::policy::actor::SacActor;
 use crate::policy::critic::TwinCritic;
 use tch::nn::{self, OptimizerConfig};
@@ -31,13 +33,10 @@ pub struct UpdateStats {
     pub ent_coef_loss: f64,
     /// −mean log π over the batch: SB3's entropy estimate.
     pub entropy: f64,
-}
-
-/// log α and how it is learned.
-#[derive(Clone, Debug)]
-enum Entropy {
-    Learned { log_alpha: ScalarAdam, target: f64 },
-    Fixed(f64),
+    /// ProtoSAC: L_τ, L_orth and L_ent (eq. 13–15) when the actor was updated.
+    pub tau_loss: Option<f64>,
+    pub orth_loss: Option<f64>,
+    pub ent_loss: Option<f64>,
 }
 
 pub struct SacAgent {
@@ -52,7 +51,7 @@ pub struct SacAgent {
     pub critic: TwinCritic,
     critic_opt: nn::Optimizer,
     pub critic_target: TwinCritic,
-    entropy: Entropy,
+    entropy: EntropyCoef,
     pub n_updates: u64,
 }
 
@@ -71,14 +70,7 @@ impl SacAgent {
         let critic = TwinCritic::new(&critic_vs.root(), obs_dim + act_dim, &hp.net_arch, 2);
         let critic_opt = nn::Adam::default().build(&critic_vs, hp.learning_rate)?;
         let critic_target = critic.detached_copy();
-        let entropy = match hp.ent_coef {
-            EntCoef::Auto { init } => Entropy::Learned {
-                log_alpha: ScalarAdam::new(init.ln(), hp.learning_rate),
-                // SB3: target entropy −dim(A) unless given.
-                target: hp.target_entropy.unwrap_or(-(act_dim as f64)),
-            },
-            EntCoef::Fixed { value } => Entropy::Fixed(value),
-        };
+        let entropy = EntropyCoef::new(hp, act_dim);
         Ok(Self {
             device,
             obs_dim,
@@ -97,10 +89,7 @@ impl SacAgent {
     }
 
     pub fn ent_coef(&self) -> f64 {
-        match &self.entropy {
-            Entropy::Learned { log_alpha, .. } => log_alpha.value.exp(),
-            Entropy::Fixed(v) => *v,
-        }
+        self.entropy.value()
     }
 
     /// Actions in [-1, 1] for a batch of observations [B, obs_dim] (no gradients).
@@ -123,25 +112,19 @@ impl SacAgent {
 
         // 2. Entropy coefficient (α read before its update, as SB3).
         let ent_coef = self.ent_coef();
-        let mut ent_coef_loss = 0.0;
         let mean_log_prob = log_prob.detach().mean(Kind::Float).double_value(&[]);
-        if let Entropy::Learned { log_alpha, target } = &mut self.entropy {
-            // L_α = −mean(log α · (log π + H̄)); ∂L_α/∂log α = −(mean log π + H̄).
-            ent_coef_loss = -log_alpha.value * (mean_log_prob + *target);
-            log_alpha.step(-(mean_log_prob + *target));
-        }
+        let ent_coef_loss = self.entropy.update(mean_log_prob);
 
         // 3. Soft Bellman target (eq. 4).
         let target_q: Tensor = tch::no_grad(|| {
             let (next_actions, next_log_prob) = self.actor.dist(&batch.next_obs).rsample_with_log_prob();
             let next_q = self.critic_target.min_q(&Tensor::cat(&[&batch.next_obs, &next_actions], 1));
-            let next_q = next_q - next_log_prob.unsqueeze(-1) * ent_coef;
-            &batch.rewards + (1.0 - &batch.dones) * self.hp.gamma * next_q
+            soft_target(&batch.rewards, &batch.dones, self.hp.gamma, &next_q, &next_log_prob, ent_coef)
         });
 
-        // 4. Critic loss (eq. 5): ½ Σ_i mean_B (Q_i − y)² = ½ · n · mean over all.
+        // 4. Critic loss (eq. 5).
         let q = self.critic.forward(&Tensor::cat(&[&batch.obs, &batch.actions], 1));
-        let critic_loss = (&q - &target_q).square().mean(Kind::Float) * (0.5 * self.critic.n_critics as f64);
+        let critic_loss = critic_loss(&q, &target_q);
         self.critic_opt.backward_step(&critic_loss);
 
         // 5. Actor loss (eq. 6) through the updated critics, whose weights are frozen here.
@@ -163,6 +146,7 @@ impl SacAgent {
             ent_coef,
             ent_coef_loss,
             entropy: -mean_log_prob,
+            ..Default::default()
         }
     }
 
@@ -172,6 +156,10 @@ impl SacAgent {
             critic_net_arch: self.hp.net_arch.clone(),
             n_critics: self.critic.n_critics,
             activation: "relu".into(),
+            encoder: None,
+            action_encoder: None,
+            n_prototypes: None,
+            latent_dim: None,
         }
     }
 
@@ -189,10 +177,37 @@ impl SacAgent {
         self.actor.load_state_dict(t)?;
         self.critic.load_state_dict(t, "critic")?;
         self.critic_target.load_state_dict(t, "critic_target")?;
-        let log_alpha = t.get("log_ent_coef")?.double_value(&[0]);
-        if let Entropy::Learned { log_alpha: la, .. } = &mut self.entropy {
-            la.value = log_alpha;
-        }
+        self.entropy.set_log_alpha(t.get("log_ent_coef")?.double_value(&[0]));
         Ok(())
+    }
+}
+
+impl Agent for SacAgent {
+    fn algo(&self) -> &'static str {
+        "sac"
+    }
+    fn act(&self, obs: &Tensor, deterministic: bool) -> Tensor {
+        SacAgent::act(self, obs, deterministic)
+    }
+    fn update(&mut self, batch: &Batch) -> UpdateStats {
+        SacAgent::update(self, batch)
+    }
+    fn n_updates(&self) -> u64 {
+        self.n_updates
+    }
+    fn set_n_updates(&mut self, n: u64) {
+        self.n_updates = n;
+    }
+    fn ent_coef(&self) -> f64 {
+        SacAgent::ent_coef(self)
+    }
+    fn architecture(&self) -> Architecture {
+        SacAgent::architecture(self)
+    }
+    fn state_dict(&self, _buffer: Option<&ReplayBuffer>) -> Vec<(String, Tensor)> {
+        SacAgent::state_dict(self)
+    }
+    fn load_state_dict(&mut self, t: &TensorMap) -> Result<()> {
+        SacAgent::load_state_dict(self, t)
     }
 }

@@ -9,13 +9,15 @@
 //!   `checkpoint_every` steps and at the end (also after a requested stop, e.g. Ctrl-C);
 //! - a final deterministic evaluation.
 
+use super::agent::{Agent, AgentEvent, MaintainContext};
+use super::protosac::ProtoSacAgent;
 use super::replay_buffer::ReplayBuffer;
 use super::sac::{SacAgent, UpdateStats};
 use crate::checkpoint::{self, CheckpointConfig, FORMAT_VERSION};
 use crate::envs::make_env;
 use crate::error::{CoreError, Result};
-use crate::eval::{evaluate, EvalResult, SacPolicy};
-use crate::hyperparams::SacHyperparams;
+use crate::eval::{evaluate, load_policy, EvalResult};
+use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
@@ -33,6 +35,8 @@ pub struct TrainOptions {
     pub seed: u64,
     pub out_dir: PathBuf,
     pub hyperparams: SacHyperparams,
+    /// ProtoSAC's own hyperparameters (ignored by SAC).
+    pub proto: ProtoHyperparams,
     pub device: Device,
     /// Write `checkpoints/step_N.safetensors` every this many env steps (0: only at the end).
     pub checkpoint_every: usize,
@@ -61,6 +65,7 @@ pub trait TrainCallback {
     fn on_episode(&mut self, _p: &TrainProgress, _episode_return: f64, _length: usize) {}
     fn on_checkpoint(&mut self, _path: &Path) {}
     fn on_eval_start(&mut self, _episodes: usize) {}
+    fn on_agent_event(&mut self, _event: &AgentEvent) {}
 }
 
 impl TrainCallback for () {}
@@ -78,9 +83,6 @@ pub struct TrainSummary {
 }
 
 pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSummary> {
-    if opts.algo != "sac" {
-        return Err(CoreError::Invalid(format!("unknown algo `{}` (available: sac)", opts.algo)));
-    }
     let hp = &opts.hyperparams;
     hp.validate()?;
     let mut env = make_env(&opts.env_id)?;
@@ -89,14 +91,18 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let (od, ad) = (obs_space.dim(), act_space.dim());
 
     tch::manual_seed(opts.seed as i64);
-    let mut agent = SacAgent::new(od as i64, ad as i64, hp, opts.device)?;
+    let mut agent: Box<dyn Agent> = match opts.algo.as_str() {
+        "sac" => Box::new(SacAgent::new(od as i64, ad as i64, hp, opts.device)?),
+        "protosac" => Box::new(ProtoSacAgent::new(od as i64, ad as i64, hp, &opts.proto, opts.device)?),
+        other => return Err(CoreError::Invalid(format!("unknown algo `{other}` (available: sac, protosac)"))),
+    };
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5ac0_5ac0);
     let (mut num_timesteps, mut episodes) = (0u64, 0u64);
     // A resumed run has no replay buffer: learn only once it holds a batch again.
     let mut min_buffer = 1usize;
     if let Some(path) = &opts.resume {
         let (cfg, tensors) = checkpoint::load(path)?;
-        checkpoint::expect_algo(path, &cfg, &["sac"])?;
+        checkpoint::expect_algo(path, &cfg, &[agent.algo()])?;
         if cfg.env_id != opts.env_id {
             return Err(CoreError::checkpoint(
                 path,
@@ -110,7 +116,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             ));
         }
         agent.load_state_dict(&tensors)?;
-        agent.n_updates = cfg.updates;
+        agent.set_n_updates(cfg.updates);
         num_timesteps = cfg.step;
         episodes = cfg.episodes;
         min_buffer = hp.batch_size.max(hp.learning_starts);
@@ -120,23 +126,28 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let ckpt_dir = opts.out_dir.join("checkpoints");
     std::fs::create_dir_all(&ckpt_dir).map_err(|e| CoreError::io(&ckpt_dir, e))?;
     let latest = opts.out_dir.join("agent.safetensors");
-    let save = |agent: &SacAgent, step: u64, episodes: u64| -> Result<PathBuf> {
+    let events_path = opts.out_dir.join("prototype_events.jsonl");
+    let save = |agent: &dyn Agent, buffer: &ReplayBuffer, step: u64, episodes: u64| -> Result<PathBuf> {
+        let is_proto = agent.algo() == "protosac";
         let config = CheckpointConfig {
             format_version: FORMAT_VERSION,
-            algo: "sac".into(),
+            algo: agent.algo().into(),
             env_id: opts.env_id.clone(),
             observation_space: obs_space.clone(),
             action_space: act_space.clone(),
             architecture: agent.architecture(),
             hyperparams: hp.clone(),
             step,
-            updates: agent.n_updates,
+            updates: agent.n_updates(),
             episodes,
             seed: opts.seed,
             ent_coef: agent.ent_coef(),
             created_by: format!("protosac {}", env!("CARGO_PKG_VERSION")),
+            sim_eps: is_proto.then_some(opts.proto.sim_eps),
+            protosac: is_proto.then(|| opts.proto.clone()),
+            observation_normalization: "none".into(),
         };
-        let tensors = agent.state_dict();
+        let tensors = agent.state_dict(Some(buffer));
         let step_path = ckpt_dir.join(format!("step_{step}.safetensors"));
         checkpoint::save(&step_path, &tensors, &config)?;
         checkpoint::save(&latest, &tensors, &config)?;
@@ -150,7 +161,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         step: num_timesteps,
         total_run_steps: opts.steps as u64,
         episodes,
-        updates: agent.n_updates,
+        updates: agent.n_updates(),
         ..Default::default()
     };
     let mut episode_returns = Vec::new();
@@ -176,12 +187,13 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         };
         let step = env.step(&act_space.unscale(&buffer_action));
         num_timesteps += 1;
-        buffer.add(&obs, &step.obs, &buffer_action, step.reward, step.terminated);
+        buffer.add(&obs, &step.obs, &buffer_action, step.reward, step.terminated, num_timesteps - 1);
         ep_return += step.reward;
         ep_len += 1;
         progress.step = num_timesteps;
         progress.run_steps = run_step + 1;
-        if step.terminated || step.truncated {
+        let episode_ended = step.terminated || step.truncated;
+        if episode_ended {
             episodes += 1;
             episode_returns.push(ep_return);
             progress.episodes = episodes;
@@ -202,26 +214,31 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
                 let batch = buffer.sample(hp.batch_size, &mut rng, opts.device);
                 progress.last_update = Some(agent.update(&batch));
             }
-            progress.updates = agent.n_updates;
+            progress.updates = agent.n_updates();
+        }
+        let mut ctx = MaintainContext { buffer: &buffer, step: num_timesteps, episodes, episode_ended, rng: &mut rng };
+        for event in agent.maintain(&mut ctx) {
+            log_event(&events_path, &event);
+            cb.on_agent_event(&event);
         }
         cb.on_step(&progress);
 
         if opts.checkpoint_every > 0 && (run_step + 1) % opts.checkpoint_every as u64 == 0 {
-            let p = save(&agent, num_timesteps, episodes)?;
+            let p = save(agent.as_ref(), &buffer, num_timesteps, episodes)?;
             cb.on_checkpoint(&p);
             last_saved = Some(num_timesteps);
         }
     }
     let run_seconds = started.elapsed().as_secs_f64();
     if last_saved != Some(num_timesteps) {
-        let p = save(&agent, num_timesteps, episodes)?;
+        let p = save(agent.as_ref(), &buffer, num_timesteps, episodes)?;
         cb.on_checkpoint(&p);
     }
 
     let eval = if opts.eval_episodes > 0 && !stopped_early {
         cb.on_eval_start(opts.eval_episodes);
-        let policy = SacPolicy::load(&latest, opts.device)?;
-        Some(evaluate(&policy, &opts.env_id, opts.eval_episodes, opts.seed + 1_000_000)?)
+        let policy = load_policy(&latest, opts.device)?;
+        Some(evaluate(policy.as_ref(), &opts.env_id, opts.eval_episodes, opts.seed + 1_000_000)?)
     } else {
         None
     };
@@ -235,4 +252,17 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         eval,
         stopped_early,
     })
+}
+
+/// Appends one event to `prototype_events.jsonl`; a failed write warns and training goes on.
+fn log_event(path: &Path, event: &AgentEvent) {
+    use std::io::Write;
+    let line = match serde_json::to_string(event) {
+        Ok(l) => l,
+        Err(_) => return,
+    };
+    let result = std::fs::OpenOptions::new().create(true).append(true).open(path).and_then(|mut f| writeln!(f, "{line}"));
+    if let Err(e) = result {
+        eprintln!("warning: could not log a prototype event to {}: {e}", path.display());
+    }
 }

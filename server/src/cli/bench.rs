@@ -7,7 +7,9 @@
 use anyhow::Result;
 use inspector_core::device::parse_device;
 use inspector_core::envs::make_env;
-use inspector_core::train::{train, ReplayBuffer, SacAgent, TrainCallback, TrainOptions, TrainProgress};
+use inspector_core::train::{
+    train, Agent, MaintainContext, ProtoSacAgent, ReplayBuffer, SacAgent, TrainCallback, TrainOptions, TrainProgress,
+};
 use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
@@ -22,12 +24,12 @@ pub struct BenchArgs {
 
 #[derive(clap::Subcommand)]
 enum Which {
-    /// Training throughput (1 gradient step per env step).
+    /// Training throughput (1 gradient step per env step), each algo in turn.
     Throughput {
         #[arg(long, default_value = "Pendulum-v1")]
         env: String,
-        #[arg(long, default_value = "sac")]
-        algo: String,
+        #[arg(long, value_delimiter = ',', default_value = "sac,protosac")]
+        algo: Vec<String>,
         /// Env steps timed after learning starts.
         #[arg(long, default_value_t = 2000)]
         steps: usize,
@@ -81,71 +83,92 @@ impl TrainCallback for Timer {
     }
 }
 
-fn throughput(env_id: &str, algo: &str, steps: usize, device: &str) -> Result<()> {
-    let device = parse_device(device)?;
-    let mut hp =
-        super::train::hyperparams(env_id, None, &["train_freq=1".into(), "gradient_steps=1".into()])?;
-    hp.batch_size = 256;
+/// Options for a throughput measurement: 1 gradient step per env step, batch 256,
+/// [256, 256] networks, no evaluation. ProtoSAC runs without its critic-only warm-up so that
+/// every timed step includes the actor update (the expensive phase).
+fn throughput_options(env_id: &str, algo: &str, steps: usize, device: tch::Device, out: PathBuf) -> Result<TrainOptions> {
+    let over = ["train_freq=1".to_string(), "gradient_steps=1".into(), "batch_size=256".into(), "warmup_updates=0".into()];
+    let (mut hp, proto) = super::train::hyperparams(env_id, algo, None, &over)?;
     hp.net_arch = vec![256, 256];
-    let warmup = hp.learning_starts;
-    let dir = tempdir()?;
-    let opts = TrainOptions {
+    Ok(TrainOptions {
         env_id: env_id.into(),
         algo: algo.into(),
-        steps: warmup + steps,
+        steps: hp.learning_starts + steps,
         seed: 0,
-        out_dir: dir.clone(),
-        hyperparams: hp.clone(),
+        out_dir: out,
+        hyperparams: hp,
+        proto,
         device,
         checkpoint_every: 0,
         eval_episodes: 0,
         resume: None,
         stop: Arc::new(AtomicBool::new(false)),
-    };
-    let mut timer = Timer::default();
-    train(&opts, &mut timer)?;
-    let _ = std::fs::remove_dir_all(&dir);
-    let ((t0, s0), (t1, s1)) = (timer.learn_start.expect("learning started"), timer.end.expect("ran"));
-    let train_sps = (s1 - s0) as f64 / (t1 - t0).as_secs_f64();
+    })
+}
 
-    // The same update and action selection in isolation.
+fn agent_for(opts: &TrainOptions, od: usize, ad: usize) -> Result<Box<dyn Agent>> {
+    Ok(match opts.algo.as_str() {
+        "sac" => Box::new(SacAgent::new(od as i64, ad as i64, &opts.hyperparams, opts.device)?),
+        _ => Box::new(ProtoSacAgent::new(od as i64, ad as i64, &opts.hyperparams, &opts.proto, opts.device)?),
+    })
+}
+
+fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Result<()> {
+    let device = parse_device(device)?;
     let env = make_env(env_id)?;
     let (od, ad) = (env.observation_space().dim(), env.action_space().dim());
-    let mut agent = SacAgent::new(od as i64, ad as i64, &hp, device)?;
-    let mut rb = ReplayBuffer::new(10_000, od, ad);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-    for _ in 0..10_000 {
-        let o: Vec<f32> = (0..od).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        let a: Vec<f32> = (0..ad).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        rb.add(&o, &o, &a, rng.gen_range(-10.0..0.0), false);
-    }
-    let n = 300;
-    for _ in 0..20 {
-        agent.update(&rb.sample(256, &mut rng, device));
-    }
-    let t = Instant::now();
-    for _ in 0..n {
-        agent.update(&rb.sample(256, &mut rng, device));
-    }
-    let update_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
-    let t = Instant::now();
-    for _ in 0..n {
-        let _ = rb.sample(256, &mut rng, device);
-    }
-    let sample_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
-    let obs = tch::Tensor::from_slice(rb.observation(0)).view([1, od as i64]).to_device(device);
-    let t = Instant::now();
-    for _ in 0..2000 {
-        let _ = Vec::<f32>::try_from(agent.act(&obs, false).flatten(0, -1));
-    }
-    let act_us = t.elapsed().as_secs_f64() * 1e6 / 2000.0;
-    println!("bench throughput: {algo} on {env_id}, batch 256, net [256, 256], 1 gradient step per env step, device {device:?}, torch threads {}", tch::get_num_threads());
-    println!("  training: {train_sps:.1} env steps/s ({} timed steps after {warmup} warm-up steps)", s1 - s0);
     println!(
-        "  one update: {update_ms:.3} ms (of which batch sampling {sample_ms:.3} ms)  ->  {:.1} updates/s",
-        1e3 / update_ms
+        "bench throughput: {env_id}, batch 256, net [256, 256], 1 gradient step per env step, device {device:?}, torch threads {}",
+        tch::get_num_threads()
     );
-    println!("  one action selection: {act_us:.1} us");
+    let mut ms_per_step = Vec::new();
+    for algo in algos {
+        let dir = tempdir()?;
+        let opts = throughput_options(env_id, algo, steps, device, dir.clone())?;
+        let mut timer = Timer::default();
+        train(&opts, &mut timer)?;
+        let _ = std::fs::remove_dir_all(&dir);
+        let ((t0, s0), (t1, s1)) = (timer.learn_start.expect("learning started"), timer.end.expect("ran"));
+        let train_sps = (s1 - s0) as f64 / (t1 - t0).as_secs_f64();
+
+        // The same update and action selection in isolation, on a synthetic buffer.
+        let mut agent = agent_for(&opts, od, ad)?;
+        let mut rb = ReplayBuffer::new(10_000, od, ad);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        for k in 0..10_000 {
+            let o: Vec<f32> = (0..od).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            let a: Vec<f32> = (0..ad).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            rb.add(&o, &o, &a, rng.gen_range(-10.0..0.0), false, k);
+        }
+        let mut ctx = MaintainContext { buffer: &rb, step: 0, episodes: 0, episode_ended: false, rng: &mut rng };
+        agent.maintain(&mut ctx);
+        let n = 300;
+        for _ in 0..20 {
+            agent.update(&rb.sample(256, &mut rng, device));
+        }
+        let t = Instant::now();
+        for _ in 0..n {
+            agent.update(&rb.sample(256, &mut rng, device));
+        }
+        let update_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
+        let obs = tch::Tensor::from_slice(rb.observation(0)).view([1, od as i64]).to_device(device);
+        let t = Instant::now();
+        for _ in 0..2000 {
+            let _ = Vec::<f32>::try_from(agent.act(&obs, false).flatten(0, -1));
+        }
+        let act_us = t.elapsed().as_secs_f64() * 1e6 / 2000.0;
+        println!(
+            "  {algo:>8}: training {train_sps:6.1} env steps/s ({:.3} ms/step over {} steps) | one update {update_ms:.3} ms | one action {act_us:.1} us",
+            1e3 / train_sps,
+            s1 - s0
+        );
+        ms_per_step.push((algo.clone(), 1e3 / train_sps));
+    }
+    if let (Some((_, sac)), Some((_, proto))) =
+        (ms_per_step.iter().find(|(a, _)| a == "sac"), ms_per_step.iter().find(|(a, _)| a == "protosac"))
+    {
+        println!("  protosac / sac time per env step: {:.2}x", proto / sac);
+    }
     Ok(())
 }
 
@@ -161,7 +184,7 @@ fn learn(
     device: &str,
 ) -> Result<()> {
     let device = parse_device(device)?;
-    let hp = super::train::hyperparams(env_id, None, &[])?;
+    let (hp, proto) = super::train::hyperparams(env_id, algo, None, &[])?;
     let steps = steps.unwrap_or(hp.n_timesteps);
     let mut rows = Vec::new();
     for &seed in seeds {
@@ -172,6 +195,7 @@ fn learn(
             seed,
             out_dir: out.join(format!("{env_id}-{algo}-seed{seed}")),
             hyperparams: hp.clone(),
+            proto: proto.clone(),
             device,
             checkpoint_every: 0,
             eval_episodes: episodes,

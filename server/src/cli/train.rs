@@ -5,8 +5,8 @@
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use inspector_core::device::parse_device;
-use inspector_core::hyperparams::SacHyperparams;
-use inspector_core::train::{train, TrainCallback, TrainOptions, TrainProgress};
+use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
+use inspector_core::train::{train, AgentEvent, TrainCallback, TrainOptions, TrainProgress};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -42,22 +42,44 @@ pub struct TrainArgs {
     /// Continue from a checkpoint (networks, α and counters; not the replay buffer).
     #[arg(long)]
     pub resume: Option<PathBuf>,
+    /// ProtoSAC: number of prototypes N (paper ablations: 10, 20, 30, 60).
+    #[arg(long)]
+    pub prototypes: Option<i64>,
+    /// ProtoSAC ablation: drop L_orth (eq. 14).
+    #[arg(long)]
+    pub no_orth_loss: bool,
+    /// ProtoSAC ablation: drop L_ent (eq. 15).
+    #[arg(long)]
+    pub no_ent_loss: bool,
+    /// ProtoSAC: project prototypes onto their nearest encoded replay states every K updates.
+    #[arg(long)]
+    pub project_every: Option<u64>,
 }
 
-/// Builds the hyperparameters: env defaults, then the YAML file, then `--hp` overrides.
-pub fn hyperparams(env: &str, file: Option<&Path>, overrides: &[String]) -> Result<SacHyperparams> {
-    let mut hp = SacHyperparams::for_env(env);
+/// Builds the hyperparameters: per-env defaults (rl-zoo3; paper Table 4 for ProtoSAC), then
+/// the YAML file, then `--hp` overrides. ProtoSAC keys go to the second value.
+pub fn hyperparams(
+    env: &str,
+    algo: &str,
+    file: Option<&Path>,
+    overrides: &[String],
+) -> Result<(SacHyperparams, ProtoHyperparams)> {
+    let mut hp = SacHyperparams::for_env_algo(env, algo);
+    let mut proto = ProtoHyperparams::for_env(env);
     if let Some(f) = file {
         let text = std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
-        hp.apply_yaml(&text, env).with_context(|| f.display().to_string())?;
+        hp.apply_yaml(&text, env, Some(&mut proto)).with_context(|| f.display().to_string())?;
     }
     for o in overrides {
         let (k, v) = o.split_once('=').with_context(|| format!("--hp `{o}`: expected KEY=VALUE"))?;
         let value: serde_yaml::Value = serde_yaml::from_str(v).with_context(|| format!("--hp `{o}`"))?;
-        hp.set(k.trim(), &value)?;
+        if !proto.set(k.trim(), &value)? {
+            hp.set(k.trim(), &value)?;
+        }
     }
     hp.validate()?;
-    Ok(hp)
+    proto.validate()?;
+    Ok((hp, proto))
 }
 
 struct Bar(ProgressBar);
@@ -83,6 +105,14 @@ impl TrainCallback for Bar {
     fn on_episode(&mut self, p: &TrainProgress, ret: f64, _len: usize) {
         self.0.set_message(format!("ep {} return {ret:.1}", p.episodes));
     }
+    fn on_agent_event(&mut self, e: &AgentEvent) {
+        let (what, step, n) = match e {
+            AgentEvent::PrototypesInitialised { step, changes, .. } => ("initialised", step, changes.len()),
+            AgentEvent::PrototypesReplaced { step, changes, .. } => ("replaced", step, changes.len()),
+            AgentEvent::PrototypesProjected { step, changes } => ("projected", step, changes.len()),
+        };
+        self.0.println(format!("step {step}: {n} prototypes {what} (prototype_events.jsonl)"));
+    }
     fn on_eval_start(&mut self, episodes: usize) {
         self.0.finish_and_clear();
         eprintln!("evaluating {episodes} deterministic episodes…");
@@ -90,7 +120,16 @@ impl TrainCallback for Bar {
 }
 
 pub fn run(a: TrainArgs) -> Result<()> {
-    let hp = hyperparams(&a.env, a.hyperparams.as_deref(), &a.overrides)?;
+    let (hp, mut proto) = hyperparams(&a.env, &a.algo, a.hyperparams.as_deref(), &a.overrides)?;
+    if let Some(n) = a.prototypes {
+        proto.n_prototypes = n;
+    }
+    proto.orth_loss &= !a.no_orth_loss;
+    proto.ent_loss &= !a.no_ent_loss;
+    if let Some(k) = a.project_every {
+        proto.project_every = k;
+    }
+    proto.validate()?;
     let steps = a.steps.unwrap_or(hp.n_timesteps);
     let out = a
         .out
@@ -114,6 +153,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         seed: a.seed,
         out_dir: out.clone(),
         hyperparams: hp,
+        proto,
         device: parse_device(&a.device)?,
         checkpoint_every: a.checkpoint_every,
         eval_episodes: a.eval_episodes,

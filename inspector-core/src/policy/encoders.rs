@@ -1,0 +1,93 @@
+//! ProtoSAC's encoders: the state encoder f_s (shared by the ProtoActor and the critics) and
+//! the action encoder f_a of the critic (paper Section 4, Figure 1).
+
+use super::mlp::{Linear, Mlp};
+use crate::checkpoint::{copy_checked, LayerSpec, TensorMap};
+use crate::error::Result;
+use tch::{nn, Tensor};
+
+/// f_s: Linear layers with ReLU after each hidden layer and none after the last, so z can take
+/// any sign (prototypes live in the whole latent space).
+#[derive(Debug)]
+pub struct StateEncoder {
+    pub mlp: Mlp,
+}
+
+impl StateEncoder {
+    pub fn new(path: &nn::Path, obs_dim: i64, hidden: &[i64], latent_dim: i64) -> Self {
+        let mut sizes = hidden.to_vec();
+        sizes.push(latent_dim);
+        Self { mlp: Mlp::new(path, obs_dim, &sizes, false) }
+    }
+
+    pub fn forward(&self, obs: &Tensor) -> Tensor {
+        self.mlp.forward(obs)
+    }
+
+    /// The config's description of each layer, in order.
+    pub fn spec(&self) -> Vec<LayerSpec> {
+        let n = self.mlp.layers.len();
+        self.mlp
+            .layers
+            .iter()
+            .enumerate()
+            .map(|(k, l)| LayerSpec {
+                input: l.weight.size()[1],
+                output: l.weight.size()[0],
+                activation: if k + 1 < n { "relu" } else { "identity" }.into(),
+            })
+            .collect()
+    }
+
+    /// `{prefix}.{k}.weight` / `.bias`, k = 0, 1, … in order.
+    pub fn state_dict(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let mut out = Vec::new();
+        for (k, l) in self.mlp.layers.iter().enumerate() {
+            out.push((format!("{prefix}.{k}.weight"), l.weight.detach().copy()));
+            out.push((format!("{prefix}.{k}.bias"), l.bias.detach().copy()));
+        }
+        out
+    }
+
+    pub fn load_state_dict(&mut self, t: &TensorMap, prefix: &str) -> Result<()> {
+        for (k, l) in self.mlp.layers.iter_mut().enumerate() {
+            t.copy_into(&format!("{prefix}.{k}.weight"), &mut l.weight)?;
+            t.copy_into(&format!("{prefix}.{k}.bias"), &mut l.bias)?;
+        }
+        Ok(())
+    }
+}
+
+/// f_a: one Linear layer with ReLU, mapping an action in [-1, 1] to a latent of the width the
+/// critic's MLP takes beside z.
+#[derive(Debug)]
+pub struct ActionEncoder {
+    pub layer: Linear,
+}
+
+impl ActionEncoder {
+    pub fn new(path: &nn::Path, act_dim: i64, latent: i64) -> Self {
+        Self { layer: Linear::new(path, "0", act_dim, latent) }
+    }
+
+    pub fn forward(&self, a: &Tensor) -> Tensor {
+        self.layer.forward(a).relu()
+    }
+
+    pub fn spec(&self) -> LayerSpec {
+        LayerSpec { input: self.layer.weight.size()[1], output: self.layer.weight.size()[0], activation: "relu".into() }
+    }
+
+    pub fn state_dict(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        vec![
+            (format!("{prefix}.0.weight"), self.layer.weight.detach().copy()),
+            (format!("{prefix}.0.bias"), self.layer.bias.detach().copy()),
+        ]
+    }
+
+    pub fn load_state_dict(&mut self, t: &TensorMap, prefix: &str) -> Result<()> {
+        let w = t.get(&format!("{prefix}.0.weight"))?;
+        copy_checked(&format!("{prefix}.0.weight"), w, &mut self.layer.weight)?;
+        t.copy_into(&format!("{prefix}.0.bias"), &mut self.layer.bias)
+    }
+}

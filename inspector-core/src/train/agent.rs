@@ -1,0 +1,64 @@
+//! What the training loop needs from an algorithm. SAC and ProtoSAC implement [`Agent`]; the
+//! loop (`trainer.rs`) collects experience and calls it, never knowing which one it drives.
+
+use super::replay_buffer::{Batch, ReplayBuffer};
+use super::sac::UpdateStats;
+use crate::checkpoint::{Architecture, TensorMap};
+use crate::error::Result;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use tch::Tensor;
+
+/// What [`Agent::maintain`] sees after every env step.
+pub struct MaintainContext<'a> {
+    pub buffer: &'a ReplayBuffer,
+    /// Env steps so far.
+    pub step: u64,
+    /// Episodes finished so far.
+    pub episodes: u64,
+    /// Whether an episode ended at this step.
+    pub episode_ended: bool,
+    pub rng: &'a mut ChaCha8Rng,
+}
+
+/// One prototype taking a new source state.
+#[derive(Clone, Debug, Serialize)]
+pub struct PrototypeChange {
+    pub index: usize,
+    pub old_source_state: Option<Vec<f32>>,
+    pub old_source_step: Option<u64>,
+    pub new_source_state: Vec<f32>,
+    pub new_source_step: u64,
+}
+
+/// Structural changes an agent makes to itself while training (logged by the trainer).
+#[derive(Clone, Debug, Serialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum AgentEvent {
+    /// Prototypes chosen from encoded replay states by eq. 12 (`reason`: start or warm-up end).
+    PrototypesInitialised { step: u64, reason: String, changes: Vec<PrototypeChange> },
+    /// Low-τ prototypes replaced by the replay states least similar to the set (eq. 12).
+    PrototypesReplaced { step: u64, episodes: u64, tau_threshold: f64, changes: Vec<PrototypeChange> },
+    /// Prototypes projected onto their nearest encoded replay states.
+    PrototypesProjected { step: u64, changes: Vec<PrototypeChange> },
+}
+
+pub trait Agent {
+    /// `sac` or `protosac`.
+    fn algo(&self) -> &'static str;
+    /// Actions in [-1, 1] for observations [B, obs_dim], without gradients.
+    fn act(&self, obs: &Tensor, deterministic: bool) -> Tensor;
+    /// One gradient step.
+    fn update(&mut self, batch: &Batch) -> UpdateStats;
+    fn n_updates(&self) -> u64;
+    fn set_n_updates(&mut self, n: u64);
+    fn ent_coef(&self) -> f64;
+    fn architecture(&self) -> Architecture;
+    /// Periodic structural work (prototype initialisation, replacement, projection).
+    fn maintain(&mut self, _ctx: &mut MaintainContext) -> Vec<AgentEvent> {
+        Vec::new()
+    }
+    /// Every tensor to checkpoint; with the replay buffer, also per-prototype drift.
+    fn state_dict(&self, buffer: Option<&ReplayBuffer>) -> Vec<(String, Tensor)>;
+    fn load_state_dict(&mut self, t: &TensorMap) -> Result<()>;
+}

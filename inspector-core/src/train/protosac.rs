@@ -1,0 +1,457 @@
+//! The ProtoSAC agent (paper Section 4, Algorithm 1, Appendix B) on SAC's machinery: the same
+//! squashed Gaussian, entropy coefficient, twin critics, Bellman target and update order as
+//! [`super::sac`], with
+//! - a state encoder f_s shared by actor and critics, z = f_s(s);
+//! - the ProtoActor (eq. 8–11) on z, and critics Q_i([z, f_a(a)]);
+//! - critic-only warm-up for `warmup_updates` updates (Korenkevych et al. 2024);
+//! - actor loss L = L_π + α L_ent + γ L_orth + γ L_τ (eq. 13–16);
+//! - prototypes chosen from encoded replay states (eq. 12) when learning starts and again when
+//!   the warm-up ends, replaced every M episodes below the τ q-quantile, optionally projected.
+//!
+//! How the encoder is trained: only by the critic loss, and the actor sees z detached (as
+//! SAC-AE and DrQ do). The paper's warm-up trains f_s through the critic; letting the actor's
+//! gradient into f_s as well would let L_π move the very space the prototypes are defined in,
+//! so prototypes and states would drift apart at every step; with a detached z the latent
+//! space changes only as the value function needs, and the prototypes follow it through their
+//! own gradient, replacement and (optionally) projection. Target networks: f_s, f_a and the
+//! twin MLP all have Polyak-averaged copies; the Bellman target uses the target f_s.
+
+use super::agent::{Agent, AgentEvent, MaintainContext, PrototypeChange};
+use super::bellman::{critic_loss, soft_target};
+use super::entropy::EntropyCoef;
+use super::prototypes::{below_quantile, select_least_similar};
+use super::replay_buffer::{Batch, ReplayBuffer};
+use super::sac::UpdateStats;
+use crate::checkpoint::{Architecture, TensorMap};
+use crate::error::{CoreError, Result};
+use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
+use crate::policy::critic::TwinCritic;
+use crate::policy::encoders::{ActionEncoder, StateEncoder};
+use crate::policy::proto_actor::ProtoActor;
+use tch::nn::{self, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+
+/// The critic side: f_s, f_a and the twin MLP on [z, f_a(a)].
+struct ProtoCritic {
+    encoder: StateEncoder,
+    action_encoder: ActionEncoder,
+    q: TwinCritic,
+}
+
+impl ProtoCritic {
+    fn new(path: &nn::Path, obs_dim: i64, act_dim: i64, hp: &SacHyperparams, php: &ProtoHyperparams) -> Self {
+        Self {
+            encoder: StateEncoder::new(&(path / "encoder"), obs_dim, &php.encoder_arch, php.latent_dim),
+            action_encoder: ActionEncoder::new(&(path / "action_encoder"), act_dim, php.action_latent_dim),
+            q: TwinCritic::new(&(path / "q"), php.latent_dim + php.action_latent_dim, &hp.net_arch, 2),
+        }
+    }
+
+    /// Q-values [n, B, 1] for latents z and actions in [-1, 1].
+    fn q_values(&self, z: &Tensor, actions: &Tensor) -> Tensor {
+        self.q.forward(&Tensor::cat(&[z, &self.action_encoder.forward(actions)], 1))
+    }
+
+    fn head_parameters(&self) -> Vec<Tensor> {
+        let mut v: Vec<Tensor> = self.q.parameters().map(|t| t.shallow_clone()).collect();
+        v.push(self.action_encoder.layer.weight.shallow_clone());
+        v.push(self.action_encoder.layer.bias.shallow_clone());
+        v
+    }
+
+    fn state_dict(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        let mut out = self.q.state_dict(prefix);
+        out.extend(self.action_encoder.state_dict(&format!("{prefix}.action_encoder")));
+        out
+    }
+
+    fn load_state_dict(&mut self, t: &TensorMap, prefix: &str) -> Result<()> {
+        self.q.load_state_dict(t, prefix)?;
+        self.action_encoder.load_state_dict(t, &format!("{prefix}.action_encoder"))
+    }
+}
+
+pub struct ProtoSacAgent {
+    pub device: Device,
+    pub obs_dim: i64,
+    pub act_dim: i64,
+    pub hp: SacHyperparams,
+    pub php: ProtoHyperparams,
+    _actor_vs: nn::VarStore,
+    pub actor: ProtoActor,
+    actor_opt: nn::Optimizer,
+    critic_vs: nn::VarStore,
+    critic: ProtoCritic,
+    critic_opt: nn::Optimizer,
+    target_vs: nn::VarStore,
+    critic_target: ProtoCritic,
+    /// (target, online) parameter pairs matched by name, for the Polyak update.
+    polyak_pairs: Vec<(Tensor, Tensor)>,
+    entropy: EntropyCoef,
+    pub n_updates: u64,
+    /// Source state and step of each prototype (the replay state it was set from).
+    pub source_states: Vec<Vec<f32>>,
+    pub source_steps: Vec<u64>,
+    initialised_at_start: bool,
+    initialised_after_warmup: bool,
+    last_replacement_episodes: u64,
+}
+
+impl ProtoSacAgent {
+    pub fn new(obs_dim: i64, act_dim: i64, hp: &SacHyperparams, php: &ProtoHyperparams, device: Device) -> Result<Self> {
+        hp.validate()?;
+        php.validate()?;
+        if hp.use_sde {
+            return Err(CoreError::Hyperparams(
+                "use_sde (gSDE) is not implemented yet; set use_sde: false in --hyperparams".into(),
+            ));
+        }
+        let actor_vs = nn::VarStore::new(device);
+        let actor = ProtoActor::new(&actor_vs.root(), php.n_prototypes, php.latent_dim, act_dim, php.sim_eps);
+        let actor_opt = nn::Adam::default().build(&actor_vs, hp.learning_rate)?;
+        let critic_vs = nn::VarStore::new(device);
+        let critic = ProtoCritic::new(&critic_vs.root(), obs_dim, act_dim, hp, php);
+        let critic_opt = nn::Adam::default().build(&critic_vs, hp.learning_rate)?;
+        let mut target_vs = nn::VarStore::new(device);
+        let critic_target = ProtoCritic::new(&target_vs.root(), obs_dim, act_dim, hp, php);
+        target_vs.copy(&critic_vs)?;
+        target_vs.freeze();
+        let online = critic_vs.variables();
+        let mut polyak_pairs: Vec<(Tensor, Tensor)> = target_vs
+            .variables()
+            .into_iter()
+            .map(|(name, t)| (t, online[&name].shallow_clone()))
+            .collect();
+        polyak_pairs.shrink_to_fit();
+        let n = php.n_prototypes as usize;
+        Ok(Self {
+            device,
+            obs_dim,
+            act_dim,
+            hp: hp.clone(),
+            php: php.clone(),
+            _actor_vs: actor_vs,
+            actor,
+            actor_opt,
+            critic_vs,
+            critic,
+            critic_opt,
+            target_vs,
+            critic_target,
+            polyak_pairs,
+            entropy: EntropyCoef::new(hp, act_dim),
+            n_updates: 0,
+            source_states: vec![Vec::new(); n],
+            source_steps: vec![0; n],
+            initialised_at_start: false,
+            initialised_after_warmup: false,
+            last_replacement_episodes: 0,
+        })
+    }
+
+    /// z = f_s(s) without gradients.
+    pub fn encode(&self, obs: &Tensor) -> Tensor {
+        tch::no_grad(|| self.critic.encoder.forward(obs))
+    }
+
+    fn actor_phase(&self) -> bool {
+        self.n_updates >= self.php.warmup_updates
+    }
+
+    /// A pool of distinct replay rows with their encoded latents.
+    fn candidate_pool(&self, ctx: &mut MaintainContext) -> (Vec<usize>, Tensor, Tensor) {
+        let idx = ctx.buffer.distinct_indices(self.php.candidate_pool, ctx.rng);
+        let obs = ctx.buffer.observations(&idx, self.device);
+        let z = self.encode(&obs);
+        (idx, obs, z)
+    }
+
+    fn change(&self, index: usize, buffer: &ReplayBuffer, row: usize) -> PrototypeChange {
+        let old = &self.source_states[index];
+        PrototypeChange {
+            index,
+            old_source_state: (!old.is_empty()).then(|| old.clone()),
+            old_source_step: (!old.is_empty()).then_some(self.source_steps[index]),
+            new_source_state: buffer.observation(row).to_vec(),
+            new_source_step: buffer.step_of(row),
+        }
+    }
+
+    /// Eq. 12 from an empty set: every prototype becomes an encoded replay state.
+    fn initialise(&mut self, ctx: &mut MaintainContext, reason: &str) -> AgentEvent {
+        let (idx, _obs, z) = self.candidate_pool(ctx);
+        let n = self.php.n_prototypes as usize;
+        let picks = select_least_similar(&self.actor, &z, None, n);
+        let mut changes = Vec::new();
+        for (i, &j) in picks.iter().enumerate() {
+            let row = idx[j as usize];
+            changes.push(self.change(i, ctx.buffer, row));
+            let mu = self.actor.mu.get(i as i64).detach();
+            let sigma = self.actor.sigma().get(i as i64).detach();
+            self.actor.set_prototype(i as i64, &z.get(j), &mu, &sigma);
+            self.source_states[i] = ctx.buffer.observation(row).to_vec();
+            self.source_steps[i] = ctx.buffer.step_of(row);
+        }
+        AgentEvent::PrototypesInitialised { step: ctx.step, reason: reason.into(), changes }
+    }
+
+    /// Replaces prototypes with τ below the q-quantile by the replay states least similar to
+    /// the kept set (eq. 12); each gets μ, σ of the current mixture at that state (eq. 10–11)
+    /// and a fresh random τ.
+    fn replace(&mut self, ctx: &mut MaintainContext) -> Option<AgentEvent> {
+        let tau: Vec<f64> = Vec::<f32>::try_from(self.actor.tau().detach().to_device(Device::Cpu))
+            .expect("f32 tau")
+            .into_iter()
+            .map(f64::from)
+            .collect();
+        let (threshold, low) = below_quantile(&tau, self.php.replace_quantile);
+        if low.is_empty() {
+            return None;
+        }
+        let (idx, _obs, z) = self.candidate_pool(ctx);
+        let keep: Vec<i64> = (0..tau.len() as i64).filter(|i| !low.contains(&(*i as usize))).collect();
+        let kept = self.actor.prototypes.detach().index_select(0, &Tensor::from_slice(&keep).to_device(self.device));
+        let picks = select_least_similar(&self.actor, &z, Some(&kept), low.len());
+        // μ and σ "that would have been assigned had the state been encountered": the current
+        // mixture, computed before any prototype changes.
+        let picked_z = z.index_select(0, &Tensor::from_slice(&picks).to_device(self.device));
+        let mixture = tch::no_grad(|| self.actor.forward(&picked_z));
+        let mut changes = Vec::new();
+        for (k, (&i, &j)) in low.iter().zip(&picks).enumerate() {
+            let row = idx[j as usize];
+            changes.push(self.change(i, ctx.buffer, row));
+            let (mu, sigma) = (mixture.mean.get(k as i64), mixture.std.get(k as i64));
+            self.actor.set_prototype(i as i64, &z.get(j), &mu, &sigma);
+            self.source_states[i] = ctx.buffer.observation(row).to_vec();
+            self.source_steps[i] = ctx.buffer.step_of(row);
+        }
+        Some(AgentEvent::PrototypesReplaced { step: ctx.step, episodes: ctx.episodes, tau_threshold: threshold, changes })
+    }
+
+    /// For each prototype: the pool row nearest in latent space and that distance.
+    fn nearest(&self, z: &Tensor) -> (Vec<i64>, Vec<f32>) {
+        tch::no_grad(|| {
+            let (d, _) = self.actor.similarity(&self.actor.prototypes.detach(), z);
+            let (dist, arg) = d.min_dim(1, false);
+            (
+                Vec::<i64>::try_from(arg.to_device(Device::Cpu)).expect("i64"),
+                Vec::<f32>::try_from(dist.to_device(Device::Cpu)).expect("f32"),
+            )
+        })
+    }
+
+    /// ProtoPNet-style projection: each prototype moves onto its nearest encoded replay state.
+    fn project(&mut self, ctx: &mut MaintainContext) -> AgentEvent {
+        let (idx, _obs, z) = self.candidate_pool(ctx);
+        let (arg, _) = self.nearest(&z);
+        let mut changes = Vec::new();
+        for (i, &j) in arg.iter().enumerate() {
+            let row = idx[j as usize];
+            changes.push(self.change(i, ctx.buffer, row));
+            tch::no_grad(|| self.actor.prototypes.get(i as i64).copy_(&z.get(j)));
+            self.source_states[i] = ctx.buffer.observation(row).to_vec();
+            self.source_steps[i] = ctx.buffer.step_of(row);
+        }
+        AgentEvent::PrototypesProjected { step: ctx.step, changes }
+    }
+
+    fn polyak_update(&mut self) {
+        let tau = self.hp.tau;
+        tch::no_grad(|| {
+            for (t, o) in &self.polyak_pairs {
+                let _ = t.shallow_clone().lerp_(o, tau);
+            }
+        });
+    }
+
+    fn set_head_requires_grad(&self, on: bool) {
+        for p in self.critic.head_parameters() {
+            let _ = p.set_requires_grad(on);
+        }
+    }
+}
+
+impl Agent for ProtoSacAgent {
+    fn algo(&self) -> &'static str {
+        "protosac"
+    }
+
+    fn act(&self, obs: &Tensor, deterministic: bool) -> Tensor {
+        tch::no_grad(|| {
+            let dist = self.actor.forward(&self.critic.encoder.forward(obs)).dist();
+            if deterministic {
+                dist.mode()
+            } else {
+                dist.rsample_with_log_prob().0
+            }
+        })
+    }
+
+    fn update(&mut self, batch: &Batch) -> UpdateStats {
+        let actor_phase = self.actor_phase();
+        // 1. a ~ π(z) on the detached latent of s.
+        let z = self.critic.encoder.forward(&batch.obs);
+        let proto = self.actor.forward(&z.detach());
+        let (actions_pi, log_prob) = proto.dist().rsample_with_log_prob();
+
+        // 2. α, read before its update; learned only once the actor learns.
+        let ent_coef = self.entropy.value();
+        let mean_log_prob = log_prob.detach().mean(Kind::Float).double_value(&[]);
+        let ent_coef_loss = if actor_phase { self.entropy.update(mean_log_prob) } else { 0.0 };
+
+        // 3. Soft Bellman target (eq. 4): online f_s for π(s'), target f_s for Q̄.
+        let target_q: Tensor = tch::no_grad(|| {
+            let next_z = self.critic.encoder.forward(&batch.next_obs);
+            let (next_actions, next_log_prob) = self.actor.forward(&next_z).dist().rsample_with_log_prob();
+            let next_zt = self.critic_target.encoder.forward(&batch.next_obs);
+            let next_q = self.critic_target.q_values(&next_zt, &next_actions).amin(0, false);
+            soft_target(&batch.rewards, &batch.dones, self.hp.gamma, &next_q, &next_log_prob, ent_coef)
+        });
+
+        // 4. Critic (and encoder) loss (eq. 5).
+        let q = self.critic.q_values(&z, &batch.actions);
+        let critic_loss = critic_loss(&q, &target_q);
+        self.critic_opt.backward_step(&critic_loss);
+
+        // 5. Actor loss (eq. 13–16) through the updated critics, their weights frozen.
+        let mut stats = UpdateStats {
+            critic_loss: critic_loss.double_value(&[]),
+            ent_coef,
+            ent_coef_loss,
+            entropy: -mean_log_prob,
+            ..Default::default()
+        };
+        if actor_phase {
+            self.set_head_requires_grad(false);
+            let z_new = self.encode(&batch.obs);
+            let min_q_pi = self.critic.q_values(&z_new, &actions_pi).amin(0, false);
+            let policy_loss = (log_prob.unsqueeze(-1) * ent_coef - min_q_pi).mean(Kind::Float);
+            let ent_loss = ProtoActor::neg_entropy_loss(&proto.weights);
+            let orth_loss = self.actor.orth_loss();
+            let tau_loss = self.actor.tau_loss();
+            let mut loss = &policy_loss + self.php.reg_gamma * &tau_loss;
+            if self.php.ent_loss {
+                loss = loss + ent_coef * &ent_loss;
+            }
+            if self.php.orth_loss {
+                loss = loss + self.php.reg_gamma * &orth_loss;
+            }
+            self.actor_opt.backward_step(&loss);
+            self.set_head_requires_grad(true);
+            stats.actor_loss = policy_loss.double_value(&[]);
+            stats.tau_loss = Some(tau_loss.double_value(&[]));
+            stats.orth_loss = Some(orth_loss.double_value(&[]));
+            stats.ent_loss = Some(ent_loss.double_value(&[]));
+        }
+
+        // 6. Targets.
+        self.n_updates += 1;
+        if self.n_updates.is_multiple_of(self.hp.target_update_interval as u64) {
+            self.polyak_update();
+        }
+        stats
+    }
+
+    fn n_updates(&self) -> u64 {
+        self.n_updates
+    }
+    fn set_n_updates(&mut self, n: u64) {
+        self.n_updates = n;
+        // A resumed agent already has its prototypes.
+        self.initialised_at_start = true;
+        self.initialised_after_warmup = self.actor_phase();
+    }
+    fn ent_coef(&self) -> f64 {
+        self.entropy.value()
+    }
+
+    fn architecture(&self) -> Architecture {
+        Architecture {
+            actor_net_arch: vec![],
+            critic_net_arch: self.hp.net_arch.clone(),
+            n_critics: 2,
+            activation: "relu".into(),
+            encoder: Some(self.critic.encoder.spec()),
+            action_encoder: Some(self.critic.action_encoder.spec()),
+            n_prototypes: Some(self.php.n_prototypes),
+            latent_dim: Some(self.php.latent_dim),
+        }
+    }
+
+    fn maintain(&mut self, ctx: &mut MaintainContext) -> Vec<AgentEvent> {
+        let mut events = Vec::new();
+        let n = self.php.n_prototypes as usize;
+        if ctx.buffer.len() < n {
+            return events;
+        }
+        if !self.initialised_at_start {
+            self.initialised_at_start = true;
+            events.push(self.initialise(ctx, "start"));
+        }
+        // The warm-up reshaped f_s: choose the prototypes again in the latent space the actor
+        // will learn in.
+        if self.actor_phase() && !self.initialised_after_warmup {
+            self.initialised_after_warmup = true;
+            self.last_replacement_episodes = ctx.episodes;
+            events.push(self.initialise(ctx, "warm-up end"));
+        }
+        let m = self.php.replace_every_episodes;
+        if ctx.episode_ended
+            && self.initialised_after_warmup
+            && m > 0
+            && ctx.episodes >= self.last_replacement_episodes + m
+        {
+            self.last_replacement_episodes = ctx.episodes;
+            events.extend(self.replace(ctx));
+        }
+        let k = self.php.project_every;
+        if k > 0 && self.actor_phase() && self.n_updates > 0 && self.n_updates.is_multiple_of(k) {
+            events.push(self.project(ctx));
+        }
+        events
+    }
+
+    fn state_dict(&self, buffer: Option<&ReplayBuffer>) -> Vec<(String, Tensor)> {
+        let mut out = self.critic.encoder.state_dict("encoder");
+        out.extend(self.actor.state_dict());
+        out.extend(self.critic.state_dict("critic"));
+        out.extend(self.critic_target.encoder.state_dict("critic_target.encoder"));
+        out.extend(self.critic_target.state_dict("critic_target"));
+        out.push(("log_ent_coef".into(), Tensor::from_slice(&[self.entropy.value().ln() as f32])));
+        let n = self.php.n_prototypes;
+        let od = self.obs_dim as usize;
+        let sources: Vec<f32> =
+            self.source_states.iter().flat_map(|s| if s.is_empty() { vec![f32::NAN; od] } else { s.clone() }).collect();
+        out.push(("actor.source_states".into(), Tensor::from_slice(&sources).view([n, self.obs_dim])));
+        let steps: Vec<f32> = self.source_steps.iter().map(|&s| s as f32).collect();
+        out.push(("actor.source_steps".into(), Tensor::from_slice(&steps)));
+        if let Some(buffer) = buffer.filter(|b| !b.is_empty()) {
+            // Drift: distance from each prototype to its nearest encoded replay state.
+            let idx: Vec<usize> = (0..buffer.len()).step_by((buffer.len() / self.php.candidate_pool).max(1)).collect();
+            let z = self.encode(&buffer.observations(&idx, self.device));
+            let (arg, dist) = self.nearest(&z);
+            let nearest: Vec<f32> = arg.iter().flat_map(|&j| buffer.observation(idx[j as usize]).to_vec()).collect();
+            out.push(("actor.nearest_states".into(), Tensor::from_slice(&nearest).view([n, self.obs_dim])));
+            out.push(("actor.drift".into(), Tensor::from_slice(&dist)));
+        }
+        out
+    }
+
+    fn load_state_dict(&mut self, t: &TensorMap) -> Result<()> {
+        self.critic.encoder.load_state_dict(t, "encoder")?;
+        self.actor.load_state_dict(t)?;
+        self.critic.load_state_dict(t, "critic")?;
+        self.critic_target.encoder.load_state_dict(t, "critic_target.encoder")?;
+        self.critic_target.load_state_dict(t, "critic_target")?;
+        self.entropy.set_log_alpha(t.get("log_ent_coef")?.double_value(&[0]));
+        let sources = Vec::<f32>::try_from(t.get("actor.source_states")?.flatten(0, -1)).map_err(CoreError::Torch)?;
+        let steps = Vec::<f32>::try_from(t.get("actor.source_steps")?).map_err(CoreError::Torch)?;
+        let od = self.obs_dim as usize;
+        for (i, chunk) in sources.chunks(od).enumerate().take(self.source_states.len()) {
+            self.source_states[i] = if chunk.iter().any(|v| v.is_nan()) { Vec::new() } else { chunk.to_vec() };
+            self.source_steps[i] = steps.get(i).copied().unwrap_or(0.0) as u64;
+        }
+        let _ = (&self.critic_vs, &self.target_vs);
+        Ok(())
+    }
+}
