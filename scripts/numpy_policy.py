@@ -23,7 +23,28 @@ def read(path):
     return json.loads(meta["config"]), tensors
 
 
+def protosac_action(config, t, obs):
+    """Eq. 8-11 from the interpretable tensors, then tanh and the rescale to env units."""
+    z = np.asarray(obs, dtype=np.float32)
+    for k, layer in enumerate(config["architecture"]["encoder"]):
+        z = z @ t[f"encoder.{k}.weight"].T + t[f"encoder.{k}.bias"]
+        if layer["activation"] == "relu":
+            z = np.maximum(z, 0)
+    d = np.linalg.norm(z[None, :] - t["actor.prototypes"], axis=1)  # distance to each prototype
+    sim = np.log((d + 1) / (d + config["sim_eps"]))  # eq. 8
+    logits = t["actor.tau"] * sim
+    p = np.exp(logits - logits.max())
+    p /= p.sum()  # eq. 10
+    mean = p @ t["actor.mu"]  # eq. 11 (sigma_z = p @ t["actor.sigma"])
+    a = np.tanh(mean)
+    low = np.array(config["action_space"]["low"], dtype=np.float32)
+    high = np.array(config["action_space"]["high"], dtype=np.float32)
+    return low + 0.5 * (a + 1.0) * (high - low)
+
+
 def deterministic_action(config, t, obs):
+    if config["algo"] == "protosac":
+        return protosac_action(config, t, obs)
     h = np.asarray(obs, dtype=np.float32)
     for k in range(len(config["architecture"]["actor_net_arch"])):
         h = np.maximum(h @ t[f"actor.latent_pi.{2 * k}.weight"].T + t[f"actor.latent_pi.{2 * k}.bias"], 0)

@@ -12,13 +12,23 @@ fn venv_python() -> std::path::PathBuf {
 }
 
 #[test]
-fn numpy_recomputes_the_deterministic_action() {
+fn numpy_recomputes_the_sac_action() {
+    check_numpy("sac", &[]);
+}
+
+#[test]
+fn numpy_recomputes_the_protosac_action_from_interpretable_tensors() {
+    check_numpy("protosac", &["--prototypes", "8", "--hp", "warmup_updates=30", "--hp", "encoder_arch=[32, 16]"]);
+}
+
+fn check_numpy(algo: &str, extra: &[&str]) {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let bin = env!("CARGO_BIN_EXE_protosac");
     let st = Command::new(bin)
-        .args(["train", "--env", "Pendulum-v1", "--steps", "200", "--seed", "1", "--eval-episodes", "0"])
+        .args(["train", "--env", "Pendulum-v1", "--algo", algo, "--steps", "200", "--seed", "1", "--eval-episodes", "0"])
         .args(["--hp", "learning_starts=50", "--hp", "batch_size=16", "--out", run.to_str().unwrap()])
+        .args(extra)
         .output()
         .unwrap();
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));

@@ -119,6 +119,11 @@ pub fn copy_checked(name: &str, src: &Tensor, dst: &mut Tensor) -> Result<()> {
 
 /// Writes `tensors` and `config` to `path` atomically.
 pub fn save(path: &Path, tensors: &[(String, Tensor)], config: &CheckpointConfig) -> Result<()> {
+    write_atomic(path, &encode(path, tensors, config)?)
+}
+
+/// The safetensors bytes of a checkpoint (`path` only names the file in errors).
+pub fn encode(path: &Path, tensors: &[(String, Tensor)], config: &CheckpointConfig) -> Result<Vec<u8>> {
     let mut data: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::with_capacity(tensors.len());
     for (name, t) in tensors {
         let t = t.detach().to_device(Device::Cpu).to_kind(Kind::Float).contiguous();
@@ -140,9 +145,7 @@ pub fn save(path: &Path, tensors: &[(String, Tensor)], config: &CheckpointConfig
     let config_json = serde_json::to_string(config).map_err(|e| CoreError::Invalid(e.to_string()))?;
     let metadata =
         HashMap::from([("config".to_string(), config_json), ("format".to_string(), "pt".to_string())]);
-    let bytes = safetensors::serialize(views, &Some(metadata))
-        .map_err(|e| CoreError::checkpoint(path, format!("serialising: {e}")))?;
-    write_atomic(path, &bytes)
+    safetensors::serialize(views, &Some(metadata)).map_err(|e| CoreError::checkpoint(path, format!("serialising: {e}")))
 }
 
 /// Writes `bytes` to a temp file beside `path`, syncs it and renames it over `path`.

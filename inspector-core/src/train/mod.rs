@@ -15,4 +15,4 @@ pub use agent::{Agent, AgentEvent, MaintainContext, PrototypeChange};
 pub use protosac::ProtoSacAgent;
 pub use replay_buffer::{Batch, ReplayBuffer};
 pub use sac::{SacAgent, UpdateStats};
-pub use trainer::{train, TrainCallback, TrainOptions, TrainProgress, TrainSummary};
+pub use trainer::{checkpoint_config, train, TrainCallback, TrainOptions, TrainProgress, TrainSummary};

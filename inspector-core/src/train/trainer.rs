@@ -14,7 +14,7 @@ use super::protosac::ProtoSacAgent;
 use super::replay_buffer::ReplayBuffer;
 use super::sac::{SacAgent, UpdateStats};
 use crate::checkpoint::{self, CheckpointConfig, FORMAT_VERSION};
-use crate::envs::make_env;
+use crate::envs::{make_env, BoxSpace};
 use crate::error::{CoreError, Result};
 use crate::eval::{evaluate, load_policy, EvalResult};
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
@@ -128,29 +128,11 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let latest = opts.out_dir.join("agent.safetensors");
     let events_path = opts.out_dir.join("prototype_events.jsonl");
     let save = |agent: &dyn Agent, buffer: &ReplayBuffer, step: u64, episodes: u64| -> Result<PathBuf> {
-        let is_proto = agent.algo() == "protosac";
-        let config = CheckpointConfig {
-            format_version: FORMAT_VERSION,
-            algo: agent.algo().into(),
-            env_id: opts.env_id.clone(),
-            observation_space: obs_space.clone(),
-            action_space: act_space.clone(),
-            architecture: agent.architecture(),
-            hyperparams: hp.clone(),
-            step,
-            updates: agent.n_updates(),
-            episodes,
-            seed: opts.seed,
-            ent_coef: agent.ent_coef(),
-            created_by: format!("protosac {}", env!("CARGO_PKG_VERSION")),
-            sim_eps: is_proto.then_some(opts.proto.sim_eps),
-            protosac: is_proto.then(|| opts.proto.clone()),
-            observation_normalization: "none".into(),
-        };
-        let tensors = agent.state_dict(Some(buffer));
+        let config = checkpoint_config(opts, agent, &obs_space, &act_space, step, episodes);
+        let bytes = checkpoint::encode(&latest, &agent.state_dict(Some(buffer)), &config)?;
         let step_path = ckpt_dir.join(format!("step_{step}.safetensors"));
-        checkpoint::save(&step_path, &tensors, &config)?;
-        checkpoint::save(&latest, &tensors, &config)?;
+        checkpoint::write_atomic(&step_path, &bytes)?;
+        checkpoint::write_atomic(&latest, &bytes)?;
         Ok(step_path)
     };
 
@@ -252,6 +234,36 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         eval,
         stopped_early,
     })
+}
+
+/// The config a checkpoint of `agent`, trained with `opts`, carries at `step`.
+pub fn checkpoint_config(
+    opts: &TrainOptions,
+    agent: &dyn Agent,
+    obs_space: &BoxSpace,
+    act_space: &BoxSpace,
+    step: u64,
+    episodes: u64,
+) -> CheckpointConfig {
+    let is_proto = agent.algo() == "protosac";
+    CheckpointConfig {
+        format_version: FORMAT_VERSION,
+        algo: agent.algo().into(),
+        env_id: opts.env_id.clone(),
+        observation_space: obs_space.clone(),
+        action_space: act_space.clone(),
+        architecture: agent.architecture(),
+        hyperparams: opts.hyperparams.clone(),
+        step,
+        updates: agent.n_updates(),
+        episodes,
+        seed: opts.seed,
+        ent_coef: agent.ent_coef(),
+        created_by: format!("protosac {}", env!("CARGO_PKG_VERSION")),
+        sim_eps: is_proto.then_some(opts.proto.sim_eps),
+        protosac: is_proto.then(|| opts.proto.clone()),
+        observation_normalization: "none".into(),
+    }
 }
 
 /// Appends one event to `prototype_events.jsonl`; a failed write warns and training goes on.
