@@ -30,6 +30,8 @@ def protosac_action(config, t, obs):
         z = z @ t[f"encoder.{k}.weight"].T + t[f"encoder.{k}.bias"]
         if layer["activation"] == "relu":
             z = np.maximum(z, 0)
+        elif layer["activation"] == "layernorm_tanh":
+            z = np.tanh((z - z.mean()) / np.sqrt(z.var() + 1e-5))
     d = np.linalg.norm(z[None, :] - t["actor.prototypes"], axis=1)  # distance to each prototype
     sim = np.log((d + 1) / (d + config["sim_eps"]))  # eq. 8
     logits = t["actor.tau"] * sim
@@ -49,6 +51,8 @@ def deterministic_action(config, t, obs):
     for k in range(len(config["architecture"]["actor_net_arch"])):
         h = np.maximum(h @ t[f"actor.latent_pi.{2 * k}.weight"].T + t[f"actor.latent_pi.{2 * k}.bias"], 0)
     mean = h @ t["actor.mu.weight"].T + t["actor.mu.bias"]
+    if config["hyperparams"]["use_sde"]:
+        mean = np.clip(mean, -2.0, 2.0)  # SB3's clip_mean with gSDE
     a = np.tanh(mean)
     low = np.array(config["action_space"]["low"], dtype=np.float32)
     high = np.array(config["action_space"]["high"], dtype=np.float32)

@@ -144,3 +144,53 @@ fn bad_input_gives_one_clear_line() {
     assert!(fails(&["eval", "--model", "/nonexistent/agent.safetensors"])
         .contains("/nonexistent/agent.safetensors"));
 }
+
+#[test]
+fn protosac_flags_reach_the_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("proto");
+    let stdout = tiny_train(
+        &run,
+        "250",
+        &[
+            "--algo",
+            "protosac",
+            "--prototypes",
+            "5",
+            "--no-orth-loss",
+            "--hp",
+            "warmup_updates=20",
+            "--eval-episodes",
+            "1",
+        ],
+    );
+    assert!(stdout.contains("trained 250 steps") && stdout.contains("eval: "), "{stdout}");
+    let model = run.join("agent.safetensors");
+    let v: serde_json::Value =
+        serde_json::from_str(&ok(&["inspect", "--model", model.to_str().unwrap()])).unwrap();
+    assert_eq!(v["config"]["algo"], "protosac");
+    assert_eq!(v["config"]["protosac"]["n_prototypes"], 5);
+    assert_eq!(v["config"]["protosac"]["orth_loss"], false);
+    assert_eq!(v["config"]["protosac"]["ent_loss"], true);
+    assert_eq!(v["config"]["sim_eps"], 1e-4);
+    assert_eq!(v["tensors"]["actor.prototypes"], serde_json::json!([5, 32]));
+    assert_eq!(v["tensors"]["actor.tau"], serde_json::json!([5]));
+    // Prototype events and the SB3-style monitor are in the run directory.
+    assert!(std::fs::read_to_string(run.join("prototype_events.jsonl"))
+        .unwrap()
+        .contains("prototypes_initialised"));
+    let monitor = std::fs::read_to_string(run.join("monitor.csv")).unwrap();
+    assert!(monitor.starts_with("r,l,t\n") && monitor.lines().count() == 2, "{monitor}");
+    assert!(fails(&[
+        "train",
+        "--algo",
+        "protosac",
+        "--prototypes",
+        "1",
+        "--steps",
+        "10",
+        "--out",
+        run.to_str().unwrap()
+    ])
+    .contains("n_prototypes must be at least 2"));
+}

@@ -18,7 +18,10 @@ fn numpy_recomputes_the_sac_action() {
 
 #[test]
 fn numpy_recomputes_the_protosac_action_from_interpretable_tensors() {
-    check_numpy("protosac", &["--prototypes", "8", "--hp", "warmup_updates=30", "--hp", "encoder_arch=[32, 16]"]);
+    check_numpy(
+        "protosac",
+        &["--prototypes", "8", "--hp", "warmup_updates=30", "--hp", "encoder_arch=[32, 16]"],
+    );
 }
 
 fn check_numpy(algo: &str, extra: &[&str]) {
@@ -26,7 +29,19 @@ fn check_numpy(algo: &str, extra: &[&str]) {
     let run = dir.path().join("run");
     let bin = env!("CARGO_BIN_EXE_protosac");
     let st = Command::new(bin)
-        .args(["train", "--env", "Pendulum-v1", "--algo", algo, "--steps", "200", "--seed", "1", "--eval-episodes", "0"])
+        .args([
+            "train",
+            "--env",
+            "Pendulum-v1",
+            "--algo",
+            algo,
+            "--steps",
+            "200",
+            "--seed",
+            "1",
+            "--eval-episodes",
+            "0",
+        ])
         .args(["--hp", "learning_starts=50", "--hp", "batch_size=16", "--out", run.to_str().unwrap()])
         .args(extra)
         .output()

@@ -46,7 +46,8 @@ fn interpretable_tensors_reproduce_the_trained_actor() {
         let s = env.step(&[a[0] * 2.0]);
         rb.add(&obs, &s.obs, &a, s.reward, s.terminated, k);
         obs = if s.truncated { env.reset(None) } else { s.obs };
-        let mut ctx = MaintainContext { buffer: &rb, step: k, episodes: 0, episode_ended: false, rng: &mut rng };
+        let mut ctx =
+            MaintainContext { buffer: &rb, step: k, episodes: 0, episode_ended: false, rng: &mut rng };
         agent.maintain(&mut ctx);
         if k >= 100 {
             agent.update(&rb.sample(32, &mut rng, Device::Cpu));
@@ -104,7 +105,7 @@ fn interpretable_tensors_reproduce_the_trained_actor() {
     assert!(drift.iter().all(|d| d.is_finite() && *d >= 0.0));
     assert_eq!(config.sim_eps, Some(1e-4));
     let enc = config.architecture.encoder.unwrap();
-    assert_eq!((enc[0].activation.as_str(), enc[1].activation.as_str()), ("relu", "identity"));
+    assert_eq!((enc[0].activation.as_str(), enc[1].activation.as_str()), ("relu", "layernorm_tanh"));
 
     // Restoring a fresh agent from the file gives the same actions.
     let mut other = ProtoSacAgent::new(3, 1, &hp, &proto, Device::Cpu).unwrap();

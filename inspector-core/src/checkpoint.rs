@@ -44,7 +44,7 @@ pub struct Architecture {
 pub struct LayerSpec {
     pub input: i64,
     pub output: i64,
-    /// `relu` or `identity`.
+    /// `relu`, or `layernorm_tanh` after the last encoder layer (see docs/checkpoint-format.md).
     pub activation: String,
 }
 
@@ -145,7 +145,8 @@ pub fn encode(path: &Path, tensors: &[(String, Tensor)], config: &CheckpointConf
     let config_json = serde_json::to_string(config).map_err(|e| CoreError::Invalid(e.to_string()))?;
     let metadata =
         HashMap::from([("config".to_string(), config_json), ("format".to_string(), "pt".to_string())]);
-    safetensors::serialize(views, &Some(metadata)).map_err(|e| CoreError::checkpoint(path, format!("serialising: {e}")))
+    safetensors::serialize(views, &Some(metadata))
+        .map_err(|e| CoreError::checkpoint(path, format!("serialising: {e}")))
 }
 
 /// Writes `bytes` to a temp file beside `path`, syncs it and renames it over `path`.

@@ -40,6 +40,10 @@ impl SacPolicy {
             config.observation_space.dim() as i64,
             config.action_space.dim() as i64,
             &config.architecture.actor_net_arch,
+            config
+                .hyperparams
+                .use_sde
+                .then_some((config.hyperparams.log_std_init, config.hyperparams.full_std)),
         );
         actor.load_state_dict(&tensors).map_err(|e| match e {
             CoreError::Invalid(m) => CoreError::checkpoint(path, m),
@@ -58,7 +62,7 @@ impl Policy for SacPolicy {
     }
     fn deterministic_actions(&self, obs: &[f32], n: usize) -> Vec<f32> {
         let x = Tensor::from_slice(obs).view([n as i64, self.obs_dim() as i64]).to_device(self.device);
-        let a = tch::no_grad(|| self.actor.dist(&x).mode());
+        let a = tch::no_grad(|| self.actor.mode(&x));
         Vec::<f32>::try_from(a.to_device(Device::Cpu).flatten(0, -1)).expect("f32 actions")
     }
 }
@@ -83,15 +87,24 @@ impl ProtoPolicy {
         let (config, t) = checkpoint::load(path)?;
         checkpoint::expect_algo(path, &config, &["protosac"])?;
         let bad = |m: &str| CoreError::checkpoint(path, m.to_string());
-        let layers = config.architecture.encoder.clone().ok_or_else(|| bad("config has no architecture.encoder"))?;
+        let layers =
+            config.architecture.encoder.clone().ok_or_else(|| bad("config has no architecture.encoder"))?;
         let sim_eps = config.sim_eps.ok_or_else(|| bad("config has no sim_eps"))?;
-        if layers.is_empty() || layers.iter().any(|l| !["relu", "identity"].contains(&l.activation.as_str())) {
-            return Err(bad("architecture.encoder must list layers with activation relu or identity"));
+        let n_layers = layers.len();
+        let valid = n_layers > 0
+            && layers[..n_layers - 1].iter().all(|l| l.activation == "relu")
+            && layers[n_layers - 1].activation == "layernorm_tanh";
+        if !valid {
+            return Err(bad("architecture.encoder must be relu layers followed by one layernorm_tanh layer"));
         }
         let hidden: Vec<i64> = layers[..layers.len() - 1].iter().map(|l| l.output).collect();
         let vs = nn::VarStore::new(device);
-        let mut encoder =
-            StateEncoder::new(&vs.root(), config.observation_space.dim() as i64, &hidden, layers[layers.len() - 1].output);
+        let mut encoder = StateEncoder::new(
+            &vs.root(),
+            config.observation_space.dim() as i64,
+            &hidden,
+            layers[layers.len() - 1].output,
+        );
         encoder.load_state_dict(&t, "encoder").map_err(|e| match e {
             CoreError::Invalid(m) => CoreError::checkpoint(path, m),
             other => other,
@@ -101,7 +114,11 @@ impl ProtoPolicy {
             (get("actor.prototypes")?, get("actor.tau")?, get("actor.mu")?, get("actor.sigma")?);
         let (n, h) = (prototypes.size()[0], prototypes.size()[1]);
         let a = config.action_space.dim() as i64;
-        if tau.size() != [n] || mu.size() != [n, a] || sigma.size() != [n, a] || h != layers[layers.len() - 1].output {
+        if tau.size() != [n]
+            || mu.size() != [n, a]
+            || sigma.size() != [n, a]
+            || h != layers[layers.len() - 1].output
+        {
             return Err(bad("prototype tensors have inconsistent shapes"));
         }
         Ok(Self { config, _vs: vs, encoder, prototypes, tau, mu, sigma, sim_eps, device })

@@ -40,6 +40,9 @@ pub struct SacHyperparams {
     /// Initial log std of the gSDE noise (`policy_kwargs.log_std_init`).
     pub log_std_init: f64,
     pub use_sde: bool,
+    /// gSDE: one std per (feature, action) pair, else per feature (`policy_kwargs.full_std`).
+    #[serde(default = "yes")]
+    pub full_std: bool,
     pub sde_sample_freq: i64,
     pub use_sde_at_warmup: bool,
 }
@@ -63,6 +66,7 @@ impl Default for SacHyperparams {
             net_arch: vec![256, 256],
             log_std_init: -3.0,
             use_sde: false,
+            full_std: true,
             sde_sample_freq: -1,
             use_sde_at_warmup: false,
         }
@@ -112,7 +116,12 @@ impl SacHyperparams {
 
     /// Applies a zoo-style YAML document for `env_id` on top of `self` (and of `proto`, which
     /// takes the ProtoSAC keys, when given).
-    pub fn apply_yaml(&mut self, text: &str, env_id: &str, mut proto: Option<&mut ProtoHyperparams>) -> Result<()> {
+    pub fn apply_yaml(
+        &mut self,
+        text: &str,
+        env_id: &str,
+        mut proto: Option<&mut ProtoHyperparams>,
+    ) -> Result<()> {
         let doc: serde_yaml::Value =
             serde_yaml::from_str(text).map_err(|e| CoreError::Hyperparams(format!("not valid YAML: {e}")))?;
         let map =
@@ -227,6 +236,15 @@ impl SacHyperparams {
                         .map(|s| s.trim().parse::<i64>().map_err(|_| err(format!("bad layer size `{s}`"))))
                         .collect::<Result<_>>()?;
                 }
+                "full_std" => {
+                    self.full_std = match v.trim() {
+                        "True" | "true" => true,
+                        "False" | "false" => false,
+                        _ => return Err(err(format!("bad full_std `{v}`"))),
+                    }
+                }
+                "use_expln" if v.trim() == "False" => {}
+                "clip_mean" if v.trim().parse::<f64>() == Ok(2.0) => {}
                 "log_std_init" => {
                     self.log_std_init =
                         v.trim().parse().map_err(|_| err(format!("bad log_std_init `{v}`")))?
@@ -329,7 +347,9 @@ impl ProtoHyperparams {
         let bad = |what: &str| CoreError::Hyperparams(format!("`{key}`: expected {what}, got {value:?}"));
         let num = || yaml_f64(value).ok_or_else(|| bad("a number"));
         let int = || {
-            yaml_f64(value).filter(|v| *v >= 0.0 && v.fract() == 0.0).ok_or_else(|| bad("a non-negative integer"))
+            yaml_f64(value)
+                .filter(|v| *v >= 0.0 && v.fract() == 0.0)
+                .ok_or_else(|| bad("a non-negative integer"))
         };
         let flag = || value.as_bool().ok_or_else(|| bad("true or false"));
         match key {
@@ -349,7 +369,12 @@ impl ProtoHyperparams {
                 let seq = value.as_sequence().ok_or_else(|| bad("a list of layer sizes"))?;
                 self.encoder_arch = seq
                     .iter()
-                    .map(|v| yaml_f64(v).filter(|x| *x >= 1.0).map(|x| x as i64).ok_or_else(|| bad("positive sizes")))
+                    .map(|v| {
+                        yaml_f64(v)
+                            .filter(|x| *x >= 1.0)
+                            .map(|x| x as i64)
+                            .ok_or_else(|| bad("positive sizes"))
+                    })
                     .collect::<Result<_>>()?;
             }
             _ => return Ok(false),
@@ -379,6 +404,10 @@ impl ProtoHyperparams {
         }
         Ok(())
     }
+}
+
+fn yes() -> bool {
+    true
 }
 
 fn yaml_f64(v: &serde_yaml::Value) -> Option<f64> {
@@ -473,7 +502,11 @@ Pendulum-v1:
         assert!(hp.apply_yaml("[1, 2", "X", None).is_err());
         let mut proto = ProtoHyperparams::default();
         hp.apply_yaml("n_prototypes: 10\northo_loss: false\n", "X", Some(&mut proto)).unwrap_err();
-        hp.apply_yaml("n_prototypes: 10\north_loss: false\nencoder_arch: [64, 64]\n", "X", Some(&mut proto)).unwrap();
-        assert_eq!((proto.n_prototypes, proto.orth_loss, proto.encoder_arch.clone()), (10, false, vec![64, 64]));
+        hp.apply_yaml("n_prototypes: 10\north_loss: false\nencoder_arch: [64, 64]\n", "X", Some(&mut proto))
+            .unwrap();
+        assert_eq!(
+            (proto.n_prototypes, proto.orth_loss, proto.encoder_arch.clone()),
+            (10, false, vec![64, 64])
+        );
     }
 }

@@ -5,7 +5,12 @@
 //! The two heads share their input, so they are kept as one fused `[2·A, H]` layer (one GEMM
 //! instead of two); checkpoints store them split, under SB3's names `actor.mu.*` and
 //! `actor.log_std.*`.
+//!
+//! With gSDE (`use_sde`), as SB3's actor: the mean head alone, clipped to [−2, 2]
+//! (`clip_mean=2.0`, SB3's Hardtanh), and `actor.log_std` is the gSDE log std [H, A] over the
+//! last hidden layer's features.
 
+use super::gsde::NoiseMatrix;
 use super::mlp::{Linear, Mlp};
 use super::squashed_gaussian::SquashedGaussian;
 use crate::checkpoint::TensorMap;
@@ -15,29 +20,89 @@ use tch::{nn, Tensor};
 /// SB3's clamp of the actor's log std.
 pub const LOG_STD_MIN: f64 = -20.0;
 pub const LOG_STD_MAX: f64 = 2.0;
+/// SB3's `clip_mean` of the gSDE actor.
+pub const SDE_CLIP_MEAN: f64 = 2.0;
+
+/// gSDE's parameters and current noise matrix.
+#[derive(Debug)]
+pub struct SacSde {
+    pub log_std: Tensor,
+    pub full_std: bool,
+    pub noise: NoiseMatrix,
+}
 
 #[derive(Debug)]
 pub struct SacActor {
     pub latent_pi: Mlp,
-    /// Fused mean / log-std head: rows [0, A) are `mu`, rows [A, 2A) are `log_std`.
+    /// Fused mean / log-std head: rows [0, A) are `mu`, rows [A, 2A) are `log_std`
+    /// (the mean alone with gSDE).
     head: Linear,
     act_dim: i64,
+    pub sde: Option<SacSde>,
 }
 
 impl SacActor {
-    pub fn new(path: &nn::Path, obs_dim: i64, act_dim: i64, net_arch: &[i64]) -> Self {
+    /// `sde`: Some((log_std_init, full_std)) for gSDE.
+    pub fn new(
+        path: &nn::Path,
+        obs_dim: i64,
+        act_dim: i64,
+        net_arch: &[i64],
+        sde: Option<(f64, bool)>,
+    ) -> Self {
         let latent_pi = Mlp::new(&(path / "latent_pi"), obs_dim, net_arch, true);
         let hidden = latent_pi.output_dim();
-        let head = Linear::new(path, "head", hidden, 2 * act_dim);
-        Self { latent_pi, head, act_dim }
+        let head = Linear::new(path, "head", hidden, if sde.is_some() { act_dim } else { 2 * act_dim });
+        let sde = sde.map(|(init, full_std)| SacSde {
+            log_std: path.var(
+                "log_std",
+                &[hidden, if full_std { act_dim } else { 1 }],
+                nn::Init::Const(init),
+            ),
+            full_std,
+            noise: NoiseMatrix::new(hidden, act_dim, path.device()),
+        });
+        Self { latent_pi, head, act_dim, sde }
     }
 
-    /// The action distribution for a batch of observations [B, obs_dim].
+    /// The action distribution for a batch of observations [B, obs_dim] (without gSDE).
     pub fn dist(&self, obs: &Tensor) -> SquashedGaussian {
         let out = self.head.forward(&self.latent_pi.forward(obs));
         let parts = out.split(self.act_dim, -1);
         let log_std = parts[1].clamp(LOG_STD_MIN, LOG_STD_MAX);
         SquashedGaussian::new(parts[0].shallow_clone(), log_std)
+    }
+
+    /// A sampled action in [-1, 1] with log π: reparameterised Gaussian noise, or gSDE's
+    /// state-dependent noise of the current matrix.
+    pub fn sample_with_log_prob(&self, obs: &Tensor) -> (Tensor, Tensor) {
+        match &self.sde {
+            None => self.dist(obs).rsample_with_log_prob(),
+            Some(sde) => {
+                let latent = self.latent_pi.forward(obs);
+                let mean = self.head.forward(&latent).clamp(-SDE_CLIP_MEAN, SDE_CLIP_MEAN);
+                let std = sde.log_std.exp();
+                let std = if sde.full_std { std } else { std.expand([-1, self.act_dim], false) };
+                sde.noise.sample_with_log_prob(&mean, &latent, &std)
+            }
+        }
+    }
+
+    /// The deterministic action tanh(mean).
+    pub fn mode(&self, obs: &Tensor) -> Tensor {
+        match &self.sde {
+            None => self.dist(obs).mode(),
+            Some(_) => {
+                self.head.forward(&self.latent_pi.forward(obs)).clamp(-SDE_CLIP_MEAN, SDE_CLIP_MEAN).tanh()
+            }
+        }
+    }
+
+    /// Draws a new gSDE noise matrix (no-op without gSDE).
+    pub fn reset_noise(&mut self) {
+        if let Some(sde) = &mut self.sde {
+            sde.noise.resample();
+        }
     }
 
     /// Tensors under SB3's state_dict names (prefix `actor.`).
@@ -51,8 +116,13 @@ impl SacActor {
         let b = self.head.bias.detach().split(self.act_dim, 0);
         out.push(("actor.mu.weight".into(), w[0].contiguous()));
         out.push(("actor.mu.bias".into(), b[0].contiguous()));
-        out.push(("actor.log_std.weight".into(), w[1].contiguous()));
-        out.push(("actor.log_std.bias".into(), b[1].contiguous()));
+        match &self.sde {
+            None => {
+                out.push(("actor.log_std.weight".into(), w[1].contiguous()));
+                out.push(("actor.log_std.bias".into(), b[1].contiguous()));
+            }
+            Some(sde) => out.push(("actor.log_std".into(), sde.log_std.detach().copy())),
+        }
         out
     }
 
@@ -62,6 +132,11 @@ impl SacActor {
             for (k, l) in self.latent_pi.layers.iter_mut().enumerate() {
                 t.copy_into(&format!("actor.latent_pi.{}.weight", 2 * k), &mut l.weight)?;
                 t.copy_into(&format!("actor.latent_pi.{}.bias", 2 * k), &mut l.bias)?;
+            }
+            if let Some(sde) = &mut self.sde {
+                t.copy_into("actor.log_std", &mut sde.log_std)?;
+                t.copy_into("actor.mu.weight", &mut self.head.weight)?;
+                return t.copy_into("actor.mu.bias", &mut self.head.bias);
             }
             let w = Tensor::cat(&[t.get("actor.mu.weight")?, t.get("actor.log_std.weight")?], 0);
             let b = Tensor::cat(&[t.get("actor.mu.bias")?, t.get("actor.log_std.bias")?], 0);

@@ -6,11 +6,26 @@ use crate::checkpoint::{copy_checked, LayerSpec, TensorMap};
 use crate::error::Result;
 use tch::{nn, Tensor};
 
-/// f_s: Linear layers with ReLU after each hidden layer and none after the last, so z can take
-/// any sign (prototypes live in the whole latent space).
+/// f_s: Linear layers with ReLU after each hidden layer; after the last, `layernorm_tanh`
+/// (as the shared encoders of SAC-AE and DrQ): z = tanh((x − mean x) / sqrt(var x + 1e-5)),
+/// mean and (biased) variance over the H latent dimensions, no affine parameters.
+///
+/// Why: eq. 8's similarity log((d + 1)/(d + ε)) only discriminates for distances of order 1
+/// (for d ≫ 1 it is ≈ 1/d for every prototype). A critic-trained linear output drifts to norms
+/// of ~30 (measured on Pendulum: distances 14–33, P nearly uniform); normalising and bounding z
+/// keeps ‖z‖ ≈ √H·0.6 and distances in the range where prototypes can tell states apart.
 #[derive(Debug)]
 pub struct StateEncoder {
     pub mlp: Mlp,
+}
+
+/// The LayerNorm epsilon of the encoder's output activation (PyTorch's default).
+pub const LAYERNORM_EPS: f64 = 1e-5;
+
+/// The output activation of f_s, see [`StateEncoder`].
+pub fn layernorm_tanh(x: &Tensor) -> Tensor {
+    let h = *x.size().last().expect("rank >= 1");
+    x.layer_norm([h], None::<&Tensor>, None::<&Tensor>, LAYERNORM_EPS, false).tanh()
 }
 
 impl StateEncoder {
@@ -21,7 +36,7 @@ impl StateEncoder {
     }
 
     pub fn forward(&self, obs: &Tensor) -> Tensor {
-        self.mlp.forward(obs)
+        layernorm_tanh(&self.mlp.forward(obs))
     }
 
     /// The config's description of each layer, in order.
@@ -34,7 +49,7 @@ impl StateEncoder {
             .map(|(k, l)| LayerSpec {
                 input: l.weight.size()[1],
                 output: l.weight.size()[0],
-                activation: if k + 1 < n { "relu" } else { "identity" }.into(),
+                activation: if k + 1 < n { "relu" } else { "layernorm_tanh" }.into(),
             })
             .collect()
     }
@@ -75,7 +90,11 @@ impl ActionEncoder {
     }
 
     pub fn spec(&self) -> LayerSpec {
-        LayerSpec { input: self.layer.weight.size()[1], output: self.layer.weight.size()[0], activation: "relu".into() }
+        LayerSpec {
+            input: self.layer.weight.size()[1],
+            output: self.layer.weight.size()[0],
+            activation: "relu".into(),
+        }
     }
 
     pub fn state_dict(&self, prefix: &str) -> Vec<(String, Tensor)> {

@@ -4,11 +4,13 @@
 //! - [`actor`]: the SAC actor (MLP → mean, log std);
 //! - [`critic`]: twin Q-networks evaluated as one batched ensemble;
 //! - [`proto_actor`]: the ProtoActor of ProtoSAC (eq. 8–11, 13–15);
-//! - [`encoders`]: ProtoSAC's state encoder f_s and action encoder f_a.
+//! - [`encoders`]: ProtoSAC's state encoder f_s and action encoder f_a;
+//! - [`gsde`]: generalised state-dependent exploration (SB3 semantics).
 
 pub mod actor;
 pub mod critic;
 pub mod encoders;
+pub mod gsde;
 pub mod mlp;
 pub mod proto_actor;
 pub mod squashed_gaussian;

@@ -61,10 +61,13 @@ impl ProtoActor {
     pub fn new(path: &nn::Path, n: i64, latent_dim: i64, act_dim: i64, sim_eps: f64) -> Self {
         // Placeholders: prototypes are set from encoded replay states (eq. 12) before use.
         let prototypes = path.var("prototypes", &[n, latent_dim], Init::Randn { mean: 0.0, stdev: 1.0 });
-        // τ ~ U(0.5, 1.5) through the inverse softplus.
+        // τ ~ U(0.5, 1.5) through the inverse softplus (ProtoSacAgent re-draws it when it
+        // chooses the prototypes).
         let tau_raw = path.var("tau_raw", &[n], Init::Const(0.0));
         tch::no_grad(|| {
-            let _ = tau_raw.shallow_clone().copy_(&inverse_softplus(&(Tensor::rand([n], (Kind::Float, path.device())) + 0.5)));
+            let _ = tau_raw
+                .shallow_clone()
+                .copy_(&inverse_softplus(&(Tensor::rand([n], (Kind::Float, path.device())) + 0.5)));
         });
         // As SAC's initial policy: mean 0, σ = 1.
         let mu = path.var("mu", &[n, act_dim], Init::Const(0.0));
@@ -118,13 +121,23 @@ impl ProtoActor {
         (weights * weights.clamp_min(1e-30).log()).sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float)
     }
 
-    /// Replaces prototype `i` with latent `z` [H], Gaussian (μ, σ) and a fresh random τ.
-    pub fn set_prototype(&mut self, i: i64, z: &Tensor, mu: &Tensor, sigma: &Tensor) {
+    /// Replaces prototype `i` with latent `z` [H], Gaussian (μ, σ) and a random τ drawn
+    /// uniformly from (tau_low, tau_high).
+    pub fn set_prototype(
+        &mut self,
+        i: i64,
+        z: &Tensor,
+        mu: &Tensor,
+        sigma: &Tensor,
+        tau_low: f64,
+        tau_high: f64,
+    ) {
         tch::no_grad(|| {
             self.prototypes.get(i).copy_(z);
             self.mu.get(i).copy_(mu);
             self.log_sigma.get(i).copy_(&sigma.log());
-            let tau = Tensor::rand([1], (Kind::Float, self.tau_raw.device())) + 0.5;
+            let u = Tensor::rand([1], (Kind::Float, self.tau_raw.device()));
+            let tau = (u * (tau_high - tau_low) + tau_low).clamp_min(1e-6);
             self.tau_raw.get(i).copy_(&inverse_softplus(&tau).squeeze());
         });
     }

@@ -46,6 +46,16 @@ impl SquashedGaussian {
         (action.shallow_clone(), gaussian - tanh_log_det(&action))
     }
 
+    /// a = tanh(mean + offset) for a given perturbation of u (gSDE's φ(s)·E), with log π(a).
+    pub fn squash_offset_with_log_prob(&self, offset: &Tensor) -> (Tensor, Tensor) {
+        let u = &self.mean + offset;
+        let action = u.tanh();
+        let z = offset / self.log_std.exp();
+        let gaussian =
+            (z.square() * -0.5 - &self.log_std - HALF_LOG_2PI).sum_dim_intlist(-1, false, tch::Kind::Float);
+        (action.shallow_clone(), gaussian - tanh_log_det(&action))
+    }
+
     /// log π(a) for given squashed actions a in (-1, 1) (SB3: inverts tanh with atanh).
     pub fn log_prob(&self, action: &Tensor) -> Tensor {
         // SB3 clamps before atanh to keep it finite at ±1.

@@ -54,6 +54,8 @@ pub trait Agent {
     fn set_n_updates(&mut self, n: u64);
     fn ent_coef(&self) -> f64;
     fn architecture(&self) -> Architecture;
+    /// Draws a new gSDE noise matrix (no-op without gSDE).
+    fn reset_noise(&mut self) {}
     /// Periodic structural work (prototype initialisation, replacement, projection).
     fn maintain(&mut self, _ctx: &mut MaintainContext) -> Vec<AgentEvent> {
         Vec::new()

@@ -27,9 +27,13 @@ use crate::error::{CoreError, Result};
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
 use crate::policy::critic::TwinCritic;
 use crate::policy::encoders::{ActionEncoder, StateEncoder};
-use crate::policy::proto_actor::ProtoActor;
+use crate::policy::gsde::NoiseMatrix;
+use crate::policy::proto_actor::{ProtoActor, ProtoOutput};
 use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
+
+/// τ of prototypes chosen from scratch: uniform in this range.
+const INIT_TAU: (f64, f64) = (0.5, 1.5);
 
 /// The critic side: f_s, f_a and the twin MLP on [z, f_a(a)].
 struct ProtoCritic {
@@ -88,6 +92,8 @@ pub struct ProtoSacAgent {
     /// (target, online) parameter pairs matched by name, for the Polyak update.
     polyak_pairs: Vec<(Tensor, Tensor)>,
     entropy: EntropyCoef,
+    /// gSDE's noise matrix over the prototype weights (None without gSDE).
+    sde: Option<NoiseMatrix>,
     pub n_updates: u64,
     /// Source state and step of each prototype (the replay state it was set from).
     pub source_states: Vec<Vec<f32>>,
@@ -98,16 +104,22 @@ pub struct ProtoSacAgent {
 }
 
 impl ProtoSacAgent {
-    pub fn new(obs_dim: i64, act_dim: i64, hp: &SacHyperparams, php: &ProtoHyperparams, device: Device) -> Result<Self> {
+    pub fn new(
+        obs_dim: i64,
+        act_dim: i64,
+        hp: &SacHyperparams,
+        php: &ProtoHyperparams,
+        device: Device,
+    ) -> Result<Self> {
         hp.validate()?;
         php.validate()?;
-        if hp.use_sde {
-            return Err(CoreError::Hyperparams(
-                "use_sde (gSDE) is not implemented yet; set use_sde: false in --hyperparams".into(),
-            ));
-        }
         let actor_vs = nn::VarStore::new(device);
         let actor = ProtoActor::new(&actor_vs.root(), php.n_prototypes, php.latent_dim, act_dim, php.sim_eps);
+        // gSDE: prototype i owns noise row i, scaled by σ_i, initialised to log_std_init.
+        let sde = hp.use_sde.then(|| {
+            let _ = tch::no_grad(|| actor.log_sigma.shallow_clone().fill_(hp.log_std_init));
+            NoiseMatrix::new(php.n_prototypes, act_dim, device)
+        });
         let actor_opt = nn::Adam::default().build(&actor_vs, hp.learning_rate)?;
         let critic_vs = nn::VarStore::new(device);
         let critic = ProtoCritic::new(&critic_vs.root(), obs_dim, act_dim, hp, php);
@@ -117,11 +129,8 @@ impl ProtoSacAgent {
         target_vs.copy(&critic_vs)?;
         target_vs.freeze();
         let online = critic_vs.variables();
-        let mut polyak_pairs: Vec<(Tensor, Tensor)> = target_vs
-            .variables()
-            .into_iter()
-            .map(|(name, t)| (t, online[&name].shallow_clone()))
-            .collect();
+        let mut polyak_pairs: Vec<(Tensor, Tensor)> =
+            target_vs.variables().into_iter().map(|(name, t)| (t, online[&name].shallow_clone())).collect();
         polyak_pairs.shrink_to_fit();
         let n = php.n_prototypes as usize;
         Ok(Self {
@@ -140,6 +149,7 @@ impl ProtoSacAgent {
             critic_target,
             polyak_pairs,
             entropy: EntropyCoef::new(hp, act_dim),
+            sde,
             n_updates: 0,
             source_states: vec![Vec::new(); n],
             source_steps: vec![0; n],
@@ -152,6 +162,15 @@ impl ProtoSacAgent {
     /// z = f_s(s) without gradients.
     pub fn encode(&self, obs: &Tensor) -> Tensor {
         tch::no_grad(|| self.critic.encoder.forward(obs))
+    }
+
+    /// a ~ π with log π, from the mixture: Gaussian noise N(μ_z, σ_z) (eq. 11), or with gSDE
+    /// the noise P·(σ ⊙ ξ) of the current matrix, whose features are the prototype weights P.
+    fn sample(&self, out: &ProtoOutput) -> (Tensor, Tensor) {
+        match &self.sde {
+            None => out.dist().rsample_with_log_prob(),
+            Some(noise) => noise.sample_with_log_prob(&out.mean, &out.weights, &self.actor.sigma()),
+        }
     }
 
     fn actor_phase(&self) -> bool {
@@ -188,7 +207,7 @@ impl ProtoSacAgent {
             changes.push(self.change(i, ctx.buffer, row));
             let mu = self.actor.mu.get(i as i64).detach();
             let sigma = self.actor.sigma().get(i as i64).detach();
-            self.actor.set_prototype(i as i64, &z.get(j), &mu, &sigma);
+            self.actor.set_prototype(i as i64, &z.get(j), &mu, &sigma, INIT_TAU.0, INIT_TAU.1);
             self.source_states[i] = ctx.buffer.observation(row).to_vec();
             self.source_steps[i] = ctx.buffer.step_of(row);
         }
@@ -210,7 +229,8 @@ impl ProtoSacAgent {
         }
         let (idx, _obs, z) = self.candidate_pool(ctx);
         let keep: Vec<i64> = (0..tau.len() as i64).filter(|i| !low.contains(&(*i as usize))).collect();
-        let kept = self.actor.prototypes.detach().index_select(0, &Tensor::from_slice(&keep).to_device(self.device));
+        let kept =
+            self.actor.prototypes.detach().index_select(0, &Tensor::from_slice(&keep).to_device(self.device));
         let picks = select_least_similar(&self.actor, &z, Some(&kept), low.len());
         // μ and σ "that would have been assigned had the state been encountered": the current
         // mixture, computed before any prototype changes.
@@ -221,11 +241,19 @@ impl ProtoSacAgent {
             let row = idx[j as usize];
             changes.push(self.change(i, ctx.buffer, row));
             let (mu, sigma) = (mixture.mean.get(k as i64), mixture.std.get(k as i64));
-            self.actor.set_prototype(i as i64, &z.get(j), &mu, &sigma);
+            // "A randomly initialised τ", drawn below the threshold that removed its
+            // predecessor: a new prototype starts among the less important ones instead of
+            // taking over the softmax (learned τ shrink under L_τ far below the initial range).
+            self.actor.set_prototype(i as i64, &z.get(j), &mu, &sigma, 0.0, threshold);
             self.source_states[i] = ctx.buffer.observation(row).to_vec();
             self.source_steps[i] = ctx.buffer.step_of(row);
         }
-        Some(AgentEvent::PrototypesReplaced { step: ctx.step, episodes: ctx.episodes, tau_threshold: threshold, changes })
+        Some(AgentEvent::PrototypesReplaced {
+            step: ctx.step,
+            episodes: ctx.episodes,
+            tau_threshold: threshold,
+            changes,
+        })
     }
 
     /// For each prototype: the pool row nearest in latent space and that distance.
@@ -278,31 +306,34 @@ impl Agent for ProtoSacAgent {
 
     fn act(&self, obs: &Tensor, deterministic: bool) -> Tensor {
         tch::no_grad(|| {
-            let dist = self.actor.forward(&self.critic.encoder.forward(obs)).dist();
+            let out = self.actor.forward(&self.critic.encoder.forward(obs));
             if deterministic {
-                dist.mode()
+                out.mean.tanh()
             } else {
-                dist.rsample_with_log_prob().0
+                self.sample(&out).0
             }
         })
     }
 
     fn update(&mut self, batch: &Batch) -> UpdateStats {
         let actor_phase = self.actor_phase();
-        // 1. a ~ π(z) on the detached latent of s.
+        // 1. a ~ π(z) on the detached latent of s (gSDE: a new noise matrix per step, as SB3).
+        self.reset_noise();
         let z = self.critic.encoder.forward(&batch.obs);
         let proto = self.actor.forward(&z.detach());
-        let (actions_pi, log_prob) = proto.dist().rsample_with_log_prob();
+        let (actions_pi, log_prob) = self.sample(&proto);
 
-        // 2. α, read before its update; learned only once the actor learns.
+        // 2. α, read before its update. It learns during the warm-up too (as SB3's loop would
+        // with only the actor step skipped), so the actor phase starts with an α matched to
+        // the policy's entropy rather than the initial 1.0, whose α·L_ent would flatten P.
         let ent_coef = self.entropy.value();
         let mean_log_prob = log_prob.detach().mean(Kind::Float).double_value(&[]);
-        let ent_coef_loss = if actor_phase { self.entropy.update(mean_log_prob) } else { 0.0 };
+        let ent_coef_loss = self.entropy.update(mean_log_prob);
 
         // 3. Soft Bellman target (eq. 4): online f_s for π(s'), target f_s for Q̄.
         let target_q: Tensor = tch::no_grad(|| {
             let next_z = self.critic.encoder.forward(&batch.next_obs);
-            let (next_actions, next_log_prob) = self.actor.forward(&next_z).dist().rsample_with_log_prob();
+            let (next_actions, next_log_prob) = self.sample(&self.actor.forward(&next_z));
             let next_zt = self.critic_target.encoder.forward(&batch.next_obs);
             let next_q = self.critic_target.q_values(&next_zt, &next_actions).amin(0, false);
             soft_target(&batch.rewards, &batch.dones, self.hp.gamma, &next_q, &next_log_prob, ent_coef)
@@ -352,6 +383,11 @@ impl Agent for ProtoSacAgent {
         stats
     }
 
+    fn reset_noise(&mut self) {
+        if let Some(noise) = &mut self.sde {
+            noise.resample();
+        }
+    }
     fn n_updates(&self) -> u64 {
         self.n_updates
     }
@@ -420,17 +456,22 @@ impl Agent for ProtoSacAgent {
         out.push(("log_ent_coef".into(), Tensor::from_slice(&[self.entropy.value().ln() as f32])));
         let n = self.php.n_prototypes;
         let od = self.obs_dim as usize;
-        let sources: Vec<f32> =
-            self.source_states.iter().flat_map(|s| if s.is_empty() { vec![f32::NAN; od] } else { s.clone() }).collect();
+        let sources: Vec<f32> = self
+            .source_states
+            .iter()
+            .flat_map(|s| if s.is_empty() { vec![f32::NAN; od] } else { s.clone() })
+            .collect();
         out.push(("actor.source_states".into(), Tensor::from_slice(&sources).view([n, self.obs_dim])));
         let steps: Vec<f32> = self.source_steps.iter().map(|&s| s as f32).collect();
         out.push(("actor.source_steps".into(), Tensor::from_slice(&steps)));
         if let Some(buffer) = buffer.filter(|b| !b.is_empty()) {
             // Drift: distance from each prototype to its nearest encoded replay state.
-            let idx: Vec<usize> = (0..buffer.len()).step_by((buffer.len() / self.php.candidate_pool).max(1)).collect();
+            let idx: Vec<usize> =
+                (0..buffer.len()).step_by((buffer.len() / self.php.candidate_pool).max(1)).collect();
             let z = self.encode(&buffer.observations(&idx, self.device));
             let (arg, dist) = self.nearest(&z);
-            let nearest: Vec<f32> = arg.iter().flat_map(|&j| buffer.observation(idx[j as usize]).to_vec()).collect();
+            let nearest: Vec<f32> =
+                arg.iter().flat_map(|&j| buffer.observation(idx[j as usize]).to_vec()).collect();
             out.push(("actor.nearest_states".into(), Tensor::from_slice(&nearest).view([n, self.obs_dim])));
             out.push(("actor.drift".into(), Tensor::from_slice(&dist)));
         }
@@ -444,11 +485,13 @@ impl Agent for ProtoSacAgent {
         self.critic_target.encoder.load_state_dict(t, "critic_target.encoder")?;
         self.critic_target.load_state_dict(t, "critic_target")?;
         self.entropy.set_log_alpha(t.get("log_ent_coef")?.double_value(&[0]));
-        let sources = Vec::<f32>::try_from(t.get("actor.source_states")?.flatten(0, -1)).map_err(CoreError::Torch)?;
+        let sources =
+            Vec::<f32>::try_from(t.get("actor.source_states")?.flatten(0, -1)).map_err(CoreError::Torch)?;
         let steps = Vec::<f32>::try_from(t.get("actor.source_steps")?).map_err(CoreError::Torch)?;
         let od = self.obs_dim as usize;
         for (i, chunk) in sources.chunks(od).enumerate().take(self.source_states.len()) {
-            self.source_states[i] = if chunk.iter().any(|v| v.is_nan()) { Vec::new() } else { chunk.to_vec() };
+            self.source_states[i] =
+                if chunk.iter().any(|v| v.is_nan()) { Vec::new() } else { chunk.to_vec() };
             self.source_steps[i] = steps.get(i).copied().unwrap_or(0.0) as u64;
         }
         let _ = (&self.critic_vs, &self.target_vs);

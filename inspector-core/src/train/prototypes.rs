@@ -9,11 +9,18 @@ use tch::{Kind, Tensor};
 
 /// Greedy eq. 12: indices of `k` rows of `candidates` [M, H] least similar to `existing`
 /// [E, H] (E may be 0; the first pick is then the first candidate, so shuffle the pool).
-pub fn select_least_similar(actor: &ProtoActor, candidates: &Tensor, existing: Option<&Tensor>, k: usize) -> Vec<i64> {
+pub fn select_least_similar(
+    actor: &ProtoActor,
+    candidates: &Tensor,
+    existing: Option<&Tensor>,
+    k: usize,
+) -> Vec<i64> {
     tch::no_grad(|| {
         let m = candidates.size()[0];
         let mut sim_sum = match existing {
-            Some(e) if e.size()[0] > 0 => actor.similarity(candidates, e).1.sum_dim_intlist(-1, false, Kind::Float),
+            Some(e) if e.size()[0] > 0 => {
+                actor.similarity(candidates, e).1.sum_dim_intlist(-1, false, Kind::Float)
+            }
             _ => Tensor::zeros([m], (Kind::Float, candidates.device())),
         };
         let mut chosen = Vec::with_capacity(k);

@@ -58,7 +58,15 @@ impl ReplayBuffer {
     }
 
     /// Stores one transition; `action` is in the policy's [-1, 1] units.
-    pub fn add(&mut self, obs: &[f32], next_obs: &[f32], action: &[f32], reward: f64, terminated: bool, step: u64) {
+    pub fn add(
+        &mut self,
+        obs: &[f32],
+        next_obs: &[f32],
+        action: &[f32],
+        reward: f64,
+        terminated: bool,
+        step: u64,
+    ) {
         debug_assert_eq!(obs.len(), self.obs_dim);
         debug_assert_eq!(action.len(), self.act_dim);
         let done = if terminated { 1.0 } else { 0.0 };

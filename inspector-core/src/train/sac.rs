@@ -17,7 +17,7 @@ use super::bellman::{critic_loss, soft_target};
 use super::entropy::EntropyCoef;
 use super::replay_buffer::{Batch, ReplayBuffer};
 use crate::checkpoint::{Architecture, TensorMap};
-use crate::error::{CoreError, Result};
+use crate::error::Result;
 use crate::hyperparams::SacHyperparams;
 use crate::policy::actor::SacActor;
 use crate::policy::critic::TwinCritic;
@@ -58,13 +58,9 @@ pub struct SacAgent {
 impl SacAgent {
     pub fn new(obs_dim: i64, act_dim: i64, hp: &SacHyperparams, device: Device) -> Result<Self> {
         hp.validate()?;
-        if hp.use_sde {
-            return Err(CoreError::Hyperparams(
-                "use_sde (gSDE) is not implemented yet; set use_sde: false in --hyperparams".into(),
-            ));
-        }
         let actor_vs = nn::VarStore::new(device);
-        let actor = SacActor::new(&actor_vs.root(), obs_dim, act_dim, &hp.net_arch);
+        let sde = hp.use_sde.then_some((hp.log_std_init, hp.full_std));
+        let actor = SacActor::new(&actor_vs.root(), obs_dim, act_dim, &hp.net_arch, sde);
         let actor_opt = nn::Adam::default().build(&actor_vs, hp.learning_rate)?;
         let critic_vs = nn::VarStore::new(device);
         let critic = TwinCritic::new(&critic_vs.root(), obs_dim + act_dim, &hp.net_arch, 2);
@@ -95,19 +91,19 @@ impl SacAgent {
     /// Actions in [-1, 1] for a batch of observations [B, obs_dim] (no gradients).
     pub fn act(&self, obs: &Tensor, deterministic: bool) -> Tensor {
         tch::no_grad(|| {
-            let dist = self.actor.dist(obs);
             if deterministic {
-                dist.mode()
+                self.actor.mode(obs)
             } else {
-                dist.rsample_with_log_prob().0
+                self.actor.sample_with_log_prob(obs).0
             }
         })
     }
 
     /// One SAC gradient step on `batch` (see the module doc for the order).
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
-        // 1. a ~ π(s), log π(a|s).
-        let (actions_pi, log_prob) = self.actor.dist(&batch.obs).rsample_with_log_prob();
+        // 1. a ~ π(s), log π(a|s) (gSDE: a fresh noise matrix per gradient step, as SB3).
+        self.actor.reset_noise();
+        let (actions_pi, log_prob) = self.actor.sample_with_log_prob(&batch.obs);
         let log_prob = log_prob.unsqueeze(-1);
 
         // 2. Entropy coefficient (α read before its update, as SB3).
@@ -117,7 +113,7 @@ impl SacAgent {
 
         // 3. Soft Bellman target (eq. 4).
         let target_q: Tensor = tch::no_grad(|| {
-            let (next_actions, next_log_prob) = self.actor.dist(&batch.next_obs).rsample_with_log_prob();
+            let (next_actions, next_log_prob) = self.actor.sample_with_log_prob(&batch.next_obs);
             let next_q = self.critic_target.min_q(&Tensor::cat(&[&batch.next_obs, &next_actions], 1));
             soft_target(&batch.rewards, &batch.dones, self.hp.gamma, &next_q, &next_log_prob, ent_coef)
         });
@@ -203,6 +199,9 @@ impl Agent for SacAgent {
     }
     fn architecture(&self) -> Architecture {
         SacAgent::architecture(self)
+    }
+    fn reset_noise(&mut self) {
+        self.actor.reset_noise();
     }
     fn state_dict(&self, _buffer: Option<&ReplayBuffer>) -> Vec<(String, Tensor)> {
         SacAgent::state_dict(self)

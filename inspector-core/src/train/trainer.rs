@@ -94,7 +94,9 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let mut agent: Box<dyn Agent> = match opts.algo.as_str() {
         "sac" => Box::new(SacAgent::new(od as i64, ad as i64, hp, opts.device)?),
         "protosac" => Box::new(ProtoSacAgent::new(od as i64, ad as i64, hp, &opts.proto, opts.device)?),
-        other => return Err(CoreError::Invalid(format!("unknown algo `{other}` (available: sac, protosac)"))),
+        other => {
+            return Err(CoreError::Invalid(format!("unknown algo `{other}` (available: sac, protosac)")))
+        }
     };
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5ac0_5ac0);
     let (mut num_timesteps, mut episodes) = (0u64, 0u64);
@@ -149,6 +151,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let mut episode_returns = Vec::new();
     let learning_starts = hp.learning_starts as u64;
     let started = Instant::now();
+    let mut monitor = Monitor::open(&opts.out_dir.join("monitor.csv"));
     let mut stopped_early = false;
     let mut last_saved = None;
 
@@ -157,8 +160,20 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             stopped_early = true;
             break;
         }
+        // gSDE (SB3 `collect_rollouts`): a new noise matrix at each rollout start (a rollout is
+        // `train_freq` steps) and every `sde_sample_freq` steps within it.
+        if hp.use_sde {
+            let in_rollout = run_step % hp.train_freq as u64;
+            let every = hp.sde_sample_freq;
+            if in_rollout == 0 || (every > 0 && in_rollout.is_multiple_of(every as u64)) {
+                agent.reset_noise();
+            }
+        }
         // SB3 `_sample_action`: random before learning_starts (fresh runs only).
-        let buffer_action: Vec<f32> = if num_timesteps < learning_starts && opts.resume.is_none() {
+        let buffer_action: Vec<f32> = if num_timesteps < learning_starts
+            && opts.resume.is_none()
+            && !(hp.use_sde && hp.use_sde_at_warmup)
+        {
             let a: Vec<f32> =
                 act_space.low.iter().zip(&act_space.high).map(|(&lo, &hi)| rng.gen_range(lo..=hi)).collect();
             act_space.scale(&a)
@@ -181,6 +196,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             progress.episodes = episodes;
             progress.last_episode_return = Some(ep_return);
             cb.on_episode(&progress, ep_return, ep_len);
+            monitor.episode(ep_return, ep_len, started.elapsed().as_secs_f64());
             ep_return = 0.0;
             ep_len = 0;
             obs = env.reset(None);
@@ -198,7 +214,8 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             }
             progress.updates = agent.n_updates();
         }
-        let mut ctx = MaintainContext { buffer: &buffer, step: num_timesteps, episodes, episode_ended, rng: &mut rng };
+        let mut ctx =
+            MaintainContext { buffer: &buffer, step: num_timesteps, episodes, episode_ended, rng: &mut rng };
         for event in agent.maintain(&mut ctx) {
             log_event(&events_path, &event);
             cb.on_agent_event(&event);
@@ -234,6 +251,42 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         eval,
         stopped_early,
     })
+}
+
+/// `monitor.csv` in SB3's `Monitor` layout (`r,l,t`: return, length, seconds since start),
+/// appended per episode. Like every log, a failed write warns once and training goes on.
+struct Monitor {
+    file: Option<std::fs::File>,
+}
+
+impl Monitor {
+    fn open(path: &Path) -> Self {
+        use std::io::Write;
+        let fresh = !path.exists();
+        let file = std::fs::OpenOptions::new().create(true).append(true).open(path).and_then(|mut f| {
+            if fresh {
+                writeln!(f, "r,l,t")?;
+            }
+            Ok(f)
+        });
+        match file {
+            Ok(f) => Self { file: Some(f) },
+            Err(e) => {
+                eprintln!("warning: not writing {}: {e}", path.display());
+                Self { file: None }
+            }
+        }
+    }
+
+    fn episode(&mut self, ret: f64, len: usize, t: f64) {
+        use std::io::Write;
+        if let Some(f) = &mut self.file {
+            if let Err(e) = writeln!(f, "{ret:.6},{len},{t:.3}") {
+                eprintln!("warning: stopped writing monitor.csv: {e}");
+                self.file = None;
+            }
+        }
+    }
 }
 
 /// The config a checkpoint of `agent`, trained with `opts`, carries at `step`.
@@ -273,7 +326,11 @@ fn log_event(path: &Path, event: &AgentEvent) {
         Ok(l) => l,
         Err(_) => return,
     };
-    let result = std::fs::OpenOptions::new().create(true).append(true).open(path).and_then(|mut f| writeln!(f, "{line}"));
+    let result = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .and_then(|mut f| writeln!(f, "{line}"));
     if let Err(e) = result {
         eprintln!("warning: could not log a prototype event to {}: {e}", path.display());
     }

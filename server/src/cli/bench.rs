@@ -8,7 +8,8 @@ use anyhow::Result;
 use inspector_core::device::parse_device;
 use inspector_core::envs::make_env;
 use inspector_core::train::{
-    train, Agent, MaintainContext, ProtoSacAgent, ReplayBuffer, SacAgent, TrainCallback, TrainOptions, TrainProgress,
+    train, Agent, MaintainContext, ProtoSacAgent, ReplayBuffer, SacAgent, TrainCallback, TrainOptions,
+    TrainProgress,
 };
 use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
@@ -86,8 +87,19 @@ impl TrainCallback for Timer {
 /// Options for a throughput measurement: 1 gradient step per env step, batch 256,
 /// [256, 256] networks, no evaluation. ProtoSAC runs without its critic-only warm-up so that
 /// every timed step includes the actor update (the expensive phase).
-fn throughput_options(env_id: &str, algo: &str, steps: usize, device: tch::Device, out: PathBuf) -> Result<TrainOptions> {
-    let over = ["train_freq=1".to_string(), "gradient_steps=1".into(), "batch_size=256".into(), "warmup_updates=0".into()];
+fn throughput_options(
+    env_id: &str,
+    algo: &str,
+    steps: usize,
+    device: tch::Device,
+    out: PathBuf,
+) -> Result<TrainOptions> {
+    let over = [
+        "train_freq=1".to_string(),
+        "gradient_steps=1".into(),
+        "batch_size=256".into(),
+        "warmup_updates=0".into(),
+    ];
     let (mut hp, proto) = super::train::hyperparams(env_id, algo, None, &over)?;
     hp.net_arch = vec![256, 256];
     Ok(TrainOptions {
@@ -140,7 +152,8 @@ fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Res
             let a: Vec<f32> = (0..ad).map(|_| rng.gen_range(-1.0..1.0)).collect();
             rb.add(&o, &o, &a, rng.gen_range(-10.0..0.0), false, k);
         }
-        let mut ctx = MaintainContext { buffer: &rb, step: 0, episodes: 0, episode_ended: false, rng: &mut rng };
+        let mut ctx =
+            MaintainContext { buffer: &rb, step: 0, episodes: 0, episode_ended: false, rng: &mut rng };
         agent.maintain(&mut ctx);
         let n = 300;
         for _ in 0..20 {
