@@ -4,6 +4,7 @@
 use inspector_core::checkpoint;
 use inspector_core::eval::{evaluate, Policy, ProtoPolicy};
 use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
+use inspector_core::record::RecordSpec;
 use inspector_core::train::{
     checkpoint_config, train, Agent, MaintainContext, ProtoSacAgent, ReplayBuffer, TrainOptions,
 };
@@ -72,6 +73,7 @@ fn interpretable_tensors_reproduce_the_trained_actor() {
         eval_episodes: 0,
         resume: None,
         stop: Arc::new(AtomicBool::new(false)),
+        record: RecordSpec::none(),
     };
     let config = checkpoint_config(&opts, &agent, env.observation_space(), env.action_space(), 300, 1);
     checkpoint::save(&path, &agent.state_dict(Some(&rb)), &config).unwrap();
@@ -131,6 +133,7 @@ fn training_run_logs_initialisation_and_replacement_and_evaluates() {
         eval_episodes: 2,
         resume: None,
         stop: Arc::new(AtomicBool::new(false)),
+        record: RecordSpec::none(),
     };
     let summary = train(&opts, &mut ()).unwrap();
     assert_eq!(summary.steps, 700);

@@ -32,6 +32,7 @@ enum Command {
 }
 
 fn main() {
+    inspector_core::runtime::tune_allocator();
     let cli = Cli::parse();
     if let Some(n) = cli.threads {
         if n < 1 {

@@ -10,9 +10,8 @@
 //!
 //! As with SB3's `rsample`, E keeps its gradient with respect to std.
 //!
-//! SAC: φ = the actor's last hidden layer, std = exp(log_std) a parameter [F, A] (or [F, 1]
-//! with `full_std=false`). ProtoSAC: φ = the prototype weights P (eq. 10) and std = the
-//! per-prototype σ_i, so prototype i owns noise row i with scale σ_i (see `train/protosac.rs`).
+//! SAC: φ = the actor's last hidden layer; ProtoSAC: φ = the latent z the ProtoActor reads.
+//! In both std = exp(log_std), a parameter [F, A] (or [F, 1] with `full_std=false`).
 
 use super::squashed_gaussian::SquashedGaussian;
 use tch::{Kind, Tensor};

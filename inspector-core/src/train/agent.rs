@@ -4,7 +4,9 @@
 use super::replay_buffer::{Batch, ReplayBuffer};
 use super::sac::UpdateStats;
 use crate::checkpoint::{Architecture, TensorMap};
+use crate::envs::BoxSpace;
 use crate::error::Result;
+use crate::record::PrototypeSnapshot;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use tch::Tensor;
@@ -59,6 +61,17 @@ pub trait Agent {
     /// Periodic structural work (prototype initialisation, replacement, projection).
     fn maintain(&mut self, _ctx: &mut MaintainContext) -> Vec<AgentEvent> {
         Vec::new()
+    }
+    /// The prototypes' interpretable values for recordings (τ, μ, σ, mean action in
+    /// `action_space` units, usage over recent replay states, sources, drift); `None` for
+    /// agents without prototypes. Must not touch any random generator: recording a run
+    /// leaves its training unchanged.
+    fn prototype_snapshot(
+        &self,
+        _buffer: &ReplayBuffer,
+        _action_space: &BoxSpace,
+    ) -> Option<PrototypeSnapshot> {
+        None
     }
     /// Every tensor to checkpoint; with the replay buffer, also per-prototype drift.
     fn state_dict(&self, buffer: Option<&ReplayBuffer>) -> Vec<(String, Tensor)>;

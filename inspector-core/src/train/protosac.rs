@@ -23,17 +23,22 @@ use super::prototypes::{below_quantile, select_least_similar};
 use super::replay_buffer::{Batch, ReplayBuffer};
 use super::sac::UpdateStats;
 use crate::checkpoint::{Architecture, TensorMap};
+use crate::envs::BoxSpace;
 use crate::error::{CoreError, Result};
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
 use crate::policy::critic::TwinCritic;
 use crate::policy::encoders::{ActionEncoder, StateEncoder};
 use crate::policy::gsde::NoiseMatrix;
 use crate::policy::proto_actor::{ProtoActor, ProtoOutput};
+use crate::record::PrototypeSnapshot;
 use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
 /// τ of prototypes chosen from scratch: uniform in this range.
 const INIT_TAU: (f64, f64) = (0.5, 1.5);
+
+/// Recordings: a prototype's usage is its mean weight P_i over this many most recent states.
+const USAGE_STATES: usize = 1000;
 
 /// The critic side: f_s, f_a and the twin MLP on [z, f_a(a)].
 struct ProtoCritic {
@@ -92,8 +97,8 @@ pub struct ProtoSacAgent {
     /// (target, online) parameter pairs matched by name, for the Polyak update.
     polyak_pairs: Vec<(Tensor, Tensor)>,
     entropy: EntropyCoef,
-    /// gSDE's noise matrix over the prototype weights (None without gSDE).
-    sde: Option<NoiseMatrix>,
+    /// gSDE's log std [H, A] and noise matrix over the latent z (None without gSDE).
+    sde: Option<(Tensor, NoiseMatrix)>,
     pub n_updates: u64,
     /// Source state and step of each prototype (the replay state it was set from).
     pub source_states: Vec<Vec<f32>>,
@@ -115,10 +120,12 @@ impl ProtoSacAgent {
         php.validate()?;
         let actor_vs = nn::VarStore::new(device);
         let actor = ProtoActor::new(&actor_vs.root(), php.n_prototypes, php.latent_dim, act_dim, php.sim_eps);
-        // gSDE: prototype i owns noise row i, scaled by σ_i, initialised to log_std_init.
+        // gSDE over the latent z (see `sample`): log std [H, A] (or [H, 1]) in the actor's store.
         let sde = hp.use_sde.then(|| {
-            let _ = tch::no_grad(|| actor.log_sigma.shallow_clone().fill_(hp.log_std_init));
-            NoiseMatrix::new(php.n_prototypes, act_dim, device)
+            let cols = if hp.full_std { act_dim } else { 1 };
+            let log_std =
+                actor_vs.root().var("sde_log_std", &[php.latent_dim, cols], nn::Init::Const(hp.log_std_init));
+            (log_std, NoiseMatrix::new(php.latent_dim, act_dim, device))
         });
         let actor_opt = nn::Adam::default().build(&actor_vs, hp.learning_rate)?;
         let critic_vs = nn::VarStore::new(device);
@@ -164,12 +171,16 @@ impl ProtoSacAgent {
         tch::no_grad(|| self.critic.encoder.forward(obs))
     }
 
-    /// a ~ π with log π, from the mixture: Gaussian noise N(μ_z, σ_z) (eq. 11), or with gSDE
-    /// the noise P·(σ ⊙ ξ) of the current matrix, whose features are the prototype weights P.
-    fn sample(&self, out: &ProtoOutput) -> (Tensor, Tensor) {
+    /// a ~ π with log π for the mixture `out` of latents `z`: u ~ N(μ_z, σ_z) (eq. 11), or with
+    /// gSDE u = μ_z + z·E, the noise matrix's perturbation with the (detached) latent z as the
+    /// features that drive the noise, as SB3 uses the actor's last features.
+    fn sample(&self, out: &ProtoOutput, z: &Tensor) -> (Tensor, Tensor) {
         match &self.sde {
             None => out.dist().rsample_with_log_prob(),
-            Some(noise) => noise.sample_with_log_prob(&out.mean, &out.weights, &self.actor.sigma()),
+            Some((log_std, noise)) => {
+                let std = log_std.exp().expand([-1, self.act_dim], false);
+                noise.sample_with_log_prob(&out.mean, z, &std)
+            }
         }
     }
 
@@ -241,10 +252,8 @@ impl ProtoSacAgent {
             let row = idx[j as usize];
             changes.push(self.change(i, ctx.buffer, row));
             let (mu, sigma) = (mixture.mean.get(k as i64), mixture.std.get(k as i64));
-            // "A randomly initialised τ", drawn below the threshold that removed its
-            // predecessor: a new prototype starts among the less important ones instead of
-            // taking over the softmax (learned τ shrink under L_τ far below the initial range).
-            self.actor.set_prototype(i as i64, &z.get(j), &mu, &sigma, 0.0, threshold);
+            // "A randomly initialised τ", on the same scale as at initialisation.
+            self.actor.set_prototype(i as i64, &z.get(j), &mu, &sigma, INIT_TAU.0, INIT_TAU.1);
             self.source_states[i] = ctx.buffer.observation(row).to_vec();
             self.source_steps[i] = ctx.buffer.step_of(row);
         }
@@ -266,6 +275,21 @@ impl ProtoSacAgent {
                 Vec::<f32>::try_from(dist.to_device(Device::Cpu)).expect("f32"),
             )
         })
+    }
+
+    /// Drift: for each prototype, the nearest of up to `candidate_pool` evenly spaced encoded
+    /// replay states (flattened [N, obs]) and the latent distance to it. `None` without data.
+    fn drift(&self, buffer: &ReplayBuffer) -> Option<(Vec<f32>, Vec<f32>)> {
+        if buffer.is_empty() {
+            return None;
+        }
+        let idx: Vec<usize> =
+            (0..buffer.len()).step_by((buffer.len() / self.php.candidate_pool).max(1)).collect();
+        let z = self.encode(&buffer.observations(&idx, self.device));
+        let (arg, dist) = self.nearest(&z);
+        let nearest: Vec<f32> =
+            arg.iter().flat_map(|&j| buffer.observation(idx[j as usize]).to_vec()).collect();
+        Some((nearest, dist))
     }
 
     /// ProtoPNet-style projection: each prototype moves onto its nearest encoded replay state.
@@ -306,11 +330,12 @@ impl Agent for ProtoSacAgent {
 
     fn act(&self, obs: &Tensor, deterministic: bool) -> Tensor {
         tch::no_grad(|| {
-            let out = self.actor.forward(&self.critic.encoder.forward(obs));
+            let z = self.critic.encoder.forward(obs);
+            let out = self.actor.forward(&z);
             if deterministic {
                 out.mean.tanh()
             } else {
-                self.sample(&out).0
+                self.sample(&out, &z).0
             }
         })
     }
@@ -321,7 +346,7 @@ impl Agent for ProtoSacAgent {
         self.reset_noise();
         let z = self.critic.encoder.forward(&batch.obs);
         let proto = self.actor.forward(&z.detach());
-        let (actions_pi, log_prob) = self.sample(&proto);
+        let (actions_pi, log_prob) = self.sample(&proto, &z);
 
         // 2. α, read before its update. It learns during the warm-up too (as SB3's loop would
         // with only the actor step skipped), so the actor phase starts with an α matched to
@@ -333,7 +358,7 @@ impl Agent for ProtoSacAgent {
         // 3. Soft Bellman target (eq. 4): online f_s for π(s'), target f_s for Q̄.
         let target_q: Tensor = tch::no_grad(|| {
             let next_z = self.critic.encoder.forward(&batch.next_obs);
-            let (next_actions, next_log_prob) = self.sample(&self.actor.forward(&next_z));
+            let (next_actions, next_log_prob) = self.sample(&self.actor.forward(&next_z), &next_z);
             let next_zt = self.critic_target.encoder.forward(&batch.next_obs);
             let next_q = self.critic_target.q_values(&next_zt, &next_actions).amin(0, false);
             soft_target(&batch.rewards, &batch.dones, self.hp.gamma, &next_q, &next_log_prob, ent_coef)
@@ -384,7 +409,7 @@ impl Agent for ProtoSacAgent {
     }
 
     fn reset_noise(&mut self) {
-        if let Some(noise) = &mut self.sde {
+        if let Some((_, noise)) = &mut self.sde {
             noise.resample();
         }
     }
@@ -447,6 +472,42 @@ impl Agent for ProtoSacAgent {
         events
     }
 
+    fn prototype_snapshot(
+        &self,
+        buffer: &ReplayBuffer,
+        action_space: &BoxSpace,
+    ) -> Option<PrototypeSnapshot> {
+        let a = self.act_dim as usize;
+        let flat =
+            |t: &Tensor| Vec::<f32>::try_from(t.detach().to_device(Device::Cpu).flatten(0, -1)).expect("f32");
+        let rows = |t: &Tensor| flat(t).chunks(a).map(<[f32]>::to_vec).collect::<Vec<_>>();
+        let (tau, mu, sigma) =
+            tch::no_grad(|| (self.actor.tau(), self.actor.mu.detach(), self.actor.sigma()));
+        let mean_action = rows(&mu.tanh()).iter().map(|u| action_space.unscale(u)).collect();
+        // Usage: mean P_i (eq. 10) over the most recent states.
+        let recent = buffer.recent_indices(USAGE_STATES);
+        let usage = if recent.is_empty() {
+            Vec::new()
+        } else {
+            let z = self.encode(&buffer.observations(&recent, self.device));
+            flat(&tch::no_grad(|| self.actor.forward(&z).weights.mean_dim(0, false, Kind::Float)))
+        };
+        let known = |i: usize| !self.source_states[i].is_empty();
+        let n = self.source_states.len();
+        Some(PrototypeSnapshot {
+            updates: self.n_updates,
+            tau: flat(&tau),
+            mu: rows(&mu),
+            sigma: rows(&sigma),
+            mean_action,
+            usage,
+            usage_states: recent.len(),
+            source_states: (0..n).map(|i| known(i).then(|| self.source_states[i].clone())).collect(),
+            source_steps: (0..n).map(|i| known(i).then_some(self.source_steps[i])).collect(),
+            drift: self.drift(buffer).map(|(_, d)| d),
+        })
+    }
+
     fn state_dict(&self, buffer: Option<&ReplayBuffer>) -> Vec<(String, Tensor)> {
         let mut out = self.critic.encoder.state_dict("encoder");
         out.extend(self.actor.state_dict());
@@ -454,6 +515,9 @@ impl Agent for ProtoSacAgent {
         out.extend(self.critic_target.encoder.state_dict("critic_target.encoder"));
         out.extend(self.critic_target.state_dict("critic_target"));
         out.push(("log_ent_coef".into(), Tensor::from_slice(&[self.entropy.value().ln() as f32])));
+        if let Some((log_std, _)) = &self.sde {
+            out.push(("actor.sde_log_std".into(), log_std.detach().copy()));
+        }
         let n = self.php.n_prototypes;
         let od = self.obs_dim as usize;
         let sources: Vec<f32> = self
@@ -464,14 +528,8 @@ impl Agent for ProtoSacAgent {
         out.push(("actor.source_states".into(), Tensor::from_slice(&sources).view([n, self.obs_dim])));
         let steps: Vec<f32> = self.source_steps.iter().map(|&s| s as f32).collect();
         out.push(("actor.source_steps".into(), Tensor::from_slice(&steps)));
-        if let Some(buffer) = buffer.filter(|b| !b.is_empty()) {
-            // Drift: distance from each prototype to its nearest encoded replay state.
-            let idx: Vec<usize> =
-                (0..buffer.len()).step_by((buffer.len() / self.php.candidate_pool).max(1)).collect();
-            let z = self.encode(&buffer.observations(&idx, self.device));
-            let (arg, dist) = self.nearest(&z);
-            let nearest: Vec<f32> =
-                arg.iter().flat_map(|&j| buffer.observation(idx[j as usize]).to_vec()).collect();
+        // Drift: distance from each prototype to its nearest encoded replay state.
+        if let Some((nearest, dist)) = buffer.and_then(|b| self.drift(b)) {
             out.push(("actor.nearest_states".into(), Tensor::from_slice(&nearest).view([n, self.obs_dim])));
             out.push(("actor.drift".into(), Tensor::from_slice(&dist)));
         }
@@ -485,6 +543,9 @@ impl Agent for ProtoSacAgent {
         self.critic_target.encoder.load_state_dict(t, "critic_target.encoder")?;
         self.critic_target.load_state_dict(t, "critic_target")?;
         self.entropy.set_log_alpha(t.get("log_ent_coef")?.double_value(&[0]));
+        if let Some((log_std, _)) = &mut self.sde {
+            t.copy_into("actor.sde_log_std", log_std)?;
+        }
         let sources =
             Vec::<f32>::try_from(t.get("actor.source_states")?.flatten(0, -1)).map_err(CoreError::Torch)?;
         let steps = Vec::<f32>::try_from(t.get("actor.source_steps")?).map_err(CoreError::Torch)?;

@@ -108,6 +108,13 @@ impl ReplayBuffer {
         rand::seq::index::sample(rng, self.len, n).into_vec()
     }
 
+    /// The rows of the `n` most recently added transitions (all rows when `n >= len`).
+    pub fn recent_indices(&self, n: usize) -> Vec<usize> {
+        let n = n.min(self.len);
+        let end = if self.len < self.capacity { self.len } else { self.pos };
+        (0..n).map(|k| (end + self.capacity - n + k) % self.capacity).collect()
+    }
+
     /// Observations of rows `idx` as a [len, obs_dim] tensor.
     pub fn observations(&self, idx: &[usize], device: Device) -> Tensor {
         let flat: Vec<f32> = idx.iter().flat_map(|&i| self.observation(i).iter().copied()).collect();
@@ -160,6 +167,9 @@ mod tests {
         let stored: Vec<f32> = (0..3).map(|i| rb.observation(i)[0]).collect();
         assert_eq!(stored, vec![3.0, 4.0, 2.0]);
         assert_eq!((rb.step_of(0), rb.step_of(2)), (3, 2));
+        // Most recent last: transitions 3 and 4, then all three.
+        assert_eq!(rb.recent_indices(2), vec![0, 1]);
+        assert_eq!(rb.recent_indices(9), vec![2, 0, 1]);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         let batch = rb.sample(64, &mut rng, Device::Cpu);
         let obs = Vec::<f32>::try_from(batch.obs.flatten(0, -1)).unwrap();

@@ -7,17 +7,25 @@
 //! - a truncated episode bootstraps (the buffer stores `terminated` as done);
 //! - checkpoints `agent.safetensors` (latest) and `checkpoints/step_N.safetensors` every
 //!   `checkpoint_every` steps and at the end (also after a requested stop, e.g. Ctrl-C);
-//! - a final deterministic evaluation.
+//! - a final deterministic evaluation;
+//! - recordings (`run.mcap`, `run.rrd`; see [`crate::record`]) through the [`Recorder`]
+//!   interface: episodes, update statistics and prototype snapshots every
+//!   `record.every_updates` updates, prototype events with images of the new source states,
+//!   the evaluation. Recording reads the agent only (no random draws), so it leaves training
+//!   unchanged, and a failing sink stops with a warning while training goes on.
 
 use super::agent::{Agent, AgentEvent, MaintainContext};
 use super::protosac::ProtoSacAgent;
 use super::replay_buffer::ReplayBuffer;
 use super::sac::{SacAgent, UpdateStats};
 use crate::checkpoint::{self, CheckpointConfig, FORMAT_VERSION};
-use crate::envs::{make_env, BoxSpace};
+use crate::envs::{make_env, BoxSpace, Env};
 use crate::error::{CoreError, Result};
 use crate::eval::{evaluate, load_policy, EvalResult};
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
+use crate::record::{
+    self, EpisodeRecord, EvalRecord, FanOut, RecordSpec, Recorder, RunInfo, SourceImage, UpdateRecord,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
@@ -44,6 +52,8 @@ pub struct TrainOptions {
     pub resume: Option<PathBuf>,
     /// Set by the caller (e.g. on Ctrl-C) to stop after the current step and save.
     pub stop: Arc<AtomicBool>,
+    /// Recordings to write into `out_dir` ([`RecordSpec::default`]: MCAP and Rerun).
+    pub record: RecordSpec,
 }
 
 /// What a callback sees after every env step.
@@ -80,6 +90,8 @@ pub struct TrainSummary {
     pub steps_per_second: f64,
     pub eval: Option<EvalResult>,
     pub stopped_early: bool,
+    /// The recordings written to the end (a sink that failed is not listed).
+    pub recordings: Vec<String>,
 }
 
 pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSummary> {
@@ -129,6 +141,15 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     std::fs::create_dir_all(&ckpt_dir).map_err(|e| CoreError::io(&ckpt_dir, e))?;
     let latest = opts.out_dir.join("agent.safetensors");
     let events_path = opts.out_dir.join("prototype_events.jsonl");
+    let run = RunInfo {
+        env_id: opts.env_id.clone(),
+        algo: opts.algo.clone(),
+        seed: opts.seed,
+        start_step: num_timesteps,
+    };
+    let mut recorder = record::open(&opts.record, &opts.out_dir, &run);
+    let record_every = opts.record.every_updates;
+    let mut recorded_block = if record_every > 0 { agent.n_updates() / record_every } else { 0 };
     let save = |agent: &dyn Agent, buffer: &ReplayBuffer, step: u64, episodes: u64| -> Result<PathBuf> {
         let config = checkpoint_config(opts, agent, &obs_space, &act_space, step, episodes);
         let bytes = checkpoint::encode(&latest, &agent.state_dict(Some(buffer)), &config)?;
@@ -154,6 +175,15 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let mut monitor = Monitor::open(&opts.out_dir.join("monitor.csv"));
     let mut stopped_early = false;
     let mut last_saved = None;
+    if opts.resume.is_some() && recorder.is_active() {
+        // A resumed agent already has its prototypes: record them and their source images.
+        if let Some(p) = agent.prototype_snapshot(&buffer, &act_space) {
+            let known = p.source_states.iter().enumerate();
+            let sources = known.filter_map(|(i, s)| Some((i, s.as_deref()?, p.source_steps[i].unwrap_or(0))));
+            record_source_images(&mut recorder, env.as_ref(), num_timesteps, sources);
+            let _ = recorder.prototypes(num_timesteps, &p);
+        }
+    }
 
     for run_step in 0..opts.steps as u64 {
         if opts.stop.load(Ordering::Relaxed) {
@@ -197,6 +227,9 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             progress.last_episode_return = Some(ep_return);
             cb.on_episode(&progress, ep_return, ep_len);
             monitor.episode(ep_return, ep_len, started.elapsed().as_secs_f64());
+            if recorder.is_active() {
+                let _ = recorder.episode(num_timesteps, &EpisodeRecord { ret: ep_return, length: ep_len });
+            }
             ep_return = 0.0;
             ep_len = 0;
             obs = env.reset(None);
@@ -213,13 +246,30 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
                 progress.last_update = Some(agent.update(&batch));
             }
             progress.updates = agent.n_updates();
+            if record_every > 0 && progress.updates / record_every > recorded_block && recorder.is_active() {
+                recorded_block = progress.updates / record_every;
+                record_state(&mut recorder, agent.as_ref(), &progress, &buffer, &act_space);
+            }
         }
         let mut ctx =
             MaintainContext { buffer: &buffer, step: num_timesteps, episodes, episode_ended, rng: &mut rng };
-        for event in agent.maintain(&mut ctx) {
-            log_event(&events_path, &event);
-            cb.on_agent_event(&event);
+        let events = agent.maintain(&mut ctx);
+        for event in &events {
+            log_event(&events_path, event);
+            cb.on_agent_event(event);
+            if recorder.is_active() {
+                let _ = recorder.prototype_event(num_timesteps, event);
+                let sources =
+                    event.changes().iter().map(|c| (c.index, &c.new_source_state[..], c.new_source_step));
+                record_source_images(&mut recorder, env.as_ref(), num_timesteps, sources);
+            }
         }
+        if !events.is_empty() && recorder.is_active() {
+            if let Some(p) = agent.prototype_snapshot(&buffer, &act_space) {
+                let _ = recorder.prototypes(num_timesteps, &p);
+            }
+        }
+        recorder.tick();
         cb.on_step(&progress);
 
         if opts.checkpoint_every > 0 && (run_step + 1) % opts.checkpoint_every as u64 == 0 {
@@ -229,6 +279,11 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         }
     }
     let run_seconds = started.elapsed().as_secs_f64();
+    if recorder.is_active() {
+        // The state the final checkpoint holds.
+        record_state(&mut recorder, agent.as_ref(), &progress, &buffer, &act_space);
+        let _ = recorder.flush();
+    }
     if last_saved != Some(num_timesteps) {
         let p = save(agent.as_ref(), &buffer, num_timesteps, episodes)?;
         cb.on_checkpoint(&p);
@@ -241,6 +296,14 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     } else {
         None
     };
+    if let Some(e) = &eval {
+        let record =
+            EvalRecord { mean: e.mean, std: e.std, episodes: e.returns.len(), returns: e.returns.clone() };
+        let _ = recorder.eval(num_timesteps, &record);
+    }
+    // MCAP summary and footer, .rrd footer (dropping the recorder on an error path does too).
+    let _ = recorder.finish();
+    let recordings = recorder.names();
     Ok(TrainSummary {
         checkpoint: latest,
         steps: num_timesteps,
@@ -250,7 +313,40 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         steps_per_second: progress.run_steps as f64 / run_seconds.max(1e-9),
         eval,
         stopped_early,
+        recordings,
     })
+}
+
+/// Records the latest update statistics and, for agents with prototypes, a prototype snapshot.
+fn record_state(
+    recorder: &mut FanOut,
+    agent: &dyn Agent,
+    progress: &TrainProgress,
+    buffer: &ReplayBuffer,
+    act_space: &BoxSpace,
+) {
+    if let Some(s) = &progress.last_update {
+        let has_warmup = agent.algo() == "protosac";
+        let _ = recorder.update(progress.step, &UpdateRecord::new(progress.updates, s, has_warmup));
+    }
+    if let Some(p) = agent.prototype_snapshot(buffer, act_space) {
+        let _ = recorder.prototypes(progress.step, &p);
+    }
+}
+
+/// Records the env's rendering of each (prototype index, source state, source step).
+fn record_source_images<'a>(
+    recorder: &mut FanOut,
+    env: &dyn Env,
+    step: u64,
+    sources: impl Iterator<Item = (usize, &'a [f32], u64)>,
+) {
+    for (index, state, source_step) in sources {
+        // An env without a renderer for this state records no image.
+        if let Ok(image) = env.render_obs(state) {
+            let _ = recorder.source_image(step, &SourceImage { index, source_step, png: image.to_png() });
+        }
+    }
 }
 
 /// `monitor.csv` in SB3's `Monitor` layout (`r,l,t`: return, length, seconds since start),

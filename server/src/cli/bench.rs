@@ -2,11 +2,13 @@
 //!
 //! - `throughput`: env steps/s of training with one gradient step per env step, plus the
 //!   time of one SAC update and one action selection measured in isolation;
-//! - `learn`: trains several seeds and reports each one's 30-episode deterministic return.
+//! - `learn`: trains several seeds and reports each one's 30-episode deterministic return;
+//! - `recording`: training throughput with recordings (MCAP + Rerun) on vs off.
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use inspector_core::device::parse_device;
 use inspector_core::envs::make_env;
+use inspector_core::record::RecordSpec;
 use inspector_core::train::{
     train, Agent, MaintainContext, ProtoSacAgent, ReplayBuffer, SacAgent, TrainCallback, TrainOptions,
     TrainProgress,
@@ -57,6 +59,27 @@ enum Which {
         #[arg(long, default_value = "cpu")]
         device: String,
     },
+    /// Training throughput with recording on (MCAP + Rerun) vs off, runs interleaved.
+    Recording {
+        #[arg(long, default_value = "Pendulum-v1")]
+        env: String,
+        #[arg(long, default_value = "protosac")]
+        algo: String,
+        /// Env steps timed after learning starts, per run.
+        #[arg(long, default_value_t = 2000)]
+        steps: usize,
+        /// Record updates and prototypes every N updates (as `train --record-every`).
+        #[arg(long, default_value_t = 100)]
+        record_every: u64,
+        /// Off/on pairs to run.
+        #[arg(long, default_value_t = 2)]
+        repeats: usize,
+        /// Overrides as `train --hp` (e.g. replace_every_episodes=2 to include replacements).
+        #[arg(long = "hp", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
+        #[arg(long, default_value = "cpu")]
+        device: String,
+    },
 }
 
 pub fn run(a: BenchArgs) -> Result<()> {
@@ -64,6 +87,9 @@ pub fn run(a: BenchArgs) -> Result<()> {
         Which::Throughput { env, algo, steps, device } => throughput(&env, &algo, steps, &device),
         Which::Learn { env, algo, seeds, steps, episodes, threshold, out, device } => {
             learn(&env, &algo, &seeds, steps, episodes, threshold, &out, &device)
+        }
+        Which::Recording { env, algo, steps, record_every, repeats, overrides, device } => {
+            recording(&env, &algo, steps, record_every, repeats, &overrides, &device)
         }
     }
 }
@@ -115,6 +141,7 @@ fn throughput_options(
         eval_episodes: 0,
         resume: None,
         stop: Arc::new(AtomicBool::new(false)),
+        record: RecordSpec::none(),
     })
 }
 
@@ -214,6 +241,7 @@ fn learn(
             eval_episodes: episodes,
             resume: None,
             stop: Arc::new(AtomicBool::new(false)),
+            record: RecordSpec::default(),
         };
         let s = train(&opts, &mut ())?;
         let e = s.eval.expect("evaluated");
@@ -230,6 +258,72 @@ fn learn(
     }
     let (m, sd) = inspector_core::eval::mean_std(&rows);
     println!("bench learn: {algo} on {env_id}, {steps} steps: across seeds {m:.2} ± {sd:.2}");
+    Ok(())
+}
+
+/// Throughput with recordings off and on, in interleaved pairs so that drifts in machine
+/// load hit both alike: learning-phase env steps/s and whole-run wall time.
+fn recording(
+    env_id: &str,
+    algo: &str,
+    steps: usize,
+    record_every: u64,
+    repeats: usize,
+    overrides: &[String],
+    device: &str,
+) -> Result<()> {
+    let device = parse_device(device)?;
+    println!(
+        "bench recording: {env_id} {algo}, {steps} timed steps per run, record every {record_every} updates, {repeats} off/on pairs, torch threads {}",
+        tch::get_num_threads()
+    );
+    let mut rows: [Vec<(f64, f64)>; 2] = [Vec::new(), Vec::new()];
+    for r in 0..repeats.max(1) {
+        for on in [false, true] {
+            let dir = tempdir()?.join(format!("rec-{r}-{on}"));
+            let mut opts = throughput_options(env_id, algo, steps, device, dir.clone())?;
+            for o in overrides {
+                let (k, v) = o.split_once('=').with_context(|| format!("--hp `{o}`: expected KEY=VALUE"))?;
+                let value: serde_yaml::Value =
+                    serde_yaml::from_str(v).with_context(|| format!("--hp `{o}`"))?;
+                if !opts.proto.set(k.trim(), &value)? {
+                    opts.hyperparams.set(k.trim(), &value)?;
+                }
+            }
+            opts.steps = opts.hyperparams.learning_starts + steps;
+            opts.record = if on {
+                RecordSpec { every_updates: record_every, ..RecordSpec::default() }
+            } else {
+                RecordSpec::none()
+            };
+            let mut timer = Timer::default();
+            let summary = train(&opts, &mut timer)?;
+            let size: u64 = ["run.mcap", "run.rrd"]
+                .iter()
+                .filter_map(|f| std::fs::metadata(dir.join(f)).ok())
+                .map(|m| m.len())
+                .sum();
+            let _ = std::fs::remove_dir_all(&dir);
+            let ((t0, s0), (t1, s1)) =
+                (timer.learn_start.expect("learning started"), timer.end.expect("ran"));
+            let sps = (s1 - s0) as f64 / (t1 - t0).as_secs_f64();
+            println!(
+                "  run {r} recording {:>3}: {sps:6.1} env steps/s while learning, whole run {:.2} s, files {:.1} KiB",
+                if on { "on" } else { "off" },
+                summary.run_seconds,
+                size as f64 / 1024.0
+            );
+            rows[on as usize].push((sps, summary.run_seconds));
+        }
+    }
+    let mean = |v: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| v.iter().map(f).sum::<f64>() / v.len() as f64;
+    let (off_sps, on_sps) = (mean(&rows[0], |r| r.0), mean(&rows[1], |r| r.0));
+    let (off_s, on_s) = (mean(&rows[0], |r| r.1), mean(&rows[1], |r| r.1));
+    println!(
+        "  recording off {off_sps:.1} vs on {on_sps:.1} env steps/s: {:+.1}% throughput; whole run {off_s:.2} vs {on_s:.2} s: {:+.1}% time",
+        100.0 * (on_sps / off_sps - 1.0),
+        100.0 * (on_s / off_s - 1.0)
+    );
     Ok(())
 }
 

@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use inspector_core::device::parse_device;
 use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
+use inspector_core::record::RecordSpec;
 use inspector_core::train::{train, AgentEvent, TrainCallback, TrainOptions, TrainProgress};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -54,6 +55,13 @@ pub struct TrainArgs {
     /// ProtoSAC: project prototypes onto their nearest encoded replay states every K updates.
     #[arg(long)]
     pub project_every: Option<u64>,
+    /// Recordings in the run directory: `mcap` (run.mcap, Foxglove), `rrd` (run.rrd, Rerun),
+    /// both comma-separated, or `none`.
+    #[arg(long, default_value = "mcap,rrd")]
+    pub record: String,
+    /// Record update statistics and prototypes every N gradient updates.
+    #[arg(long, default_value_t = 100)]
+    pub record_every: u64,
 }
 
 /// Builds the hyperparameters: per-env defaults (rl-zoo3; paper Table 4 for ProtoSAC), then
@@ -159,6 +167,11 @@ pub fn run(a: TrainArgs) -> Result<()> {
         eval_episodes: a.eval_episodes,
         resume: a.resume.clone(),
         stop,
+        record: RecordSpec {
+            formats: RecordSpec::parse_formats(&a.record)?,
+            every_updates: a.record_every,
+            ..RecordSpec::default()
+        },
     };
     let bar = ProgressBar::new(steps as u64);
     bar.set_style(
@@ -179,6 +192,12 @@ pub fn run(a: TrainArgs) -> Result<()> {
     );
     if let Some(e) = summary.eval {
         println!("eval: {:.2} ± {:.2} over {} deterministic episodes", e.mean, e.std, e.returns.len());
+    }
+    if !summary.recordings.is_empty() {
+        println!(
+            "recorded {} (Foxglove opens .mcap; `rerun FILE.rrd` with rerun-sdk 0.36.3)",
+            summary.recordings.join(", ")
+        );
     }
     if summary.stopped_early {
         println!(

@@ -1,0 +1,319 @@
+//! Training recordings: the [`Recorder`] interface the trainer reports to, and its sinks.
+//!
+//! The trainer never sees a file format: it builds a [`FanOut`] from a [`RecordSpec`] with
+//! [`open`] and calls the [`Recorder`] methods on it, on a `step` timeline (env steps). The
+//! fan-out hands every record to each sink and, when one fails (disk full, unwritable path),
+//! stops that sink with one warning; training never stops for a recording.
+//!
+//! Sinks (files in the run directory; an existing recording is never overwritten, a second
+//! recording into the same directory, e.g. after `--resume`, is `run-1.mcap`, …):
+//! - [`mcap_sink::McapSink`], `run.mcap`: JSON messages with jsonschema schemas, source-state
+//!   images as `foxglove.CompressedImage` PNGs (Foxglove, Lichtblick). Topics:
+//!
+//!   | topic | message |
+//!   |---|---|
+//!   | `/train/episode` | `step`, `return`, `length` |
+//!   | `/train/update` | `step`, `updates`, `critic_loss`, `actor_loss`, `ent_coef` (α), `entropy`, `tau_loss`, `orth_loss`, `ent_loss` (ProtoSAC, eq. 13–15) |
+//!   | `/eval` | `step`, `mean`, `std`, `episodes`, `returns` |
+//!   | `/prototypes` | `step`, `updates`, arrays `tau`, `mu`, `sigma` (before tanh), `mean_action` (env units), `usage`, `source_states`, `source_steps`, `drift` |
+//!   | `/prototypes/{i}` | one prototype as scalars `tau`, `usage`, `drift`, `source_step` and per-action-dimension `mu`, `sigma`, `mean_action`: each plots as its own series |
+//!   | `/prototypes/replaced` | `step`, `kind` (`initialised`, `replaced`, `projected`), `indices`, `changes` with old and new source states and steps |
+//!   | `/prototypes/{i}/source_image` | `foxglove.CompressedImage`, PNG of prototype i's source state |
+//!
+//! - [`rerun_sink::RerunSink`], `run.rrd`: scalars under `train/episode/…`, `train/update/…`,
+//!   `train/eval/…`; `prototypes/tau`, `prototypes/usage` and `prototypes/drift` as bar charts;
+//!   `prototypes/{i}/tau`, `…/mu`, `…/sigma`, `…/action` scalars and `prototypes/{i}/state`
+//!   images; prototype events as text logs under `prototypes/events`.
+//!
+//! Both sinks flush every [`RecordSpec::flush_interval`], so a killed run leaves an MCAP file
+//! whose complete chunks are readable and an .rrd readable up to its last flush; [`Recorder::
+//! finish`] (also run on drop) writes the MCAP summary and footer and the .rrd footer.
+
+pub mod fanout;
+pub mod mcap_sink;
+pub mod rerun_sink;
+
+pub use fanout::FanOut;
+
+use crate::train::{AgentEvent, PrototypeChange, UpdateStats};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// Why a sink could not record.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("MCAP: {0}")]
+    Mcap(#[from] mcap::McapError),
+    #[error("Rerun: {0}")]
+    Rerun(String),
+    #[error("encoding a message: {0}")]
+    Json(#[from] serde_json::Error),
+    #[error("`{0}` is not a recording format (available: mcap, rrd, none)")]
+    UnknownFormat(String),
+    #[error("the sink panicked: {0}")]
+    Panicked(String),
+}
+
+/// A recording format.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RecordFormat {
+    /// `run.mcap`, for Foxglove and Lichtblick.
+    Mcap,
+    /// `run.rrd`, for the Rerun viewer.
+    Rrd,
+}
+
+impl RecordFormat {
+    /// The file name of this format's recording in the run directory.
+    pub fn file_stem_and_ext(self) -> (&'static str, &'static str) {
+        match self {
+            RecordFormat::Mcap => ("run", "mcap"),
+            RecordFormat::Rrd => ("run", "rrd"),
+        }
+    }
+}
+
+/// What to record and how often.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RecordSpec {
+    /// Formats to write (empty: record nothing).
+    pub formats: Vec<RecordFormat>,
+    /// Record update statistics and a prototype snapshot every this many gradient updates
+    /// (0: only at the end and at prototype events).
+    pub every_updates: u64,
+    /// How often the sinks flush to disk (what a killed run keeps).
+    pub flush_interval: Duration,
+}
+
+impl Default for RecordSpec {
+    /// Both formats, every 100 updates, flushed every 2 s.
+    fn default() -> Self {
+        Self {
+            formats: vec![RecordFormat::Mcap, RecordFormat::Rrd],
+            every_updates: 100,
+            flush_interval: Duration::from_secs(2),
+        }
+    }
+}
+
+impl RecordSpec {
+    /// Records nothing.
+    pub fn none() -> Self {
+        Self { formats: Vec::new(), ..Self::default() }
+    }
+
+    /// Parses `mcap,rrd`, `mcap`, `rrd` or `none` (formats, comma-separated).
+    pub fn parse_formats(text: &str) -> Result<Vec<RecordFormat>, RecordError> {
+        let mut out = Vec::new();
+        for part in text.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+            let f = match part.to_ascii_lowercase().as_str() {
+                "none" => continue,
+                "mcap" => RecordFormat::Mcap,
+                "rrd" | "rerun" => RecordFormat::Rrd,
+                _ => return Err(RecordError::UnknownFormat(part.into())),
+            };
+            if !out.contains(&f) {
+                out.push(f);
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// What a recording is of (MCAP metadata, the Rerun recording's name).
+#[derive(Clone, Debug, Serialize)]
+pub struct RunInfo {
+    pub env_id: String,
+    pub algo: String,
+    pub seed: u64,
+    /// Env steps of the checkpoint resumed from (0 for a fresh run).
+    pub start_step: u64,
+}
+
+/// One finished training episode.
+#[derive(Clone, Debug, Serialize)]
+pub struct EpisodeRecord {
+    #[serde(rename = "return")]
+    pub ret: f64,
+    pub length: usize,
+}
+
+/// Statistics of the latest gradient update.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct UpdateRecord {
+    /// Gradient updates so far.
+    pub updates: u64,
+    pub critic_loss: f64,
+    /// `None` while ProtoSAC's critic-only warm-up skips the actor.
+    pub actor_loss: Option<f64>,
+    /// α.
+    pub ent_coef: f64,
+    /// −mean log π over the batch.
+    pub entropy: f64,
+    /// ProtoSAC: L_τ, L_orth, L_ent (eq. 13–15) when the actor was updated.
+    pub tau_loss: Option<f64>,
+    pub orth_loss: Option<f64>,
+    pub ent_loss: Option<f64>,
+}
+
+impl UpdateRecord {
+    /// From the trainer's [`UpdateStats`]; `has_actor_phase` says whether the algorithm skips
+    /// actor updates during a warm-up (ProtoSAC), which its missing L_τ then shows.
+    pub fn new(updates: u64, s: &UpdateStats, has_actor_phase: bool) -> Self {
+        let actor_updated = !has_actor_phase || s.tau_loss.is_some();
+        Self {
+            updates,
+            critic_loss: s.critic_loss,
+            actor_loss: actor_updated.then_some(s.actor_loss),
+            ent_coef: s.ent_coef,
+            entropy: s.entropy,
+            tau_loss: s.tau_loss,
+            orth_loss: s.orth_loss,
+            ent_loss: s.ent_loss,
+        }
+    }
+}
+
+/// The final deterministic evaluation.
+#[derive(Clone, Debug, Serialize)]
+pub struct EvalRecord {
+    pub mean: f64,
+    pub std: f64,
+    pub episodes: usize,
+    pub returns: Vec<f64>,
+}
+
+/// Every prototype's interpretable values at one moment (ProtoSAC; `Agent::prototype_snapshot`).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct PrototypeSnapshot {
+    /// Gradient updates so far.
+    pub updates: u64,
+    /// τ_i as used in eq. 10 [N].
+    pub tau: Vec<f32>,
+    /// μ_i before tanh [N][A].
+    pub mu: Vec<Vec<f32>>,
+    /// σ_i before tanh [N][A].
+    pub sigma: Vec<Vec<f32>>,
+    /// tanh(μ_i) in env units [N][A]: the action the prototype alone would take.
+    pub mean_action: Vec<Vec<f32>>,
+    /// Mean P_i (eq. 10) over the most recent replay states [N] (empty before any).
+    pub usage: Vec<f32>,
+    /// How many recent states `usage` averages over.
+    pub usage_states: usize,
+    /// The replay state each prototype was set from (`None` before initialisation) [N][obs].
+    pub source_states: Vec<Option<Vec<f32>>>,
+    /// The env step of that state [N].
+    pub source_steps: Vec<Option<u64>>,
+    /// Distance in latent space to the nearest encoded replay state [N] (`None` without data).
+    pub drift: Option<Vec<f32>>,
+}
+
+/// A rendered image of one prototype's new source state.
+#[derive(Clone, Debug)]
+pub struct SourceImage {
+    pub index: usize,
+    /// The env step at which the source state was seen.
+    pub source_step: u64,
+    /// PNG bytes (the env's renderer).
+    pub png: Vec<u8>,
+}
+
+impl AgentEvent {
+    /// `initialised`, `replaced` or `projected`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            AgentEvent::PrototypesInitialised { .. } => "initialised",
+            AgentEvent::PrototypesReplaced { .. } => "replaced",
+            AgentEvent::PrototypesProjected { .. } => "projected",
+        }
+    }
+    /// The prototypes that took a new source state.
+    pub fn changes(&self) -> &[PrototypeChange] {
+        match self {
+            AgentEvent::PrototypesInitialised { changes, .. }
+            | AgentEvent::PrototypesReplaced { changes, .. }
+            | AgentEvent::PrototypesProjected { changes, .. } => changes,
+        }
+    }
+}
+
+/// Where the trainer's records go. Every method gets the env step the record belongs to.
+/// A sink returns its error; [`FanOut`] turns the first one into a warning and drops the sink.
+pub trait Recorder {
+    /// For messages: the file or target written.
+    fn name(&self) -> String;
+    fn episode(&mut self, step: u64, e: &EpisodeRecord) -> Result<(), RecordError>;
+    fn update(&mut self, step: u64, u: &UpdateRecord) -> Result<(), RecordError>;
+    fn eval(&mut self, step: u64, e: &EvalRecord) -> Result<(), RecordError>;
+    fn prototypes(&mut self, step: u64, p: &PrototypeSnapshot) -> Result<(), RecordError>;
+    /// Prototype initialisation, replacement or projection (old and new source states).
+    fn prototype_event(&mut self, step: u64, e: &AgentEvent) -> Result<(), RecordError>;
+    fn source_image(&mut self, step: u64, img: &SourceImage) -> Result<(), RecordError>;
+    /// Makes what was recorded so far readable from disk.
+    fn flush(&mut self) -> Result<(), RecordError>;
+    /// Completes the file (footers, indexes); later calls do nothing.
+    fn finish(&mut self) -> Result<(), RecordError>;
+}
+
+/// Opens a sink of each format in `spec` in `dir`. A sink that cannot be opened is reported
+/// with one warning and left out; the fan-out may end up empty, and training goes on.
+pub fn open(spec: &RecordSpec, dir: &Path, info: &RunInfo) -> FanOut {
+    let mut sinks: Vec<Box<dyn Recorder>> = Vec::new();
+    for &format in &spec.formats {
+        let path = free_path(dir, format);
+        let sink: Result<Box<dyn Recorder>, RecordError> = match format {
+            RecordFormat::Mcap => mcap_sink::McapSink::create(&path, info).map(|s| Box::new(s) as _),
+            RecordFormat::Rrd => rerun_sink::RerunSink::create(&path, info).map(|s| Box::new(s) as _),
+        };
+        match sink {
+            Ok(s) => sinks.push(s),
+            Err(e) => {
+                eprintln!("warning: not recording {}: {e}; training goes on without it", path.display())
+            }
+        }
+    }
+    FanOut::new(sinks, spec.flush_interval)
+}
+
+/// `run.EXT`, or `run-1.EXT`, `run-2.EXT`, … when an earlier recording is a regular file there.
+fn free_path(dir: &Path, format: RecordFormat) -> PathBuf {
+    let (stem, ext) = format.file_stem_and_ext();
+    let is_file = |p: &Path| std::fs::metadata(p).map(|m| m.is_file()).unwrap_or(false);
+    let first = dir.join(format!("{stem}.{ext}"));
+    if !is_file(&first) {
+        return first;
+    }
+    (1..).map(|k| dir.join(format!("{stem}-{k}.{ext}"))).find(|p| !is_file(p)).expect("a free name")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn formats_parse() {
+        use RecordFormat::*;
+        assert_eq!(RecordSpec::parse_formats("mcap,rrd").unwrap(), vec![Mcap, Rrd]);
+        assert_eq!(RecordSpec::parse_formats("rrd, mcap,rrd").unwrap(), vec![Rrd, Mcap]);
+        assert_eq!(RecordSpec::parse_formats("none").unwrap(), vec![]);
+        assert!(matches!(RecordSpec::parse_formats("csv"), Err(RecordError::UnknownFormat(f)) if f == "csv"));
+    }
+
+    #[test]
+    fn an_existing_recording_is_not_overwritten() {
+        let dir = tempfile::tempdir().unwrap();
+        assert_eq!(free_path(dir.path(), RecordFormat::Mcap), dir.path().join("run.mcap"));
+        std::fs::write(dir.path().join("run.mcap"), b"x").unwrap();
+        assert_eq!(free_path(dir.path(), RecordFormat::Mcap), dir.path().join("run-1.mcap"));
+        std::fs::write(dir.path().join("run-1.mcap"), b"x").unwrap();
+        assert_eq!(free_path(dir.path(), RecordFormat::Mcap), dir.path().join("run-2.mcap"));
+        assert_eq!(free_path(dir.path(), RecordFormat::Rrd), dir.path().join("run.rrd"));
+    }
+}

@@ -1,0 +1,180 @@
+//! The Rerun sink (`run.rrd`, open with `rerun run.rrd`, rerun-sdk 0.36.3). Everything is on
+//! the `step` timeline (env steps); entity paths are listed in [`super`].
+//!
+//! The SDK batches on its own threads and writes through a file writer thread;
+//! [`Recorder::flush`] pushes everything logged so far to disk (what a killed run keeps), and
+//! [`Recorder::finish`] flushes and closes the stream, which writes the .rrd footer.
+
+use super::{
+    AgentEvent, EpisodeRecord, EvalRecord, PrototypeSnapshot, RecordError, Recorder, RunInfo, SourceImage,
+    UpdateRecord,
+};
+use rerun::{
+    AsComponents, BarChart, EncodedImage, MediaType, RecordingStream, RecordingStreamBuilder, Scalars,
+    TextDocument, TextLog, TextLogLevel,
+};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// How long a periodic flush may wait for the writer thread before training moves on.
+const FLUSH_TIMEOUT: Duration = Duration::from_secs(10);
+
+pub struct RerunSink {
+    path: PathBuf,
+    /// `None` once finished.
+    rec: Option<RecordingStream>,
+}
+
+fn rerun_err(e: impl std::fmt::Display) -> RecordError {
+    RecordError::Rerun(e.to_string())
+}
+
+impl RerunSink {
+    /// Creates `path` and starts a recording named after the run.
+    pub fn create(path: &Path, info: &RunInfo) -> Result<Self, RecordError> {
+        let rec = RecordingStreamBuilder::new("protosac")
+            .recording_name(format!("{}-{}-seed{}", info.env_id, info.algo, info.seed))
+            // `--record` decides, not the RERUN environment variable.
+            .enabled(true)
+            .save(path)
+            .map_err(rerun_err)?;
+        let about = format!(
+            "# protosac training run\n\n- env: `{}`\n- algo: `{}`\n- seed: {}\n- start step: {}\n- created by: protosac {}\n",
+            info.env_id,
+            info.algo,
+            info.seed,
+            info.start_step,
+            env!("CARGO_PKG_VERSION")
+        );
+        rec.log_static("run", &TextDocument::new(about).with_media_type(MediaType::markdown()))
+            .map_err(rerun_err)?;
+        Ok(Self { path: path.into(), rec: Some(rec) })
+    }
+
+    /// The stream with its `step` time set, or `None` once finished.
+    fn at(&self, step: u64) -> Option<&RecordingStream> {
+        let rec = self.rec.as_ref()?;
+        rec.set_time_sequence("step", step as i64);
+        Some(rec)
+    }
+}
+
+fn log(
+    rec: &RecordingStream,
+    path: impl Into<rerun::EntityPath>,
+    what: &impl AsComponents,
+) -> Result<(), RecordError> {
+    rec.log(path, what).map_err(rerun_err)
+}
+
+fn scalars(values: &[f32]) -> Scalars {
+    Scalars::new(values.iter().map(|&v| v as f64))
+}
+
+impl Recorder for RerunSink {
+    fn name(&self) -> String {
+        self.path.display().to_string()
+    }
+
+    fn episode(&mut self, step: u64, e: &EpisodeRecord) -> Result<(), RecordError> {
+        let Some(rec) = self.at(step) else { return Ok(()) };
+        log(rec, "train/episode/return", &Scalars::single(e.ret))?;
+        log(rec, "train/episode/length", &Scalars::single(e.length as f64))
+    }
+
+    fn update(&mut self, step: u64, u: &UpdateRecord) -> Result<(), RecordError> {
+        let Some(rec) = self.at(step) else { return Ok(()) };
+        let values = [
+            ("critic_loss", Some(u.critic_loss)),
+            ("actor_loss", u.actor_loss),
+            ("alpha", Some(u.ent_coef)),
+            ("entropy", Some(u.entropy)),
+            ("tau_loss", u.tau_loss),
+            ("orth_loss", u.orth_loss),
+            ("ent_loss", u.ent_loss),
+        ];
+        for (name, v) in values {
+            if let Some(v) = v {
+                log(rec, format!("train/update/{name}"), &Scalars::single(v))?;
+            }
+        }
+        Ok(())
+    }
+
+    fn eval(&mut self, step: u64, e: &EvalRecord) -> Result<(), RecordError> {
+        let Some(rec) = self.at(step) else { return Ok(()) };
+        log(rec, "train/eval/mean_return", &Scalars::single(e.mean))?;
+        log(rec, "train/eval/std_return", &Scalars::single(e.std))
+    }
+
+    fn prototypes(&mut self, step: u64, p: &PrototypeSnapshot) -> Result<(), RecordError> {
+        let Some(rec) = self.at(step) else { return Ok(()) };
+        log(rec, "prototypes/tau", &BarChart::new(p.tau.clone()))?;
+        if !p.usage.is_empty() {
+            log(rec, "prototypes/usage", &BarChart::new(p.usage.clone()))?;
+        }
+        if let Some(drift) = &p.drift {
+            log(rec, "prototypes/drift", &BarChart::new(drift.clone()))?;
+        }
+        for (i, tau) in p.tau.iter().enumerate() {
+            log(rec, format!("prototypes/{i}/tau"), &Scalars::single(*tau as f64))?;
+            if let Some(mu) = p.mu.get(i) {
+                log(rec, format!("prototypes/{i}/mu"), &scalars(mu))?;
+            }
+            if let Some(sigma) = p.sigma.get(i) {
+                log(rec, format!("prototypes/{i}/sigma"), &scalars(sigma))?;
+            }
+            if let Some(action) = p.mean_action.get(i) {
+                log(rec, format!("prototypes/{i}/action"), &scalars(action))?;
+            }
+        }
+        Ok(())
+    }
+
+    fn prototype_event(&mut self, step: u64, e: &AgentEvent) -> Result<(), RecordError> {
+        let Some(rec) = self.at(step) else { return Ok(()) };
+        let mut text = format!("step {step}: {} prototype(s) {}", e.changes().len(), e.kind());
+        if let AgentEvent::PrototypesReplaced { tau_threshold, .. } = e {
+            text.push_str(&format!(" (τ below {tau_threshold:.4})"));
+        }
+        for c in e.changes() {
+            let old = match (&c.old_source_state, c.old_source_step) {
+                (Some(s), Some(k)) => format!("{s:?} (step {k})"),
+                _ => "none".into(),
+            };
+            text.push_str(&format!(
+                "\n  {}: {old} -> {:?} (step {})",
+                c.index, c.new_source_state, c.new_source_step
+            ));
+        }
+        log(rec, "prototypes/events", &TextLog::new(text).with_level(TextLogLevel::INFO))
+    }
+
+    fn source_image(&mut self, step: u64, img: &SourceImage) -> Result<(), RecordError> {
+        let Some(rec) = self.at(step) else { return Ok(()) };
+        let image = EncodedImage::new(img.png.clone()).with_media_type(MediaType::png());
+        log(rec, format!("prototypes/{}/state", img.index), &image)
+    }
+
+    fn flush(&mut self) -> Result<(), RecordError> {
+        let Some(rec) = self.rec.as_ref() else { return Ok(()) };
+        match rec.flush_with_timeout(FLUSH_TIMEOUT) {
+            Ok(()) | Err(rerun::sink::SinkFlushError::Timeout) => Ok(()),
+            Err(e) => Err(rerun_err(e)),
+        }
+    }
+
+    fn finish(&mut self) -> Result<(), RecordError> {
+        let Some(rec) = self.rec.take() else { return Ok(()) };
+        let flushed = rec.flush_blocking().map_err(rerun_err);
+        // Dropping the last handle closes the file sink, which writes the footer.
+        drop(rec);
+        flushed
+    }
+}
+
+impl Drop for RerunSink {
+    fn drop(&mut self) {
+        let _ = self.finish();
+    }
+}

@@ -1,0 +1,18 @@
+//! Process-wide settings that make libtorch's CPU path faster.
+
+/// Keeps freed tensor buffers in the heap instead of returning them to the OS.
+///
+/// glibc serves allocations above its mmap threshold (128 KiB at start) with fresh `mmap`s
+/// and trims freed memory back to the OS; a training step allocates and frees many tensors of
+/// 0.25–2 MiB, so every step paid page faults to zero new pages (measured with perf:
+/// `clear_page_erms` / `exc_page_fault` among the top symbols). Raising both thresholds makes
+/// the allocator reuse that memory: a ProtoSAC MountainCar run took 25% less time.
+/// Call once at start-up, before the first tensor.
+pub fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    unsafe {
+        // SAFETY: mallopt only changes allocator parameters; called before other threads exist.
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 64 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+    }
+}
