@@ -297,6 +297,10 @@ pub struct ProtoHyperparams {
     pub action_latent_dim: i64,
     /// ε of eq. 8 (and of eq. 12).
     pub sim_eps: f64,
+    /// τ of a newly chosen prototype is drawn uniformly from [low, high] ("randomly
+    /// initialised"; the paper gives no range).
+    #[serde(default = "default_tau_init")]
+    pub tau_init: [f64; 2],
     /// Critic-only updates before actor updates start (paper: 3000).
     pub warmup_updates: u64,
     /// M: replace prototypes every M episodes (paper: 20; 0 disables).
@@ -321,6 +325,7 @@ impl Default for ProtoHyperparams {
             latent_dim: 32,
             action_latent_dim: 16,
             sim_eps: 1e-4,
+            tau_init: default_tau_init(),
             warmup_updates: 3000,
             replace_every_episodes: 20,
             replace_quantile: 0.5,
@@ -365,6 +370,14 @@ impl ProtoHyperparams {
             "ent_loss" => self.ent_loss = flag()?,
             "project_every" => self.project_every = int()? as u64,
             "candidate_pool" => self.candidate_pool = int()? as usize,
+            "tau_init" => {
+                let seq = value.as_sequence().filter(|s| s.len() == 2).ok_or_else(|| bad("[low, high]"))?;
+                let (lo, hi) = (yaml_f64(&seq[0]), yaml_f64(&seq[1]));
+                match (lo, hi) {
+                    (Some(lo), Some(hi)) if lo >= 0.0 && hi >= lo => self.tau_init = [lo, hi],
+                    _ => return Err(bad("[low, high] with 0 <= low <= high")),
+                }
+            }
             "encoder_arch" => {
                 let seq = value.as_sequence().ok_or_else(|| bad("a list of layer sizes"))?;
                 self.encoder_arch = seq
@@ -404,6 +417,10 @@ impl ProtoHyperparams {
         }
         Ok(())
     }
+}
+
+fn default_tau_init() -> [f64; 2] {
+    [0.5, 1.5]
 }
 
 fn yes() -> bool {

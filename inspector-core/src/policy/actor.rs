@@ -98,6 +98,22 @@ impl SacActor {
         }
     }
 
+    /// Every trainable tensor, in a fixed order (for the optimiser).
+    pub fn parameters(&self) -> Vec<Tensor> {
+        let mut v: Vec<Tensor> = self
+            .latent_pi
+            .layers
+            .iter()
+            .flat_map(|l| [l.weight.shallow_clone(), l.bias.shallow_clone()])
+            .collect();
+        v.push(self.head.weight.shallow_clone());
+        v.push(self.head.bias.shallow_clone());
+        if let Some(sde) = &self.sde {
+            v.push(sde.log_std.shallow_clone());
+        }
+        v
+    }
+
     /// Draws a new gSDE noise matrix (no-op without gSDE).
     pub fn reset_noise(&mut self) {
         if let Some(sde) = &mut self.sde {

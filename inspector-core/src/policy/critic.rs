@@ -68,26 +68,6 @@ impl TwinCritic {
         }
     }
 
-    /// Polyak averaging θ' ← (1 − τ)·θ' + τ·θ (SB3 `polyak_update`), in place.
-    pub fn polyak_update_from(&mut self, online: &TwinCritic, tau: f64) {
-        tch::no_grad(|| {
-            for (t, o) in self.weights.iter_mut().zip(&online.weights) {
-                let _ = t.lerp_(o, tau);
-            }
-            for (t, o) in self.biases.iter_mut().zip(&online.biases) {
-                let _ = t.lerp_(o, tau);
-            }
-        })
-    }
-
-    /// Turns gradient tracking of the critic's own parameters on or off (the actor step
-    /// only needs gradients with respect to the action, not the critic weights).
-    pub fn set_requires_grad(&self, on: bool) {
-        for p in self.parameters() {
-            let _ = p.set_requires_grad(on);
-        }
-    }
-
     /// Tensors under SB3's names: `{prefix}.qf{i}.{2k}.weight` [out, in] and `.bias` [out].
     pub fn state_dict(&self, prefix: &str) -> Vec<(String, Tensor)> {
         let mut out = Vec::new();

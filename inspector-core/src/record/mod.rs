@@ -93,12 +93,12 @@ pub struct RecordSpec {
 }
 
 impl Default for RecordSpec {
-    /// Both formats, every 100 updates, flushed every 2 s.
+    /// Both formats, every 100 updates, flushed every 5 s.
     fn default() -> Self {
         Self {
             formats: vec![RecordFormat::Mcap, RecordFormat::Rrd],
             every_updates: 100,
-            flush_interval: Duration::from_secs(2),
+            flush_interval: Duration::from_secs(5),
         }
     }
 }

@@ -1,19 +1,32 @@
 //! The Rerun sink (`run.rrd`, open with `rerun run.rrd`, rerun-sdk 0.36.3). Everything is on
 //! the `step` timeline (env steps); entity paths are listed in [`super`].
 //!
-//! The SDK batches on its own threads and writes through a file writer thread;
-//! [`Recorder::flush`] pushes everything logged so far to disk (what a killed run keeps), and
-//! [`Recorder::finish`] flushes and closes the stream, which writes the .rrd footer.
+//! The SDK batches on its own threads and hands the encoded stream to [`RrdFile`], this
+//! module's file writer; [`Recorder::flush`] pushes everything logged so far to disk (what a
+//! killed run keeps), and [`Recorder::finish`] flushes and closes the stream, which writes the
+//! .rrd footer.
+//!
+//! Why not the SDK's own `FileSink`: its writer thread exits on the first write error, and a
+//! flush queued behind that write then waits forever (the queued command keeps its reply
+//! channel open), so a full disk would hang training. [`RrdFile`] writes on the SDK's
+//! forwarding thread, keeps the first error and reports it at the next flush.
 
 use super::{
     AgentEvent, EpisodeRecord, EvalRecord, PrototypeSnapshot, RecordError, Recorder, RunInfo, SourceImage,
     UpdateRecord,
 };
+use rerun::external::re_log_encoding::Encoder;
+use rerun::external::re_log_encoding::{CrateVersion, EncodingOptions};
+use rerun::log::{ChunkBatcherConfig, LogMsg};
+use rerun::sink::{LogSink, SinkFlushError};
 use rerun::{
     AsComponents, BarChart, EncodedImage, MediaType, RecordingStream, RecordingStreamBuilder, Scalars,
     TextDocument, TextLog, TextLogLevel,
 };
+use std::fs::File;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
 /// How long a periodic flush may wait for the writer thread before training moves on.
@@ -23,6 +36,80 @@ pub struct RerunSink {
     path: PathBuf,
     /// `None` once finished.
     rec: Option<RecordingStream>,
+    /// The file writer's state, shared with the [`RrdFile`] the stream owns.
+    file: Arc<Mutex<RrdState>>,
+}
+
+/// The encoder writing `run.rrd`, and the first error it met (after which it is dropped).
+struct RrdState {
+    encoder: Option<Encoder<BufWriter<File>>>,
+    error: Option<String>,
+}
+
+impl RrdState {
+    fn fail(&mut self, e: impl std::fmt::Display) {
+        self.error.get_or_insert_with(|| e.to_string());
+        // Finishing what is left may fail again; the first error is the one reported.
+        self.encoder = None;
+    }
+
+    /// Writes the footer and flushes; later calls do nothing.
+    fn finish(&mut self) {
+        if let Some(mut encoder) = self.encoder.take() {
+            let done = encoder.finish().map_err(|e| e.to_string()).and_then(|()| {
+                let mut w = encoder.into_inner().map_err(|e| e.to_string())?;
+                w.flush().map_err(|e| e.to_string())
+            });
+            if let Err(e) = done {
+                self.fail(e);
+            }
+        }
+    }
+
+    fn result(&self) -> Result<(), RecordError> {
+        self.error.as_ref().map_or(Ok(()), |e| Err(RecordError::Rerun(e.clone())))
+    }
+}
+
+fn lock(state: &Mutex<RrdState>) -> MutexGuard<'_, RrdState> {
+    state.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// The recording stream's sink: appends each message to the .rrd encoder, synchronously.
+struct RrdFile {
+    state: Arc<Mutex<RrdState>>,
+}
+
+impl LogSink for RrdFile {
+    fn send(&self, msg: LogMsg) {
+        let mut s = lock(&self.state);
+        if let Some(encoder) = s.encoder.as_mut() {
+            if let Err(e) = encoder.append(&msg) {
+                s.fail(e);
+            }
+        }
+    }
+
+    fn flush_blocking(&self, _timeout: Duration) -> Result<(), SinkFlushError> {
+        let mut s = lock(&self.state);
+        if let Some(encoder) = s.encoder.as_mut() {
+            if let Err(e) = encoder.flush_blocking() {
+                s.fail(e);
+            }
+        }
+        s.error.as_ref().map_or(Ok(()), |e| Err(SinkFlushError::failed(e.clone())))
+    }
+
+    fn defers_finalization_to_shutdown(&self) -> bool {
+        true
+    }
+}
+
+impl Drop for RrdFile {
+    /// The stream drops its sink when it closes: the footer goes out then.
+    fn drop(&mut self) {
+        lock(&self.state).finish();
+    }
 }
 
 fn rerun_err(e: impl std::fmt::Display) -> RecordError {
@@ -32,11 +119,25 @@ fn rerun_err(e: impl std::fmt::Display) -> RecordError {
 impl RerunSink {
     /// Creates `path` and starts a recording named after the run.
     pub fn create(path: &Path, info: &RunInfo) -> Result<Self, RecordError> {
+        // Chunks are cut at our own flushes (every `RecordSpec::flush_interval`) rather than
+        // every 200 ms: each entity then gets one chunk per flush, which keeps the file and
+        // the footer's manifest small.
+        let batching = ChunkBatcherConfig { flush_tick: Duration::MAX, ..ChunkBatcherConfig::DEFAULT };
+        let file = File::create(path).map_err(|source| RecordError::Io { path: path.into(), source })?;
+        let encoder = Encoder::new_eager(
+            CrateVersion::LOCAL,
+            EncodingOptions::PROTOBUF_COMPRESSED,
+            BufWriter::with_capacity(1 << 16, file),
+        )
+        .map_err(rerun_err)?;
+        let state = Arc::new(Mutex::new(RrdState { encoder: Some(encoder), error: None }));
+        let sink: Box<dyn LogSink> = Box::new(RrdFile { state: state.clone() });
         let rec = RecordingStreamBuilder::new("protosac")
             .recording_name(format!("{}-{}-seed{}", info.env_id, info.algo, info.seed))
+            .batcher_config(batching)
             // `--record` decides, not the RERUN environment variable.
             .enabled(true)
-            .save(path)
+            .set_sinks(vec![sink])
             .map_err(rerun_err)?;
         let about = format!(
             "# protosac training run\n\n- env: `{}`\n- algo: `{}`\n- seed: {}\n- start step: {}\n- created by: protosac {}\n",
@@ -48,7 +149,10 @@ impl RerunSink {
         );
         rec.log_static("run", &TextDocument::new(about).with_media_type(MediaType::markdown()))
             .map_err(rerun_err)?;
-        Ok(Self { path: path.into(), rec: Some(rec) })
+        let mut sink = Self { path: path.into(), rec: Some(rec), file: state };
+        // The header is on disk at once, and a write error shows here.
+        sink.flush()?;
+        Ok(sink)
     }
 
     /// The stream with its `step` time set, or `None` once finished.
@@ -159,17 +263,25 @@ impl Recorder for RerunSink {
     fn flush(&mut self) -> Result<(), RecordError> {
         let Some(rec) = self.rec.as_ref() else { return Ok(()) };
         match rec.flush_with_timeout(FLUSH_TIMEOUT) {
-            Ok(()) | Err(rerun::sink::SinkFlushError::Timeout) => Ok(()),
+            // A slow disk: the data follows, training does not wait longer.
+            Ok(()) | Err(SinkFlushError::Timeout) => lock(&self.file).result(),
             Err(e) => Err(rerun_err(e)),
         }
     }
 
     fn finish(&mut self) -> Result<(), RecordError> {
         let Some(rec) = self.rec.take() else { return Ok(()) };
-        let flushed = rec.flush_blocking().map_err(rerun_err);
-        // Dropping the last handle closes the file sink, which writes the footer.
+        let flushed = rec.flush_with_timeout(FLUSH_TIMEOUT);
+        // Dropping the last handle closes the stream and drops its sink, which writes the
+        // footer (`RrdFile::drop`); finishing here too covers a stream that outlives us.
         drop(rec);
-        flushed
+        let mut state = lock(&self.file);
+        state.finish();
+        state.result()?;
+        match flushed {
+            Ok(()) | Err(SinkFlushError::Timeout) => Ok(()),
+            Err(e) => Err(rerun_err(e)),
+        }
     }
 }
 

@@ -5,6 +5,7 @@ pub mod adam;
 pub mod agent;
 pub mod bellman;
 pub mod entropy;
+pub mod flat_adam;
 pub mod protosac;
 pub mod prototypes;
 pub mod replay_buffer;

@@ -19,6 +19,7 @@
 use super::agent::{Agent, AgentEvent, MaintainContext, PrototypeChange};
 use super::bellman::{critic_loss, soft_target};
 use super::entropy::EntropyCoef;
+use super::flat_adam::{FlatAdam, FlatParams};
 use super::prototypes::{below_quantile, select_least_similar};
 use super::replay_buffer::{Batch, ReplayBuffer};
 use super::sac::UpdateStats;
@@ -31,11 +32,8 @@ use crate::policy::encoders::{ActionEncoder, StateEncoder};
 use crate::policy::gsde::NoiseMatrix;
 use crate::policy::proto_actor::{ProtoActor, ProtoOutput};
 use crate::record::PrototypeSnapshot;
-use tch::nn::{self, OptimizerConfig};
+use tch::nn;
 use tch::{Device, Kind, Tensor};
-
-/// τ of prototypes chosen from scratch: uniform in this range.
-const INIT_TAU: (f64, f64) = (0.5, 1.5);
 
 /// Recordings: a prototype's usage is its mean weight P_i over this many most recent states.
 const USAGE_STATES: usize = 1000;
@@ -61,10 +59,18 @@ impl ProtoCritic {
         self.q.forward(&Tensor::cat(&[z, &self.action_encoder.forward(actions)], 1))
     }
 
-    fn head_parameters(&self) -> Vec<Tensor> {
-        let mut v: Vec<Tensor> = self.q.parameters().map(|t| t.shallow_clone()).collect();
+    /// Every trainable tensor in a fixed order: f_s layers, f_a, the twin MLP.
+    fn parameters(&self) -> Vec<Tensor> {
+        let mut v: Vec<Tensor> = self
+            .encoder
+            .mlp
+            .layers
+            .iter()
+            .flat_map(|l| [l.weight.shallow_clone(), l.bias.shallow_clone()])
+            .collect();
         v.push(self.action_encoder.layer.weight.shallow_clone());
         v.push(self.action_encoder.layer.bias.shallow_clone());
+        v.extend(self.q.parameters().map(|t| t.shallow_clone()));
         v
     }
 
@@ -88,14 +94,14 @@ pub struct ProtoSacAgent {
     pub php: ProtoHyperparams,
     _actor_vs: nn::VarStore,
     pub actor: ProtoActor,
-    actor_opt: nn::Optimizer,
-    critic_vs: nn::VarStore,
+    actor_opt: FlatAdam,
+    _critic_vs: nn::VarStore,
     critic: ProtoCritic,
-    critic_opt: nn::Optimizer,
-    target_vs: nn::VarStore,
+    critic_opt: FlatAdam,
+    _target_vs: nn::VarStore,
     critic_target: ProtoCritic,
-    /// (target, online) parameter pairs matched by name, for the Polyak update.
-    polyak_pairs: Vec<(Tensor, Tensor)>,
+    /// The target's parameters as one buffer, in the same order as `critic_opt`'s group.
+    target_flat: FlatParams,
     entropy: EntropyCoef,
     /// gSDE's log std [H, A] and noise matrix over the latent z (None without gSDE).
     sde: Option<(Tensor, NoiseMatrix)>,
@@ -127,18 +133,25 @@ impl ProtoSacAgent {
                 actor_vs.root().var("sde_log_std", &[php.latent_dim, cols], nn::Init::Const(hp.log_std_init));
             (log_std, NoiseMatrix::new(php.latent_dim, act_dim, device))
         });
-        let actor_opt = nn::Adam::default().build(&actor_vs, hp.learning_rate)?;
+        let mut actor_params = vec![
+            actor.prototypes.shallow_clone(),
+            actor.tau_raw.shallow_clone(),
+            actor.mu.shallow_clone(),
+            actor.log_sigma.shallow_clone(),
+        ];
+        if let Some((log_std, _)) = &sde {
+            actor_params.push(log_std.shallow_clone());
+        }
+        let actor_opt = FlatAdam::new(FlatParams::new(actor_params), hp.learning_rate);
         let critic_vs = nn::VarStore::new(device);
         let critic = ProtoCritic::new(&critic_vs.root(), obs_dim, act_dim, hp, php);
-        let critic_opt = nn::Adam::default().build(&critic_vs, hp.learning_rate)?;
+        let critic_opt = FlatAdam::new(FlatParams::new(critic.parameters()), hp.learning_rate);
         let mut target_vs = nn::VarStore::new(device);
         let critic_target = ProtoCritic::new(&target_vs.root(), obs_dim, act_dim, hp, php);
-        target_vs.copy(&critic_vs)?;
         target_vs.freeze();
-        let online = critic_vs.variables();
-        let mut polyak_pairs: Vec<(Tensor, Tensor)> =
-            target_vs.variables().into_iter().map(|(name, t)| (t, online[&name].shallow_clone())).collect();
-        polyak_pairs.shrink_to_fit();
+        // Same struct, same order: the flat buffers line up parameter by parameter.
+        let target_flat = FlatParams::new(critic_target.parameters());
+        tch::no_grad(|| target_flat.flat.shallow_clone().copy_(&critic_opt.group.flat));
         let n = php.n_prototypes as usize;
         Ok(Self {
             device,
@@ -149,12 +162,12 @@ impl ProtoSacAgent {
             _actor_vs: actor_vs,
             actor,
             actor_opt,
-            critic_vs,
+            _critic_vs: critic_vs,
             critic,
             critic_opt,
-            target_vs,
+            _target_vs: target_vs,
             critic_target,
-            polyak_pairs,
+            target_flat,
             entropy: EntropyCoef::new(hp, act_dim),
             sde,
             n_updates: 0,
@@ -218,7 +231,14 @@ impl ProtoSacAgent {
             changes.push(self.change(i, ctx.buffer, row));
             let mu = self.actor.mu.get(i as i64).detach();
             let sigma = self.actor.sigma().get(i as i64).detach();
-            self.actor.set_prototype(i as i64, &z.get(j), &mu, &sigma, INIT_TAU.0, INIT_TAU.1);
+            self.actor.set_prototype(
+                i as i64,
+                &z.get(j),
+                &mu,
+                &sigma,
+                self.php.tau_init[0],
+                self.php.tau_init[1],
+            );
             self.source_states[i] = ctx.buffer.observation(row).to_vec();
             self.source_steps[i] = ctx.buffer.step_of(row);
         }
@@ -253,7 +273,14 @@ impl ProtoSacAgent {
             changes.push(self.change(i, ctx.buffer, row));
             let (mu, sigma) = (mixture.mean.get(k as i64), mixture.std.get(k as i64));
             // "A randomly initialised τ", on the same scale as at initialisation.
-            self.actor.set_prototype(i as i64, &z.get(j), &mu, &sigma, INIT_TAU.0, INIT_TAU.1);
+            self.actor.set_prototype(
+                i as i64,
+                &z.get(j),
+                &mu,
+                &sigma,
+                self.php.tau_init[0],
+                self.php.tau_init[1],
+            );
             self.source_states[i] = ctx.buffer.observation(row).to_vec();
             self.source_steps[i] = ctx.buffer.step_of(row);
         }
@@ -306,21 +333,6 @@ impl ProtoSacAgent {
         }
         AgentEvent::PrototypesProjected { step: ctx.step, changes }
     }
-
-    fn polyak_update(&mut self) {
-        let tau = self.hp.tau;
-        tch::no_grad(|| {
-            for (t, o) in &self.polyak_pairs {
-                let _ = t.shallow_clone().lerp_(o, tau);
-            }
-        });
-    }
-
-    fn set_head_requires_grad(&self, on: bool) {
-        for p in self.critic.head_parameters() {
-            let _ = p.set_requires_grad(on);
-        }
-    }
 }
 
 impl Agent for ProtoSacAgent {
@@ -369,7 +381,8 @@ impl Agent for ProtoSacAgent {
         let critic_loss = critic_loss(&q, &target_q);
         self.critic_opt.backward_step(&critic_loss);
 
-        // 5. Actor loss (eq. 13–16) through the updated critics, their weights frozen.
+        // 5. Actor loss (eq. 13–16) through the updated critics; gradients go to the actor's
+        // parameters only (∂Q/∂a flows through f_a and the MLP, no critic weight gradients).
         let mut stats = UpdateStats {
             critic_loss: critic_loss.double_value(&[]),
             ent_coef,
@@ -378,7 +391,6 @@ impl Agent for ProtoSacAgent {
             ..Default::default()
         };
         if actor_phase {
-            self.set_head_requires_grad(false);
             let z_new = self.encode(&batch.obs);
             let min_q_pi = self.critic.q_values(&z_new, &actions_pi).amin(0, false);
             let policy_loss = (log_prob.unsqueeze(-1) * ent_coef - min_q_pi).mean(Kind::Float);
@@ -393,7 +405,6 @@ impl Agent for ProtoSacAgent {
                 loss = loss + self.php.reg_gamma * &orth_loss;
             }
             self.actor_opt.backward_step(&loss);
-            self.set_head_requires_grad(true);
             stats.actor_loss = policy_loss.double_value(&[]);
             stats.tau_loss = Some(tau_loss.double_value(&[]));
             stats.orth_loss = Some(orth_loss.double_value(&[]));
@@ -403,7 +414,7 @@ impl Agent for ProtoSacAgent {
         // 6. Targets.
         self.n_updates += 1;
         if self.n_updates.is_multiple_of(self.hp.target_update_interval as u64) {
-            self.polyak_update();
+            self.target_flat.polyak_update_from(&self.critic_opt.group, self.hp.tau);
         }
         stats
     }
@@ -518,6 +529,8 @@ impl Agent for ProtoSacAgent {
         if let Some((log_std, _)) = &self.sde {
             out.push(("actor.sde_log_std".into(), log_std.detach().copy()));
         }
+        out.extend(self.actor_opt.state_dict("optimizer.actor"));
+        out.extend(self.critic_opt.state_dict("optimizer.critic"));
         let n = self.php.n_prototypes;
         let od = self.obs_dim as usize;
         let sources: Vec<f32> = self
@@ -541,6 +554,8 @@ impl Agent for ProtoSacAgent {
         self.actor.load_state_dict(t)?;
         self.critic.load_state_dict(t, "critic")?;
         self.critic_target.encoder.load_state_dict(t, "critic_target.encoder")?;
+        self.actor_opt.load_state_dict(t, "optimizer.actor")?;
+        self.critic_opt.load_state_dict(t, "optimizer.critic")?;
         self.critic_target.load_state_dict(t, "critic_target")?;
         self.entropy.set_log_alpha(t.get("log_ent_coef")?.double_value(&[0]));
         if let Some((log_std, _)) = &mut self.sde {
@@ -555,7 +570,6 @@ impl Agent for ProtoSacAgent {
                 if chunk.iter().any(|v| v.is_nan()) { Vec::new() } else { chunk.to_vec() };
             self.source_steps[i] = steps.get(i).copied().unwrap_or(0.0) as u64;
         }
-        let _ = (&self.critic_vs, &self.target_vs);
         Ok(())
     }
 }

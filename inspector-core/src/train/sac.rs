@@ -15,13 +15,14 @@
 use super::agent::Agent;
 use super::bellman::{critic_loss, soft_target};
 use super::entropy::EntropyCoef;
+use super::flat_adam::{FlatAdam, FlatParams};
 use super::replay_buffer::{Batch, ReplayBuffer};
 use crate::checkpoint::{Architecture, TensorMap};
 use crate::error::Result;
 use crate::hyperparams::SacHyperparams;
 use crate::policy::actor::SacActor;
 use crate::policy::critic::TwinCritic;
-use tch::nn::{self, OptimizerConfig};
+use tch::nn;
 use tch::{Device, Kind, Tensor};
 
 /// Losses and coefficients of one gradient step.
@@ -46,11 +47,13 @@ pub struct SacAgent {
     pub hp: SacHyperparams,
     _actor_vs: nn::VarStore,
     pub actor: SacActor,
-    actor_opt: nn::Optimizer,
+    actor_opt: FlatAdam,
     _critic_vs: nn::VarStore,
     pub critic: TwinCritic,
-    critic_opt: nn::Optimizer,
+    critic_opt: FlatAdam,
     pub critic_target: TwinCritic,
+    /// The target critic's parameters as one buffer (one-op Polyak update).
+    target_flat: FlatParams,
     entropy: EntropyCoef,
     pub n_updates: u64,
 }
@@ -61,11 +64,15 @@ impl SacAgent {
         let actor_vs = nn::VarStore::new(device);
         let sde = hp.use_sde.then_some((hp.log_std_init, hp.full_std));
         let actor = SacActor::new(&actor_vs.root(), obs_dim, act_dim, &hp.net_arch, sde);
-        let actor_opt = nn::Adam::default().build(&actor_vs, hp.learning_rate)?;
+        let actor_opt = FlatAdam::new(FlatParams::new(actor.parameters()), hp.learning_rate);
         let critic_vs = nn::VarStore::new(device);
         let critic = TwinCritic::new(&critic_vs.root(), obs_dim + act_dim, &hp.net_arch, 2);
-        let critic_opt = nn::Adam::default().build(&critic_vs, hp.learning_rate)?;
+        let critic_opt = FlatAdam::new(
+            FlatParams::new(critic.parameters().map(|t| t.shallow_clone()).collect()),
+            hp.learning_rate,
+        );
         let critic_target = critic.detached_copy();
+        let target_flat = FlatParams::new(critic_target.parameters().map(|t| t.shallow_clone()).collect());
         let entropy = EntropyCoef::new(hp, act_dim);
         Ok(Self {
             device,
@@ -79,6 +86,7 @@ impl SacAgent {
             critic,
             critic_opt,
             critic_target,
+            target_flat,
             entropy,
             n_updates: 0,
         })
@@ -123,17 +131,16 @@ impl SacAgent {
         let critic_loss = critic_loss(&q, &target_q);
         self.critic_opt.backward_step(&critic_loss);
 
-        // 5. Actor loss (eq. 6) through the updated critics, whose weights are frozen here.
-        self.critic.set_requires_grad(false);
+        // 5. Actor loss (eq. 6) through the updated critics. Gradients go to the actor's
+        // parameters only: autograd computes ∂Q/∂a but no critic weight gradients.
         let min_q_pi = self.critic.min_q(&Tensor::cat(&[&batch.obs, &actions_pi], 1));
         let actor_loss = (log_prob * ent_coef - min_q_pi).mean(Kind::Float);
         self.actor_opt.backward_step(&actor_loss);
-        self.critic.set_requires_grad(true);
 
         // 6. Targets.
         self.n_updates += 1;
         if self.n_updates.is_multiple_of(self.hp.target_update_interval as u64) {
-            self.critic_target.polyak_update_from(&self.critic, self.hp.tau);
+            self.target_flat.polyak_update_from(&self.critic_opt.group, self.hp.tau);
         }
 
         UpdateStats {
@@ -165,14 +172,18 @@ impl SacAgent {
         out.extend(self.critic.state_dict("critic"));
         out.extend(self.critic_target.state_dict("critic_target"));
         out.push(("log_ent_coef".into(), Tensor::from_slice(&[self.ent_coef().ln() as f32])));
+        out.extend(self.actor_opt.state_dict("optimizer.actor"));
+        out.extend(self.critic_opt.state_dict("optimizer.critic"));
         out
     }
 
-    /// Restores networks and α from a checkpoint (optimiser moments start fresh).
+    /// Restores networks, α and the Adam moments from a checkpoint.
     pub fn load_state_dict(&mut self, t: &TensorMap) -> Result<()> {
         self.actor.load_state_dict(t)?;
         self.critic.load_state_dict(t, "critic")?;
         self.critic_target.load_state_dict(t, "critic_target")?;
+        self.actor_opt.load_state_dict(t, "optimizer.actor")?;
+        self.critic_opt.load_state_dict(t, "optimizer.critic")?;
         self.entropy.set_log_alpha(t.get("log_ent_coef")?.double_value(&[0]));
         Ok(())
     }

@@ -177,7 +177,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let mut last_saved = None;
     if opts.resume.is_some() && recorder.is_active() {
         // A resumed agent already has its prototypes: record them and their source images.
-        if let Some(p) = agent.prototype_snapshot(&buffer, &act_space) {
+        if let Some(p) = one_thread(|| agent.prototype_snapshot(&buffer, &act_space)) {
             let known = p.source_states.iter().enumerate();
             let sources = known.filter_map(|(i, s)| Some((i, s.as_deref()?, p.source_steps[i].unwrap_or(0))));
             record_source_images(&mut recorder, env.as_ref(), num_timesteps, sources);
@@ -265,7 +265,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             }
         }
         if !events.is_empty() && recorder.is_active() {
-            if let Some(p) = agent.prototype_snapshot(&buffer, &act_space) {
+            if let Some(p) = one_thread(|| agent.prototype_snapshot(&buffer, &act_space)) {
                 let _ = recorder.prototypes(num_timesteps, &p);
             }
         }
@@ -329,9 +329,23 @@ fn record_state(
         let has_warmup = agent.algo() == "protosac";
         let _ = recorder.update(progress.step, &UpdateRecord::new(progress.updates, s, has_warmup));
     }
-    if let Some(p) = agent.prototype_snapshot(buffer, act_space) {
+    if let Some(p) = one_thread(|| agent.prototype_snapshot(buffer, act_space)) {
         let _ = recorder.prototypes(progress.step, &p);
     }
+}
+
+/// Runs recording-only tensor work on one intra-op thread. Those ops are small; split over
+/// OpenMP threads on a busy machine, each parallel region can wait a whole scheduler slice for
+/// its worker (measured: 4x the training's own CPU time on 2 loaded cores).
+fn one_thread<T>(f: impl FnOnce() -> T) -> T {
+    let threads = tch::get_num_threads();
+    if threads <= 1 {
+        return f();
+    }
+    tch::set_num_threads(1);
+    let out = f();
+    tch::set_num_threads(threads);
+    out
 }
 
 /// Records the env's rendering of each (prototype index, source state, source step).

@@ -51,8 +51,8 @@ enum Which {
         steps: Option<usize>,
         #[arg(long, default_value_t = 30)]
         episodes: usize,
-        /// Pass mark for each seed's mean return.
-        #[arg(long)]
+        /// Pass mark for each seed's mean return (negative values are fine: --threshold -200).
+        #[arg(long, allow_hyphen_values = true)]
         threshold: Option<f64>,
         #[arg(long, default_value = "recordings/bench")]
         out: PathBuf,

@@ -11,6 +11,7 @@ use inspector_core::train::{train, AgentEvent, TrainCallback, TrainOptions, Trai
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::time::Duration;
 
 #[derive(clap::Args)]
 pub struct TrainArgs {
@@ -62,6 +63,9 @@ pub struct TrainArgs {
     /// Record update statistics and prototypes every N gradient updates.
     #[arg(long, default_value_t = 100)]
     pub record_every: u64,
+    /// Flush the recordings to disk every S seconds (what a crash can lose).
+    #[arg(long, default_value_t = 5.0)]
+    pub record_flush_secs: f64,
 }
 
 /// Builds the hyperparameters: per-env defaults (rl-zoo3; paper Table 4 for ProtoSAC), then
@@ -170,7 +174,10 @@ pub fn run(a: TrainArgs) -> Result<()> {
         record: RecordSpec {
             formats: RecordSpec::parse_formats(&a.record)?,
             every_updates: a.record_every,
-            ..RecordSpec::default()
+            flush_interval: Duration::try_from_secs_f64(a.record_flush_secs)
+                .ok()
+                .filter(|d| !d.is_zero())
+                .context("--record-flush-secs must be a positive number of seconds")?,
         },
     };
     let bar = ProgressBar::new(steps as u64);

@@ -1,0 +1,168 @@
+//! Adam over a group of parameters that share one flat storage.
+//!
+//! A SAC update runs two Adam steps over 6–10 parameter tensors each; torch's per-tensor Adam
+//! costs ~8 kernel launches per tensor plus a zero_grad, which on a 2-core CPU is a visible
+//! share of an update. Here the parameters are re-pointed (`set_data`) into one flat buffer,
+//! gradients come from `run_backward` (no `.grad` to zero, and autograd computes only what
+//! these parameters need, so frozen critics cost no weight gradients), and one Adam step is a
+//! handful of ops over the whole buffer. The math is `torch.optim.Adam`'s (β = 0.9, 0.999,
+//! ε = 1e-8, no weight decay), and the moments are plain tensors, so checkpoints can store them
+//! and `--resume` continues the optimiser exactly.
+
+use crate::error::{CoreError, Result};
+#[cfg(test)]
+use tch::Kind;
+use tch::Tensor;
+
+const BETA1: f64 = 0.9;
+const BETA2: f64 = 0.999;
+const EPS: f64 = 1e-8;
+
+/// Parameters whose storage is one flat buffer, in a fixed order.
+pub struct FlatParams {
+    pub params: Vec<Tensor>,
+    pub flat: Tensor,
+}
+
+impl FlatParams {
+    /// Moves `params` (in this order) into one flat buffer; every handle to them (VarStore,
+    /// layers) sees the new storage.
+    pub fn new(mut params: Vec<Tensor>) -> Self {
+        let flat = tch::no_grad(|| {
+            let parts: Vec<Tensor> = params.iter().map(|p| p.detach().flatten(0, -1)).collect();
+            Tensor::cat(&parts, 0)
+        });
+        let mut offset = 0;
+        for p in params.iter_mut() {
+            let n = p.numel() as i64;
+            let shape = p.size();
+            p.set_data(&flat.narrow(0, offset, n).view(shape.as_slice()));
+            offset += n;
+        }
+        Self { params, flat }
+    }
+
+    pub fn numel(&self) -> i64 {
+        self.flat.size()[0]
+    }
+
+    /// Polyak averaging θ' ← (1 − τ) θ' + τ θ over the whole buffer (SB3 `polyak_update`).
+    pub fn polyak_update_from(&self, online: &FlatParams, tau: f64) {
+        tch::no_grad(|| {
+            let _ = self.flat.shallow_clone().lerp_(&online.flat, tau);
+        });
+    }
+}
+
+pub struct FlatAdam {
+    pub group: FlatParams,
+    pub lr: f64,
+    exp_avg: Tensor,
+    exp_avg_sq: Tensor,
+    step: i64,
+}
+
+impl FlatAdam {
+    pub fn new(group: FlatParams, lr: f64) -> Self {
+        let exp_avg = group.flat.zeros_like();
+        let exp_avg_sq = group.flat.zeros_like();
+        Self { group, lr, exp_avg, exp_avg_sq, step: 0 }
+    }
+
+    /// Gradients of `loss` with respect to the group, then one Adam step.
+    pub fn backward_step(&mut self, loss: &Tensor) {
+        let grads = Tensor::run_backward(&[loss], &self.group.params, false, false);
+        let flat: Vec<Tensor> = grads.iter().map(|g| g.flatten(0, -1)).collect();
+        let g = Tensor::cat(&flat, 0);
+        self.apply(&g);
+    }
+
+    /// One `torch.optim.Adam` step (single-tensor path) with flat gradient `g`.
+    fn apply(&mut self, g: &Tensor) {
+        self.step += 1;
+        let bias_correction1 = 1.0 - BETA1.powi(self.step as i32);
+        let bias_correction2 = 1.0 - BETA2.powi(self.step as i32);
+        tch::no_grad(|| {
+            // m ← β1 m + (1 − β1) g and v ← β2 v + (1 − β2) g², as lerps (torch uses lerp_ for m).
+            let _ = self.exp_avg.lerp_(g, 1.0 - BETA1);
+            let _ = self.exp_avg_sq.lerp_(&g.square(), 1.0 - BETA2);
+            let denom = (self.exp_avg_sq.sqrt() / bias_correction2.sqrt()) + EPS;
+            let _ = self
+                .group
+                .flat
+                .shallow_clone()
+                .addcdiv_(&(&self.exp_avg * (-self.lr / bias_correction1)), &denom);
+        });
+    }
+
+    /// The optimiser state for a checkpoint: `{prefix}.exp_avg`, `.exp_avg_sq`, `.step`.
+    pub fn state_dict(&self, prefix: &str) -> Vec<(String, Tensor)> {
+        vec![
+            (format!("{prefix}.exp_avg"), self.exp_avg.detach().copy()),
+            (format!("{prefix}.exp_avg_sq"), self.exp_avg_sq.detach().copy()),
+            (format!("{prefix}.step"), Tensor::from_slice(&[self.step as f32])),
+        ]
+    }
+
+    /// Restores the state saved by [`Self::state_dict`]; files without it keep fresh moments.
+    pub fn load_state_dict(&mut self, t: &crate::checkpoint::TensorMap, prefix: &str) -> Result<()> {
+        let Ok(m) = t.get(&format!("{prefix}.exp_avg")) else {
+            return Ok(());
+        };
+        if m.size() != self.exp_avg.size() {
+            return Err(CoreError::checkpoint(
+                &t.path,
+                format!("{prefix}: optimiser state of another model"),
+            ));
+        }
+        tch::no_grad(|| {
+            self.exp_avg.copy_(m);
+            if let Ok(v) = t.get(&format!("{prefix}.exp_avg_sq")) {
+                self.exp_avg_sq.copy_(v);
+            }
+        });
+        self.step = t.get(&format!("{prefix}.step"))?.double_value(&[0]) as i64;
+        Ok(())
+    }
+}
+
+impl std::fmt::Debug for FlatAdam {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "FlatAdam({} params, step {})", self.group.numel(), self.step)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::nn::{self, OptimizerConfig};
+
+    /// Same MLP, same data: FlatAdam and torch's Adam (through tch) stay together.
+    #[test]
+    fn matches_torch_adam() {
+        let build = |seed: i64| {
+            tch::manual_seed(seed);
+            let vs = nn::VarStore::new(tch::Device::Cpu);
+            let mlp = crate::policy::mlp::Mlp::new(&vs.root(), 3, &[16, 2], false);
+            (vs, mlp)
+        };
+        let (vs_a, mlp_a) = build(1);
+        let (vs_b, mlp_b) = build(1);
+        let mut torch_adam = nn::Adam::default().build(&vs_a, 1e-2).unwrap();
+        let params: Vec<Tensor> =
+            mlp_b.layers.iter().flat_map(|l| [l.weight.shallow_clone(), l.bias.shallow_clone()]).collect();
+        let mut flat = FlatAdam::new(FlatParams::new(params), 1e-2);
+        let _ = &vs_b;
+        let x = Tensor::randn([32, 3], (Kind::Float, tch::Device::Cpu));
+        for _ in 0..25 {
+            torch_adam.backward_step(&mlp_a.forward(&x).square().mean(Kind::Float));
+            flat.backward_step(&mlp_b.forward(&x).square().mean(Kind::Float));
+        }
+        for (la, lb) in mlp_a.layers.iter().zip(&mlp_b.layers) {
+            let d = (&la.weight - &lb.weight).abs().max().double_value(&[]);
+            assert!(d < 1e-5, "weights differ by {d}");
+        }
+        // The layers' own handles see the flat storage that the optimiser updates.
+        assert!(mlp_b.layers[0].weight.data_ptr() == flat.group.flat.data_ptr());
+    }
+}

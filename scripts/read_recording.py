@@ -1,0 +1,119 @@
+"""Reads a protosac training recording back with each format's own reader; prints one JSON
+document on stdout (tests/recordings.rs checks it against what the trainer reported).
+
+    python read_recording.py mcap run.mcap   # Python `mcap` (pip mcap==1.6.0)
+    python read_recording.py rrd run.rrd     # rerun-sdk==0.36.3: rerun.experimental.RrdReader
+
+A file cut short by a killed run is read up to where its reader stops: `complete` is false
+and `error` says why it stopped.
+
+mcap: {"complete", "summary_message_count", "chunk_count", "metadata", "error",
+       "topics": {topic: {"schema", "schema_encoding", "message_encoding", "messages": [...]}}}
+  JSON messages are decoded; a foxglove.CompressedImage's base64 `data` is replaced by
+  {"png": bool, "bytes", "width", "height"}.
+rrd:  {"recordings": [application ids], "error", "entities": {path: [row, ...]}}
+  a row holds "step" (None for static rows) and each component's value: Scalars and BarChart
+  values as lists of numbers, texts as strings, image blobs as {"png", "bytes", ...}.
+"""
+
+import base64
+import json
+import struct
+import sys
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def png_info(data):
+    data = bytes(data)
+    ok = data[:8] == PNG_MAGIC and len(data) >= 24
+    width, height = struct.unpack(">II", data[16:24]) if ok else (0, 0)
+    return {"png": ok, "bytes": len(data), "width": width, "height": height}
+
+
+def read_mcap(path):
+    from mcap.reader import NonSeekingReader, make_reader
+
+    out = {"complete": False, "summary_message_count": None, "chunk_count": None, "metadata": {},
+           "error": None, "topics": {}}
+    # A finished file has a summary section and footer; the seeking reader finds them.
+    with open(path, "rb") as f:
+        try:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is not None:
+                out["complete"] = True
+                if summary.statistics is not None:
+                    out["summary_message_count"] = summary.statistics.message_count
+                out["chunk_count"] = len(summary.chunk_indexes)
+                out["metadata"] = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+        except Exception as e:  # noqa: BLE001 - a truncated file has no footer
+            out["summary_error"] = f"{type(e).__name__}: {e}"
+    # Every message in file order: the non-seeking reader needs no summary, so it also reads
+    # the complete chunks of a file whose writer was killed.
+    with open(path, "rb") as f:
+        try:
+            for schema, channel, message in NonSeekingReader(f).iter_messages():
+                topic = out["topics"].setdefault(channel.topic, {
+                    "schema": schema.name if schema else None,
+                    "schema_encoding": schema.encoding if schema else None,
+                    "message_encoding": channel.message_encoding,
+                    "messages": [],
+                })
+                msg = json.loads(message.data) if channel.message_encoding == "json" else None
+                if schema is not None and schema.name == "foxglove.CompressedImage":
+                    msg["data"] = png_info(base64.b64decode(msg["data"]))
+                topic["messages"].append(msg)
+        except Exception as e:  # noqa: BLE001
+            out["error"] = f"{type(e).__name__}: {e}"
+    return out
+
+
+def simplify(component, value):
+    """One row's value of one component, in plain JSON."""
+    if value is None:
+        return None
+    if component.endswith(":blob"):
+        return [png_info(v) for v in value]
+    if component == "BarChart:values":
+        return [v["buffer"] for v in value]
+    if len(value) == 1 and isinstance(value[0], str):
+        return value[0]
+    return value
+
+
+def read_rrd(path):
+    import rerun.experimental as rrx
+
+    out = {"recordings": [], "error": None, "entities": {}}
+    try:
+        reader = rrx.RrdReader(path)
+        out["recordings"] = [r.application_id for r in reader.recordings()]
+        for chunk in reader.stream():
+            batch = chunk.to_record_batch()
+            names = batch.schema.names
+            steps = batch.column("step").to_pylist() if "step" in names else [None] * batch.num_rows
+            rows = [{"step": s} for s in steps]
+            for name in names:
+                if name in ("rerun.controls.RowId", "log_time", "log_tick", "step"):
+                    continue
+                for row, value in zip(rows, batch.column(name).to_pylist()):
+                    row[name] = simplify(name, value)
+            out["entities"].setdefault(chunk.entity_path, []).extend(rows)
+    except Exception as e:  # noqa: BLE001 - a killed run's file ends mid-way
+        out["error"] = f"{type(e).__name__}: {e}"
+    for rows in out["entities"].values():
+        rows.sort(key=lambda r: -1 if r["step"] is None else r["step"])
+    return out
+
+
+def main():
+    if len(sys.argv) != 3 or sys.argv[1] not in ("mcap", "rrd"):
+        sys.exit(__doc__)
+    kind, path = sys.argv[1], sys.argv[2]
+    result = read_mcap(path) if kind == "mcap" else read_rrd(path)
+    json.dump(result, sys.stdout)
+
+
+if __name__ == "__main__":
+    main()
