@@ -344,6 +344,13 @@ impl ProtoHyperparams {
         if env_id.starts_with("InvertedPendulum") {
             hp.n_prototypes = 60;
         }
+        // Measured: with τ ~ U(0.5, 1.5) the weights P stayed nearly uniform on MountainCar
+        // (latent distances 1.5–3 give similarities 0.3–0.5), every μ_i learned the same push
+        // and the deterministic policy failed (−5.1 ± 1.1 after 50k steps) although the gSDE
+        // exploration reached the goal; sharper initial τ let each prototype own a region.
+        if env_id == "MountainCarContinuous-v0" {
+            hp.tau_init = [5.0, 15.0];
+        }
         hp
     }
 

@@ -72,7 +72,12 @@ impl FlatAdam {
     /// Gradients of `loss` with respect to the group, then one Adam step.
     pub fn backward_step(&mut self, loss: &Tensor) {
         let grads = Tensor::run_backward(&[loss], &self.group.params, false, false);
-        let flat: Vec<Tensor> = grads.iter().map(|g| g.flatten(0, -1)).collect();
+        // A parameter the loss does not reach (ProtoSAC's σ_i under gSDE) has no gradient.
+        let flat: Vec<Tensor> = grads
+            .iter()
+            .zip(&self.group.params)
+            .map(|(g, p)| if g.defined() { g.flatten(0, -1) } else { p.detach().zeros_like().flatten(0, -1) })
+            .collect();
         let g = Tensor::cat(&flat, 0);
         self.apply(&g);
     }
@@ -164,5 +169,13 @@ mod tests {
         }
         // The layers' own handles see the flat storage that the optimiser updates.
         assert!(mlp_b.layers[0].weight.data_ptr() == flat.group.flat.data_ptr());
+
+        // A parameter the loss does not use gets a zero gradient instead of breaking the step.
+        let unused = Tensor::zeros([3], (Kind::Float, tch::Device::Cpu)).set_requires_grad(true);
+        let used = Tensor::ones([2], (Kind::Float, tch::Device::Cpu)).set_requires_grad(true);
+        let mut opt = FlatAdam::new(FlatParams::new(vec![used.shallow_clone(), unused.shallow_clone()]), 0.1);
+        opt.backward_step(&(&used * 2.0).sum(Kind::Float));
+        assert_eq!(Vec::<f32>::try_from(&unused).unwrap(), vec![0.0; 3]);
+        assert!(used.double_value(&[0]) < 1.0);
     }
 }

@@ -58,6 +58,10 @@ enum Which {
         out: PathBuf,
         #[arg(long, default_value = "cpu")]
         device: String,
+        /// Also checkpoint every N steps and evaluate every checkpoint (as rl-zoo3's
+        /// EvalCallback keeps a best model), reporting the best and the final one.
+        #[arg(long, default_value_t = 0)]
+        checkpoint_every: usize,
     },
     /// Training throughput with recording on (MCAP + Rerun) vs off, runs interleaved.
     Recording {
@@ -85,8 +89,8 @@ enum Which {
 pub fn run(a: BenchArgs) -> Result<()> {
     match a.which {
         Which::Throughput { env, algo, steps, device } => throughput(&env, &algo, steps, &device),
-        Which::Learn { env, algo, seeds, steps, episodes, threshold, out, device } => {
-            learn(&env, &algo, &seeds, steps, episodes, threshold, &out, &device)
+        Which::Learn { env, algo, seeds, steps, episodes, threshold, out, device, checkpoint_every } => {
+            learn(&env, &algo, &seeds, steps, episodes, threshold, &out, &device, checkpoint_every)
         }
         Which::Recording { env, algo, steps, record_every, repeats, overrides, device } => {
             recording(&env, &algo, steps, record_every, repeats, &overrides, &device)
@@ -222,6 +226,7 @@ fn learn(
     threshold: Option<f64>,
     out: &std::path::Path,
     device: &str,
+    checkpoint_every: usize,
 ) -> Result<()> {
     let device = parse_device(device)?;
     let (hp, proto) = super::train::hyperparams(env_id, algo, None, &[])?;
@@ -237,7 +242,7 @@ fn learn(
             hyperparams: hp.clone(),
             proto: proto.clone(),
             device,
-            checkpoint_every: 0,
+            checkpoint_every,
             eval_episodes: episodes,
             resume: None,
             stop: Arc::new(AtomicBool::new(false)),
@@ -255,6 +260,22 @@ fn learn(
             threshold.map(|t| if e.mean >= t { "  PASS" } else { "  FAIL" }).unwrap_or("")
         );
         rows.push(e.mean);
+        if checkpoint_every > 0 {
+            let mut best: Option<(u64, f64, f64)> = None;
+            for step in (checkpoint_every..=steps).step_by(checkpoint_every) {
+                let path = opts.out_dir.join(format!("checkpoints/step_{step}.safetensors"));
+                let policy = inspector_core::eval::load_policy(&path, device)?;
+                let r = inspector_core::eval::evaluate(policy.as_ref(), env_id, episodes, seed + 1_000_000)?;
+                println!("  seed {seed} checkpoint step {step}: {:.2} ± {:.2}", r.mean, r.std);
+                if best.is_none_or(|(_, m, _)| r.mean > m) {
+                    best = Some((step as u64, r.mean, r.std));
+                }
+            }
+            if let Some((step, m, sd)) = best {
+                let pass = threshold.map(|t| if m >= t { "  PASS" } else { "  FAIL" }).unwrap_or("");
+                println!("seed {seed}: best checkpoint step {step}: {m:.2} ± {sd:.2} over {episodes} episodes{pass}");
+            }
+        }
     }
     let (m, sd) = inspector_core::eval::mean_std(&rows);
     println!("bench learn: {algo} on {env_id}, {steps} steps: across seeds {m:.2} ± {sd:.2}");
@@ -316,12 +337,20 @@ fn recording(
             rows[on as usize].push((sps, summary.run_seconds));
         }
     }
+    // Each pair ran back to back, so its ratio is the least disturbed by other load.
+    let mut ratios: Vec<f64> = rows[0].iter().zip(&rows[1]).map(|(off, on)| on.0 / off.0).collect();
+    ratios.sort_by(f64::total_cmp);
+    let median = ratios[ratios.len() / 2];
     let mean = |v: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| v.iter().map(f).sum::<f64>() / v.len() as f64;
     let (off_sps, on_sps) = (mean(&rows[0], |r| r.0), mean(&rows[1], |r| r.0));
     let (off_s, on_s) = (mean(&rows[0], |r| r.1), mean(&rows[1], |r| r.1));
     println!(
-        "  recording off {off_sps:.1} vs on {on_sps:.1} env steps/s: {:+.1}% throughput; whole run {off_s:.2} vs {on_s:.2} s: {:+.1}% time",
-        100.0 * (on_sps / off_sps - 1.0),
+        "  recording on/off throughput per pair: {}; median {:+.1}%",
+        ratios.iter().map(|r| format!("{:+.1}%", 100.0 * (r - 1.0))).collect::<Vec<_>>().join(", "),
+        100.0 * (median - 1.0)
+    );
+    println!(
+        "  means: off {off_sps:.1} vs on {on_sps:.1} env steps/s while learning; whole run {off_s:.2} vs {on_s:.2} s ({:+.1}%)",
         100.0 * (on_s / off_s - 1.0)
     );
     Ok(())
