@@ -1,5 +1,5 @@
 # Two commands for a newcomer (see README):
-#   make demo   set up what is missing, train SAC on Pendulum-v1 into recordings/demo, evaluate it
+#   make demo   set up what is missing, train ProtoSAC on Pendulum-v1 into recordings/demo, evaluate it
 #   make test   set up what is missing, run the whole test suite
 # Setup is idempotent: the PyTorch venv lives in ~/.cache/protosac/torch-2.13.0 (or
 # $PROTOSAC_VENV) and is created only when missing.
@@ -7,7 +7,8 @@
 SHELL := /bin/bash
 CARGO ?= cargo
 DEMO_ENV ?= Pendulum-v1
-DEMO_STEPS ?= 20000
+DEMO_ALGO ?= protosac
+DEMO_STEPS ?= 30000
 DEMO_SEED ?= 0
 
 .PHONY: setup setup-test build demo test lint bench
@@ -22,7 +23,7 @@ build: setup
 	$(CARGO) build --release
 
 demo: build
-	./target/release/protosac train --env $(DEMO_ENV) --algo sac --steps $(DEMO_STEPS) --seed $(DEMO_SEED) --out recordings/demo
+	./target/release/protosac train --env $(DEMO_ENV) --algo $(DEMO_ALGO) --steps $(DEMO_STEPS) --seed $(DEMO_SEED) --out recordings/demo
 	./target/release/protosac eval --model recordings/demo/agent.safetensors --episodes 30 --seed 0
 
 test: setup-test
