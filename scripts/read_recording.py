@@ -53,7 +53,9 @@ def read_mcap(path):
     # the complete chunks of a file whose writer was killed.
     with open(path, "rb") as f:
         try:
-            for schema, channel, message in NonSeekingReader(f).iter_messages():
+            # File order: log_time_order=True would sort the whole file first, and a cut-off
+            # file would then yield nothing.
+            for schema, channel, message in NonSeekingReader(f).iter_messages(log_time_order=False):
                 topic = out["topics"].setdefault(channel.topic, {
                     "schema": schema.name if schema else None,
                     "schema_encoding": schema.encoding if schema else None,

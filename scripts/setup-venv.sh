@@ -15,9 +15,10 @@ if [ ! -f "$STAMP" ]; then
   "$VENV/bin/pip" install --quiet "torch==$TORCH_VERSION" numpy
   touch "$STAMP"
 fi
-# Python packages the test suite and its fixture scripts use; the stamp names their hash, so
+# Python packages the test suite and its fixture scripts use (Gymnasium for env parity; the
+# MCAP and Rerun readers for recordings); the stamp names their hash, so
 # changing the list reinstalls.
-TEST_REQS=("gymnasium==1.4.0" "pygame==2.6.1")
+TEST_REQS=("gymnasium==1.4.0" "pygame==2.6.1" "mcap==1.6.0" "rerun-sdk==0.36.3")
 TEST_STAMP="$VENV/.protosac-test-$(printf '%s\n' "${TEST_REQS[@]}" | md5sum | cut -c1-12)"
 if [ "$want_extras" = "--test" ] && [ ! -f "$TEST_STAMP" ]; then
   echo "setup: installing test tools into $VENV (${TEST_REQS[*]})" >&2

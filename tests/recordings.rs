@@ -24,20 +24,24 @@ fn venv_command(program: &str) -> Command {
 }
 
 /// The tiny ProtoSAC configuration: 6 prototypes, a short warm-up, a replacement every
-/// episode, updates and prototypes recorded every 20 updates.
+/// episode.
 #[rustfmt::skip]
 const TINY_PROTOSAC: &[&str] = &[
     "--env", "Pendulum-v1", "--algo", "protosac", "--seed", "3", "--prototypes", "6",
     "--hp", "learning_starts=100", "--hp", "batch_size=32", "--hp", "warmup_updates=50",
     "--hp", "replace_every_episodes=1", "--hp", "encoder_arch=[32]", "--hp", "latent_dim=8",
     "--hp", "policy_kwargs=dict(net_arch=[32, 32])", "--hp", "candidate_pool=64",
-    "--record-every", "20",
 ];
 
+/// `protosac --threads 1 train`; updates and prototypes are recorded every 20 updates unless
+/// `extra` says otherwise.
 fn train_command(out: &Path, steps: &str, config: &[&str], extra: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_protosac"));
     c.args(["--threads", "1", "train", "--steps", steps, "--out", out.to_str().unwrap()]);
     c.args(config).args(extra);
+    if !config.contains(&"--record-every") && !extra.contains(&"--record-every") {
+        c.args(["--record-every", "20"]);
+    }
     c
 }
 
@@ -89,8 +93,10 @@ fn checkpoint_tensor(path: &Path, name: &str) -> Vec<f32> {
     Vec::<f32>::try_from(t.get(name).unwrap().flatten(0, -1)).unwrap()
 }
 
+/// A topic's messages (none when the file has no such topic).
 fn messages<'a>(mcap: &'a Value, topic: &str) -> &'a Vec<Value> {
-    mcap["topics"][topic]["messages"].as_array().unwrap_or_else(|| panic!("no topic {topic}"))
+    static NONE: Vec<Value> = Vec::new();
+    mcap["topics"][topic]["messages"].as_array().unwrap_or(&NONE)
 }
 
 fn rows<'a>(rrd: &'a Value, entity: &str) -> &'a Vec<Value> {
@@ -178,7 +184,7 @@ fn protosac_recordings_hold_what_the_trainer_reported() {
     let last = protos.last().unwrap();
     assert_eq!(last["step"], 600);
     assert!(close(&floats(&last["tau"]), &tau, 1e-6), "{} vs {tau:?}", last["tau"]);
-    let last_mu: Vec<f64> = last["mu"].as_array().unwrap().iter().flat_map(|r| floats(r)).collect();
+    let last_mu: Vec<f64> = last["mu"].as_array().unwrap().iter().flat_map(floats).collect();
     assert!(close(&last_mu, &mu.iter().map(|&v| v as f64).collect::<Vec<_>>(), 1e-6));
     for k in ["sigma", "mean_action", "source_states"] {
         assert_eq!(last[k].as_array().unwrap().len(), 6, "{k}");
@@ -231,9 +237,9 @@ fn protosac_recordings_hold_what_the_trainer_reported() {
     let last_bar = bars.last().unwrap();
     assert_eq!(last_bar["step"], 600);
     assert!(close(&floats(&last_bar["BarChart:values"][0]), &tau, 1e-6), "{last_bar}");
-    for i in 0..6 {
+    for (i, mu) in mu.iter().enumerate() {
         let mu_i = rows(&rrd, &format!("/prototypes/{i}/mu")).last().unwrap();
-        assert!((floats(&mu_i["Scalars:scalars"])[0] - mu[i] as f64).abs() < 1e-6);
+        assert!((floats(&mu_i["Scalars:scalars"])[0] - *mu as f64).abs() < 1e-6);
         assert!(rows(&rrd, &format!("/prototypes/{i}/sigma")).last().unwrap()["step"] == 600);
         for r in rows(&rrd, &format!("/prototypes/{i}/state")) {
             assert_eq!(r["EncodedImage:media_type"], "image/png");
@@ -434,13 +440,14 @@ fn sinks_that_cannot_open_warn_once_and_training_goes_on() {
 fn a_disk_filling_up_mid_run_stops_each_sink_with_one_warning() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
-    // At most 48 KiB per file: checkpoints fit, the recordings outgrow it with the source
-    // images. SIGXFSZ is ignored, so a write past the limit fails with EFBIG as on a full disk.
-    let cmd =
-        train_command(&run, "600", TINY_PROTOSAC, &["--eval-episodes", "0", "--record-flush-secs", "0.2"]);
+    // At most 256 KiB per file: checkpoints (~75 KiB) fit, the recordings of every update
+    // outgrow it. SIGXFSZ is ignored, so a write past the limit fails with EFBIG as on a full
+    // disk.
+    let extra = ["--eval-episodes", "0", "--record-flush-secs", "0.2", "--record-every", "1"];
+    let cmd = train_command(&run, "600", TINY_PROTOSAC, &extra);
     let args: Vec<String> = cmd.get_args().map(|a| format!("'{}'", a.to_str().unwrap())).collect();
     let script = format!(
-        "trap '' XFSZ; ulimit -f 48; exec '{}' {}",
+        "trap '' XFSZ; ulimit -f 256; exec '{}' {}",
         cmd.get_program().to_str().unwrap(),
         args.join(" ")
     );

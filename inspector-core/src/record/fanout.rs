@@ -1,6 +1,8 @@
 //! [`FanOut`]: several sinks behind one [`Recorder`]. A sink that fails (an error or a panic)
-//! is dropped with one warning on stderr; the others and training go on.
+//! is dropped with one warning on stderr; the others and training go on. It also owns the
+//! [`ImageWorker`] that renders source-state images off the training thread.
 
+use super::images::{ImageWorker, Render};
 use super::{
     AgentEvent, EpisodeRecord, EvalRecord, PrototypeSnapshot, RecordError, Recorder, SourceImage,
     UpdateRecord,
@@ -15,6 +17,7 @@ pub struct FanOut {
     flush_interval: Duration,
     next_flush: Instant,
     finished: bool,
+    images: Option<ImageWorker>,
 }
 
 impl FanOut {
@@ -25,6 +28,35 @@ impl FanOut {
             flush_interval,
             next_flush: Instant::now() + flush_interval,
             finished: false,
+            images: None,
+        }
+    }
+
+    /// Renders the states given to [`Self::source_state`] with `render` on a worker thread.
+    pub fn render_sources_with(&mut self, render: Render) {
+        if self.sinks.is_empty() {
+            return;
+        }
+        match ImageWorker::spawn(render) {
+            Ok(worker) => self.images = Some(worker),
+            Err(e) => eprintln!("warning: recording no source-state images: {e}"),
+        }
+    }
+
+    /// Records an image of prototype `index`'s new source `state` (seen at env step
+    /// `source_step`) at `step`, once the worker has rendered it.
+    pub fn source_state(&mut self, step: u64, index: usize, source_step: u64, state: &[f32]) {
+        if let (Some(worker), false) = (&self.images, self.sinks.is_empty()) {
+            worker.request(step, index, source_step, state);
+        }
+    }
+
+    /// Hands rendered images to the sinks; with `wait`, first waits for all queued ones.
+    fn take_images(&mut self, wait: bool) {
+        let Some(worker) = self.images.as_mut() else { return };
+        let ready = if wait { worker.finish() } else { worker.ready() };
+        for (step, image) in ready {
+            self.each(|s| s.source_image(step, &image));
         }
     }
 
@@ -43,9 +75,14 @@ impl FanOut {
         &self.failed
     }
 
-    /// Flushes when the flush interval has passed; cheap enough to call every env step.
+    /// Records rendered images and flushes when the flush interval has passed; cheap enough
+    /// to call every env step.
     pub fn tick(&mut self) {
-        if !self.sinks.is_empty() && Instant::now() >= self.next_flush {
+        if self.sinks.is_empty() {
+            return;
+        }
+        self.take_images(false);
+        if Instant::now() >= self.next_flush {
             self.each(|s| s.flush());
             self.next_flush = Instant::now() + self.flush_interval;
         }
@@ -112,13 +149,16 @@ impl Recorder for FanOut {
         Ok(())
     }
     fn flush(&mut self) -> Result<(), RecordError> {
+        self.take_images(false);
         self.each(|s| s.flush());
         Ok(())
     }
-    /// Finishes every sink (MCAP summary and footer, .rrd footer).
+    /// Waits for the queued images, then finishes every sink (MCAP summary and footer, .rrd
+    /// footer).
     fn finish(&mut self) -> Result<(), RecordError> {
         if !self.finished {
             self.finished = true;
+            self.take_images(true);
             self.each(|s| s.finish());
         }
         Ok(())

@@ -30,6 +30,7 @@
 //! finish`] (also run on drop) writes the MCAP summary and footer and the .rrd footer.
 
 pub mod fanout;
+pub mod images;
 pub mod mcap_sink;
 pub mod rerun_sink;
 
@@ -93,12 +94,12 @@ pub struct RecordSpec {
 }
 
 impl Default for RecordSpec {
-    /// Both formats, every 100 updates, flushed every 5 s.
+    /// Both formats, every 100 updates, flushed every 10 s.
     fn default() -> Self {
         Self {
             formats: vec![RecordFormat::Mcap, RecordFormat::Rrd],
             every_updates: 100,
-            flush_interval: Duration::from_secs(5),
+            flush_interval: Duration::from_secs(10),
         }
     }
 }

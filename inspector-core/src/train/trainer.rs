@@ -19,13 +19,11 @@ use super::protosac::ProtoSacAgent;
 use super::replay_buffer::ReplayBuffer;
 use super::sac::{SacAgent, UpdateStats};
 use crate::checkpoint::{self, CheckpointConfig, FORMAT_VERSION};
-use crate::envs::{make_env, BoxSpace, Env};
+use crate::envs::{make_env, BoxSpace};
 use crate::error::{CoreError, Result};
 use crate::eval::{evaluate, load_policy, EvalResult};
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
-use crate::record::{
-    self, EpisodeRecord, EvalRecord, FanOut, RecordSpec, Recorder, RunInfo, SourceImage, UpdateRecord,
-};
+use crate::record::{self, EpisodeRecord, EvalRecord, FanOut, RecordSpec, Recorder, RunInfo, UpdateRecord};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
@@ -148,8 +146,13 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         start_step: num_timesteps,
     };
     let mut recorder = record::open(&opts.record, &opts.out_dir, &run);
+    if recorder.is_active() {
+        // Source-state images come from a second instance of the env's renderer.
+        let renderer = make_env(&opts.env_id)?;
+        recorder.render_sources_with(Box::new(move |s| renderer.render_obs(s).ok().map(|i| i.to_png())));
+    }
     let record_every = opts.record.every_updates;
-    let mut recorded_block = if record_every > 0 { agent.n_updates() / record_every } else { 0 };
+    let mut recorded_block = agent.n_updates().checked_div(record_every).unwrap_or(0);
     let save = |agent: &dyn Agent, buffer: &ReplayBuffer, step: u64, episodes: u64| -> Result<PathBuf> {
         let config = checkpoint_config(opts, agent, &obs_space, &act_space, step, episodes);
         let bytes = checkpoint::encode(&latest, &agent.state_dict(Some(buffer)), &config)?;
@@ -178,9 +181,11 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     if opts.resume.is_some() && recorder.is_active() {
         // A resumed agent already has its prototypes: record them and their source images.
         if let Some(p) = one_thread(|| agent.prototype_snapshot(&buffer, &act_space)) {
-            let known = p.source_states.iter().enumerate();
-            let sources = known.filter_map(|(i, s)| Some((i, s.as_deref()?, p.source_steps[i].unwrap_or(0))));
-            record_source_images(&mut recorder, env.as_ref(), num_timesteps, sources);
+            for (i, state) in p.source_states.iter().enumerate() {
+                if let Some(state) = state {
+                    recorder.source_state(num_timesteps, i, p.source_steps[i].unwrap_or(0), state);
+                }
+            }
             let _ = recorder.prototypes(num_timesteps, &p);
         }
     }
@@ -259,9 +264,9 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             cb.on_agent_event(event);
             if recorder.is_active() {
                 let _ = recorder.prototype_event(num_timesteps, event);
-                let sources =
-                    event.changes().iter().map(|c| (c.index, &c.new_source_state[..], c.new_source_step));
-                record_source_images(&mut recorder, env.as_ref(), num_timesteps, sources);
+                for c in event.changes() {
+                    recorder.source_state(num_timesteps, c.index, c.new_source_step, &c.new_source_state);
+                }
             }
         }
         if !events.is_empty() && recorder.is_active() {
@@ -346,21 +351,6 @@ fn one_thread<T>(f: impl FnOnce() -> T) -> T {
     let out = f();
     tch::set_num_threads(threads);
     out
-}
-
-/// Records the env's rendering of each (prototype index, source state, source step).
-fn record_source_images<'a>(
-    recorder: &mut FanOut,
-    env: &dyn Env,
-    step: u64,
-    sources: impl Iterator<Item = (usize, &'a [f32], u64)>,
-) {
-    for (index, state, source_step) in sources {
-        // An env without a renderer for this state records no image.
-        if let Ok(image) = env.render_obs(state) {
-            let _ = recorder.source_image(step, &SourceImage { index, source_step, png: image.to_png() });
-        }
-    }
 }
 
 /// `monitor.csv` in SB3's `Monitor` layout (`r,l,t`: return, length, seconds since start),

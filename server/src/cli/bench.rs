@@ -328,11 +328,14 @@ fn recording(
             let ((t0, s0), (t1, s1)) =
                 (timer.learn_start.expect("learning started"), timer.end.expect("ran"));
             let sps = (s1 - s0) as f64 / (t1 - t0).as_secs_f64();
+            // Other processes on the machine show here (1-minute load average, Linux).
+            let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
             println!(
-                "  run {r} recording {:>3}: {sps:6.1} env steps/s while learning, whole run {:.2} s, files {:.1} KiB",
+                "  run {r} recording {:>3}: {sps:6.1} env steps/s while learning, whole run {:.2} s, files {:.1} KiB, load {}",
                 if on { "on" } else { "off" },
                 summary.run_seconds,
-                size as f64 / 1024.0
+                size as f64 / 1024.0,
+                load.split_whitespace().next().unwrap_or("?")
             );
             rows[on as usize].push((sps, summary.run_seconds));
         }
@@ -340,7 +343,8 @@ fn recording(
     // Each pair ran back to back, so its ratio is the least disturbed by other load.
     let mut ratios: Vec<f64> = rows[0].iter().zip(&rows[1]).map(|(off, on)| on.0 / off.0).collect();
     ratios.sort_by(f64::total_cmp);
-    let median = ratios[ratios.len() / 2];
+    let k = ratios.len();
+    let median = if k % 2 == 1 { ratios[k / 2] } else { 0.5 * (ratios[k / 2 - 1] + ratios[k / 2]) };
     let mean = |v: &[(f64, f64)], f: fn(&(f64, f64)) -> f64| v.iter().map(f).sum::<f64>() / v.len() as f64;
     let (off_sps, on_sps) = (mean(&rows[0], |r| r.0), mean(&rows[1], |r| r.0));
     let (off_s, on_s) = (mean(&rows[0], |r| r.1), mean(&rows[1], |r| r.1));

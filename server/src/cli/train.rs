@@ -64,7 +64,7 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 100)]
     pub record_every: u64,
     /// Flush the recordings to disk every S seconds (what a crash can lose).
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 10.0)]
     pub record_flush_secs: f64,
 }
 
