@@ -26,8 +26,10 @@
 //!   images; prototype events as text logs under `prototypes/events`.
 //!
 //! Both sinks flush every [`RecordSpec::flush_interval`], so a killed run leaves an MCAP file
-//! whose complete chunks are readable and an .rrd readable up to its last flush; [`Recorder::
-//! finish`] (also run on drop) writes the MCAP summary and footer and the .rrd footer.
+//! whose complete chunks are readable and an .rrd readable up to its last flush;
+//! [`Recorder::finish`] (also run on drop) writes the MCAP summary and footer and the .rrd
+//! footer. Source-state images are rendered off the training thread ([`images`]).
+//! `docs/recordings.md` describes it all for users.
 
 pub mod fanout;
 pub mod images;
@@ -72,11 +74,11 @@ pub enum RecordFormat {
 }
 
 impl RecordFormat {
-    /// The file name of this format's recording in the run directory.
-    pub fn file_stem_and_ext(self) -> (&'static str, &'static str) {
+    /// The extension of this format's recording, `run.EXT` in the run directory.
+    pub fn extension(self) -> &'static str {
         match self {
-            RecordFormat::Mcap => ("run", "mcap"),
-            RecordFormat::Rrd => ("run", "rrd"),
+            RecordFormat::Mcap => "mcap",
+            RecordFormat::Rrd => "rrd",
         }
     }
 }
@@ -285,13 +287,13 @@ pub fn open(spec: &RecordSpec, dir: &Path, info: &RunInfo) -> FanOut {
 
 /// `run.EXT`, or `run-1.EXT`, `run-2.EXT`, … when an earlier recording is a regular file there.
 fn free_path(dir: &Path, format: RecordFormat) -> PathBuf {
-    let (stem, ext) = format.file_stem_and_ext();
+    let ext = format.extension();
     let is_file = |p: &Path| std::fs::metadata(p).map(|m| m.is_file()).unwrap_or(false);
-    let first = dir.join(format!("{stem}.{ext}"));
+    let first = dir.join(format!("run.{ext}"));
     if !is_file(&first) {
         return first;
     }
-    (1..).map(|k| dir.join(format!("{stem}-{k}.{ext}"))).find(|p| !is_file(p)).expect("a free name")
+    (1..).map(|k| dir.join(format!("run-{k}.{ext}"))).find(|p| !is_file(p)).expect("a free name")
 }
 
 #[cfg(test)]
