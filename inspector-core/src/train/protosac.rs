@@ -220,6 +220,32 @@ impl ProtoSacAgent {
         }
     }
 
+    /// Prototype `i` takes replay row `row` (latent `z`) as its source state. With a Gaussian
+    /// it is a new prototype (that μ, σ and a random τ from `tau_init`); without, a projection
+    /// that moves p_i only. Returns the change for the event log.
+    fn adopt(
+        &mut self,
+        i: usize,
+        buffer: &ReplayBuffer,
+        row: usize,
+        z: &Tensor,
+        gaussian: Option<(&Tensor, &Tensor)>,
+    ) -> PrototypeChange {
+        let change = self.change(i, buffer, row);
+        match gaussian {
+            Some((mu, sigma)) => {
+                let [lo, hi] = self.php.tau_init;
+                self.actor.set_prototype(i as i64, z, mu, sigma, lo, hi);
+            }
+            None => tch::no_grad(|| {
+                let _ = self.actor.prototypes.get(i as i64).copy_(z);
+            }),
+        }
+        self.source_states[i] = buffer.observation(row).to_vec();
+        self.source_steps[i] = buffer.step_of(row);
+        change
+    }
+
     /// Eq. 12 from an empty set: every prototype becomes an encoded replay state.
     fn initialise(&mut self, ctx: &mut MaintainContext, reason: &str) -> AgentEvent {
         let (idx, _obs, z) = self.candidate_pool(ctx);
@@ -227,20 +253,9 @@ impl ProtoSacAgent {
         let picks = select_least_similar(&self.actor, &z, None, n);
         let mut changes = Vec::new();
         for (i, &j) in picks.iter().enumerate() {
-            let row = idx[j as usize];
-            changes.push(self.change(i, ctx.buffer, row));
             let mu = self.actor.mu.get(i as i64).detach();
             let sigma = self.actor.sigma().get(i as i64).detach();
-            self.actor.set_prototype(
-                i as i64,
-                &z.get(j),
-                &mu,
-                &sigma,
-                self.php.tau_init[0],
-                self.php.tau_init[1],
-            );
-            self.source_states[i] = ctx.buffer.observation(row).to_vec();
-            self.source_steps[i] = ctx.buffer.step_of(row);
+            changes.push(self.adopt(i, ctx.buffer, idx[j as usize], &z.get(j), Some((&mu, &sigma))));
         }
         AgentEvent::PrototypesInitialised { step: ctx.step, reason: reason.into(), changes }
     }
@@ -269,20 +284,8 @@ impl ProtoSacAgent {
         let mixture = tch::no_grad(|| self.actor.forward(&picked_z));
         let mut changes = Vec::new();
         for (k, (&i, &j)) in low.iter().zip(&picks).enumerate() {
-            let row = idx[j as usize];
-            changes.push(self.change(i, ctx.buffer, row));
             let (mu, sigma) = (mixture.mean.get(k as i64), mixture.std.get(k as i64));
-            // "A randomly initialised τ", on the same scale as at initialisation.
-            self.actor.set_prototype(
-                i as i64,
-                &z.get(j),
-                &mu,
-                &sigma,
-                self.php.tau_init[0],
-                self.php.tau_init[1],
-            );
-            self.source_states[i] = ctx.buffer.observation(row).to_vec();
-            self.source_steps[i] = ctx.buffer.step_of(row);
+            changes.push(self.adopt(i, ctx.buffer, idx[j as usize], &z.get(j), Some((&mu, &sigma))));
         }
         Some(AgentEvent::PrototypesReplaced {
             step: ctx.step,
@@ -325,11 +328,7 @@ impl ProtoSacAgent {
         let (arg, _) = self.nearest(&z);
         let mut changes = Vec::new();
         for (i, &j) in arg.iter().enumerate() {
-            let row = idx[j as usize];
-            changes.push(self.change(i, ctx.buffer, row));
-            tch::no_grad(|| self.actor.prototypes.get(i as i64).copy_(&z.get(j)));
-            self.source_states[i] = ctx.buffer.observation(row).to_vec();
-            self.source_steps[i] = ctx.buffer.step_of(row);
+            changes.push(self.adopt(i, ctx.buffer, idx[j as usize], &z.get(j), None));
         }
         AgentEvent::PrototypesProjected { step: ctx.step, changes }
     }
