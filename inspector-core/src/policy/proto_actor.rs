@@ -65,7 +65,7 @@ impl ProtoActor {
         // chooses the prototypes).
         let tau_raw = path.var("tau_raw", &[n], Init::Const(0.0));
         tch::no_grad(|| {
-            let _ = tau_raw
+            tau_raw
                 .shallow_clone()
                 .copy_(&inverse_softplus(&(Tensor::rand([n], (Kind::Float, path.device())) + 0.5)));
         });

@@ -237,9 +237,7 @@ impl ProtoSacAgent {
                 let [lo, hi] = self.php.tau_init;
                 self.actor.set_prototype(i as i64, z, mu, sigma, lo, hi);
             }
-            None => tch::no_grad(|| {
-                let _ = self.actor.prototypes.get(i as i64).copy_(z);
-            }),
+            None => tch::no_grad(|| self.actor.prototypes.get(i as i64).copy_(z)),
         }
         self.source_states[i] = buffer.observation(row).to_vec();
         self.source_steps[i] = buffer.step_of(row);
@@ -398,10 +396,10 @@ impl Agent for ProtoSacAgent {
             let tau_loss = self.actor.tau_loss();
             let mut loss = &policy_loss + self.php.reg_gamma * &tau_loss;
             if self.php.ent_loss {
-                loss = loss + ent_coef * &ent_loss;
+                loss += ent_coef * &ent_loss;
             }
             if self.php.orth_loss {
-                loss = loss + self.php.reg_gamma * &orth_loss;
+                loss += self.php.reg_gamma * &orth_loss;
             }
             self.actor_opt.backward_step(&loss);
             stats.actor_loss = policy_loss.double_value(&[]);

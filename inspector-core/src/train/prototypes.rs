@@ -29,11 +29,9 @@ pub fn select_least_similar(
             let j = sim_sum.argmin(0, false).int64_value(&[]);
             chosen.push(j);
             let picked = candidates.get(j).unsqueeze(0);
-            sim_sum = sim_sum + actor.similarity(candidates, &picked).1.squeeze_dim(-1);
+            sim_sum += actor.similarity(candidates, &picked).1.squeeze_dim(-1);
+            // Taken: out of the running (earlier picks stay at +inf, as inf + sim = inf).
             let _ = sim_sum.get(j).fill_(f64::INFINITY);
-            for &c in &chosen {
-                let _ = sim_sum.get(c).fill_(f64::INFINITY);
-            }
         }
         chosen
     })
