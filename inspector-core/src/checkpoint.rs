@@ -7,6 +7,7 @@
 
 use crate::envs::BoxSpace;
 use crate::error::{CoreError, Result};
+use crate::explain::model_file;
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
 use safetensors::tensor::{Dtype, TensorView};
 use serde::{Deserialize, Serialize};
@@ -15,8 +16,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use tch::{Device, Kind, Tensor};
 
-/// The checkpoint format version this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+pub use crate::explain::model_file::FORMAT_VERSION;
 
 /// The network shapes a checkpoint's tensors follow.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -175,39 +175,8 @@ pub fn read_config(path: &Path) -> Result<CheckpointConfig> {
 }
 
 fn parse_config(path: &Path, bytes: &[u8]) -> Result<CheckpointConfig> {
-    let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)
-        .map_err(|e| CoreError::checkpoint(path, describe(&e, bytes)))?;
-    let config = meta.metadata().as_ref().and_then(|m| m.get("config")).ok_or_else(|| {
-        CoreError::checkpoint(path, "no `config` in the safetensors __metadata__; not a protosac checkpoint")
-    })?;
-    let value: serde_json::Value = serde_json::from_str(config)
-        .map_err(|e| CoreError::checkpoint(path, format!("config is not valid JSON: {e}")))?;
-    let version = value.get("format_version").and_then(|v| v.as_u64());
-    if version != Some(FORMAT_VERSION as u64) {
-        return Err(CoreError::checkpoint(
-            path,
-            format!(
-                "format version {}, this build reads version {FORMAT_VERSION}",
-                version.map(|v| v.to_string()).unwrap_or_else(|| "missing".into())
-            ),
-        ));
-    }
+    let value = model_file::read_config_json(path, bytes)?;
     serde_json::from_value(value).map_err(|e| CoreError::checkpoint(path, format!("config: {e}")))
-}
-
-/// Says in words what is wrong with a file safetensors refused.
-fn describe(e: &safetensors::SafeTensorError, bytes: &[u8]) -> String {
-    use safetensors::SafeTensorError as E;
-    match e {
-        E::HeaderTooSmall => format!("not a readable safetensors file: only {} bytes", bytes.len()),
-        E::MetadataIncompleteBuffer | E::InvalidHeaderLength => {
-            format!("truncated or corrupt: the file ({} bytes) is shorter than its header says", bytes.len())
-        }
-        E::InvalidHeader | E::InvalidHeaderStart | E::InvalidHeaderDeserialization | E::HeaderTooLarge => {
-            "not a readable safetensors file: its header is not a safetensors JSON header".into()
-        }
-        other => format!("corrupt tensor data ({other:?})"),
-    }
 }
 
 /// Reads a checkpoint: its config and every tensor (as f32 CPU tensors).
@@ -215,7 +184,7 @@ pub fn load(path: &Path) -> Result<(CheckpointConfig, TensorMap)> {
     let bytes = std::fs::read(path).map_err(|e| CoreError::io(path, e))?;
     let config = parse_config(path, &bytes)?;
     let st = safetensors::SafeTensors::deserialize(&bytes)
-        .map_err(|e| CoreError::checkpoint(path, describe(&e, &bytes)))?;
+        .map_err(|e| CoreError::checkpoint(path, model_file::describe(&e, &bytes)))?;
     let mut tensors = HashMap::new();
     for (name, view) in st.tensors() {
         if view.dtype() != Dtype::F32 {

@@ -16,6 +16,8 @@ pub enum CoreError {
         #[source]
         source: std::io::Error,
     },
+    #[error(transparent)]
+    Explain(#[from] crate::explain::ExplainError),
     #[error("torch: {0}")]
     Torch(#[from] tch::TchError),
     #[error("{0}")]

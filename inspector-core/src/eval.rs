@@ -1,26 +1,14 @@
-//! Loading a trained policy from a checkpoint and evaluating it deterministically.
-//!
-//! Evaluation runs E episodes as a batch: E env copies step in lockstep and the policy takes
-//! one batched forward per env step. Episode i is reset with seed `seed + i`, so a result
-//! depends only on the model, the env and the seed.
+//! Loading a trained policy from a checkpoint into tch, and evaluating it deterministically
+//! (the batched episode loop is [`crate::explain::evaluate`], shared with the explanation math).
 
 use crate::checkpoint::{self, CheckpointConfig};
-use crate::envs::{make_env, Env};
 use crate::error::{CoreError, Result};
+pub use crate::explain::evaluate::{evaluate, evaluate_collect, mean_std, EvalResult, Policy};
 use crate::policy::actor::SacActor;
 use crate::policy::encoders::StateEncoder;
 use crate::policy::proto_actor::{mixture, ProtoOutput};
-use serde::{Deserialize, Serialize};
 use std::path::Path;
 use tch::{nn, Device, Tensor};
-
-/// A policy that maps observations to deterministic actions in [-1, 1].
-pub trait Policy {
-    fn obs_dim(&self) -> usize;
-    fn act_dim(&self) -> usize;
-    /// Deterministic actions for `n` observations laid out row-major in `obs`.
-    fn deterministic_actions(&self, obs: &[f32], n: usize) -> Vec<f32>;
-}
 
 /// A SAC actor loaded from a checkpoint.
 pub struct SacPolicy {
@@ -154,72 +142,6 @@ impl Policy for ProtoPolicy {
         let a = self.mixture(&x, None).mean.tanh();
         Vec::<f32>::try_from(a.to_device(Device::Cpu).flatten(0, -1)).expect("f32 actions")
     }
-}
-
-/// Returns of a deterministic evaluation.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct EvalResult {
-    pub mean: f64,
-    pub std: f64,
-    pub returns: Vec<f64>,
-    pub lengths: Vec<usize>,
-}
-
-impl EvalResult {
-    pub fn from_returns(returns: Vec<f64>, lengths: Vec<usize>) -> Self {
-        let (mean, std) = mean_std(&returns);
-        Self { mean, std, returns, lengths }
-    }
-}
-
-/// Mean and population standard deviation (NumPy's default, as SB3's `evaluate_policy`).
-pub fn mean_std(xs: &[f64]) -> (f64, f64) {
-    if xs.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let n = xs.len() as f64;
-    let mean = xs.iter().sum::<f64>() / n;
-    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
-    (mean, var.sqrt())
-}
-
-/// Runs `episodes` deterministic episodes of `policy` on `env_id` as one batch.
-pub fn evaluate(policy: &dyn Policy, env_id: &str, episodes: usize, seed: u64) -> Result<EvalResult> {
-    if episodes == 0 {
-        return Err(CoreError::Invalid("episodes must be at least 1".into()));
-    }
-    let mut envs: Vec<Box<dyn Env>> = (0..episodes).map(|_| make_env(env_id)).collect::<Result<_, _>>()?;
-    let (od, ad) = (policy.obs_dim(), policy.act_dim());
-    if envs[0].observation_space().dim() != od || envs[0].action_space().dim() != ad {
-        return Err(CoreError::Invalid(format!(
-            "policy has obs/act dims {od}/{ad}, {env_id} has {}/{}",
-            envs[0].observation_space().dim(),
-            envs[0].action_space().dim()
-        )));
-    }
-    let mut obs: Vec<Vec<f32>> =
-        envs.iter_mut().enumerate().map(|(i, e)| e.reset(Some(seed + i as u64))).collect();
-    let mut returns = vec![0.0; episodes];
-    let mut lengths = vec![0usize; episodes];
-    let mut running: Vec<usize> = (0..episodes).collect();
-    while !running.is_empty() {
-        let flat: Vec<f32> = running.iter().flat_map(|&i| obs[i].iter().copied()).collect();
-        let actions = policy.deterministic_actions(&flat, running.len());
-        let mut still = Vec::with_capacity(running.len());
-        for (k, &i) in running.iter().enumerate() {
-            let env = &mut envs[i];
-            let a = env.action_space().unscale(&actions[k * ad..(k + 1) * ad]);
-            let step = env.step(&a);
-            returns[i] += step.reward;
-            lengths[i] += 1;
-            obs[i] = step.obs;
-            if !(step.terminated || step.truncated) {
-                still.push(i);
-            }
-        }
-        running = still;
-    }
-    Ok(EvalResult::from_returns(returns, lengths))
 }
 
 /// Loads any supported checkpoint as a [`Policy`].

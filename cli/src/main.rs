@@ -1,0 +1,55 @@
+//! `protosac`: train, evaluate, roll out and benchmark ProtoSAC Inspector agents.
+//!
+//! Thin edge over inspector-core: parse flags, call the library, print. Errors become one
+//! line on stderr and a non-zero exit status.
+
+mod cli;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "protosac", version, about = "Self-interpretable RL: train and inspect ProtoSAC agents")]
+struct Cli {
+    /// Torch intra-op threads (default: libtorch's choice).
+    #[arg(long, global = true)]
+    threads: Option<i32>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train an agent into a run directory.
+    Train(cli::train::TrainArgs),
+    /// Evaluate a checkpoint's deterministic policy.
+    Eval(cli::eval::EvalArgs),
+    /// Step an environment with a fixed action sequence, printing one JSON line per step.
+    Rollout(cli::rollout::RolloutArgs),
+    /// Benchmarks: training throughput and learning results.
+    Bench(cli::bench::BenchArgs),
+    /// Print a checkpoint's config and tensor shapes as JSON.
+    Inspect(cli::inspect::InspectArgs),
+}
+
+fn main() {
+    inspector_core::runtime::tune_allocator();
+    let cli = Cli::parse();
+    if let Some(n) = cli.threads {
+        if n < 1 {
+            eprintln!("error: --threads must be at least 1");
+            std::process::exit(2);
+        }
+        tch::set_num_threads(n);
+    }
+    let result = match cli.command {
+        Command::Train(a) => cli::train::run(a),
+        Command::Eval(a) => cli::eval::run(a),
+        Command::Rollout(a) => cli::rollout::run(a),
+        Command::Bench(a) => cli::bench::run(a),
+        Command::Inspect(a) => cli::inspect::run(a),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}

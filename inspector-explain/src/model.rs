@@ -1,0 +1,551 @@
+//! A loaded model for inference without libtorch: the checkpoint's interpretable tensors
+//! (ProtoSAC) or its actor (SAC) as plain f32 arrays, and a forward pass over them.
+//!
+//! Why not tch: one forward for one state through tch costs ~40 µs of dispatch and autograd
+//! bookkeeping, while the arithmetic (3 → 256 → 32 plus 30 prototypes on Pendulum) is ~85k
+//! multiply-adds, a few µs; and a process that links libtorch starts at ~400 MB RSS. The
+//! explanation server and the reports run on this; a test keeps it equal to the tch model to
+//! 1e-5.
+
+use crate::error::{ExplainError, Result};
+use crate::evaluate::Policy;
+use crate::model_file::ModelFile;
+use inspector_envs::BoxSpace;
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// The LayerNorm epsilon of f_s's output activation (PyTorch's default).
+pub const LAYERNORM_EPS: f32 = 1e-5;
+/// Squared distances are clamped to this before the square root, as in the tch model.
+const MIN_SQ_DIST: f32 = 1e-30;
+
+/// What a model is, from its checkpoint config.
+#[derive(Clone, Debug)]
+pub struct ModelInfo {
+    pub path: PathBuf,
+    pub algo: String,
+    pub env_id: String,
+    pub observation_space: BoxSpace,
+    pub action_space: BoxSpace,
+    pub step: u64,
+    pub seed: u64,
+}
+
+/// The part of the checkpoint config that inference needs (serde ignores the rest).
+#[derive(Deserialize)]
+struct InferenceConfig {
+    algo: String,
+    env_id: String,
+    observation_space: BoxSpace,
+    action_space: BoxSpace,
+    architecture: ArchitectureView,
+    step: u64,
+    seed: u64,
+    #[serde(default)]
+    sim_eps: Option<f64>,
+    #[serde(default)]
+    hyperparams: Option<HyperparamsView>,
+    #[serde(default = "no_normalization")]
+    observation_normalization: String,
+}
+
+fn no_normalization() -> String {
+    "none".into()
+}
+
+#[derive(Deserialize)]
+struct ArchitectureView {
+    actor_net_arch: Vec<usize>,
+    #[serde(default)]
+    encoder: Option<Vec<LayerView>>,
+}
+
+#[derive(Deserialize)]
+struct LayerView {
+    input: usize,
+    output: usize,
+    activation: String,
+}
+
+#[derive(Deserialize)]
+struct HyperparamsView {
+    #[serde(default)]
+    use_sde: bool,
+}
+
+/// What follows a linear layer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Activation {
+    Identity,
+    Relu,
+    /// tanh((x − mean x) / sqrt(var x + 1e-5)) over the layer's outputs (f_s's last layer).
+    LayerNormTanh,
+}
+
+/// y = act(W x + b), W stored `[out, in]` as in `torch.nn.Linear`.
+#[derive(Clone, Debug)]
+pub struct Dense {
+    pub n_in: usize,
+    pub n_out: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub activation: Activation,
+}
+
+impl Dense {
+    fn read(
+        file: &mut ModelFile,
+        prefix: &str,
+        n_in: usize,
+        n_out: usize,
+        activation: Activation,
+    ) -> Result<Self> {
+        let weight = file.take(&format!("{prefix}.weight"), &[n_out, n_in])?;
+        let bias = file.take(&format!("{prefix}.bias"), &[n_out])?;
+        Ok(Self { n_in, n_out, weight, bias, activation })
+    }
+
+    /// Writes act(W x + b) into `y` (`y.len() == n_out`).
+    pub fn forward(&self, x: &[f32], y: &mut [f32]) {
+        debug_assert_eq!(x.len(), self.n_in);
+        for (o, (row, b)) in self.weight.chunks_exact(self.n_in).zip(&self.bias).enumerate() {
+            y[o] = b + dot(row, x);
+        }
+        match self.activation {
+            Activation::Identity => {}
+            Activation::Relu => y.iter_mut().for_each(|v| *v = v.max(0.0)),
+            Activation::LayerNormTanh => {
+                let n = y.len() as f32;
+                let mean = y.iter().sum::<f32>() / n;
+                let var = y.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+                let inv = 1.0 / (var + LAYERNORM_EPS).sqrt();
+                y.iter_mut().for_each(|v| *v = ((*v - mean) * inv).tanh());
+            }
+        }
+    }
+}
+
+/// Σ a_i b_i with eight independent accumulators, so the compiler vectorises it.
+#[inline]
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for j in 0..8 {
+            acc[j] += x[j] * y[j];
+        }
+    }
+    let mut s = (acc[0] + acc[4]) + (acc[1] + acc[5]) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for (x, y) in ra.iter().zip(rb) {
+        s += x * y;
+    }
+    s
+}
+
+/// Layers applied in order.
+#[derive(Clone, Debug)]
+pub struct Mlp {
+    pub layers: Vec<Dense>,
+}
+
+impl Mlp {
+    pub fn output_dim(&self) -> usize {
+        self.layers.last().map(|l| l.n_out).unwrap_or(0)
+    }
+
+    pub fn forward(&self, x: &[f32]) -> Vec<f32> {
+        let mut cur = x.to_vec();
+        for l in &self.layers {
+            let mut next = vec![0f32; l.n_out];
+            l.forward(&cur, &mut next);
+            cur = next;
+        }
+        cur
+    }
+}
+
+/// A SAC actor: latent_pi MLP, then the mean and (without gSDE) log-std heads.
+#[derive(Clone, Debug)]
+pub struct SacNet {
+    pub latent_pi: Mlp,
+    pub mu: Dense,
+    /// `None` with gSDE, whose std depends on the noise matrix rather than the state alone.
+    pub log_std: Option<Dense>,
+}
+
+/// The output of a SAC actor for one state.
+#[derive(Clone, Debug)]
+pub struct SacOutput {
+    pub latent: Vec<f32>,
+    pub mean: Vec<f32>,
+    pub std: Option<Vec<f32>>,
+}
+
+impl SacNet {
+    pub fn forward(&self, obs: &[f32]) -> SacOutput {
+        let latent = self.latent_pi.forward(obs);
+        let mut mean = vec![0f32; self.mu.n_out];
+        self.mu.forward(&latent, &mut mean);
+        let std = self.log_std.as_ref().map(|l| {
+            let mut ls = vec![0f32; l.n_out];
+            l.forward(&latent, &mut ls);
+            ls.iter().map(|v| v.clamp(-20.0, 2.0).exp()).collect()
+        });
+        SacOutput { latent, mean, std }
+    }
+}
+
+/// A ProtoSAC policy from the interpretable tensors: f_s, then eq. 8–11.
+#[derive(Clone, Debug)]
+pub struct ProtoNet {
+    pub encoder: Mlp,
+    pub n: usize,
+    pub latent_dim: usize,
+    pub act_dim: usize,
+    /// N × H, row-major.
+    pub prototypes: Vec<f32>,
+    pub tau: Vec<f32>,
+    /// N × A.
+    pub mu: Vec<f32>,
+    /// N × A.
+    pub sigma: Vec<f32>,
+    pub sim_eps: f32,
+    /// N × obs (NaN rows: never set), when the checkpoint has them.
+    pub source_states: Option<Vec<f32>>,
+    pub source_steps: Option<Vec<f32>>,
+    pub drift: Option<Vec<f32>>,
+    pub nearest_states: Option<Vec<f32>>,
+}
+
+/// Distances, similarities (eq. 8) and logits τ_i·sim_i of one latent to every prototype.
+#[derive(Clone, Debug)]
+pub struct Similarities {
+    pub distance: Vec<f32>,
+    pub similarity: Vec<f32>,
+    pub logits: Vec<f32>,
+}
+
+/// Eq. 10–11 for one state: weights P and the mixture's mean and std (before tanh).
+#[derive(Clone, Debug)]
+pub struct Mixture {
+    pub weights: Vec<f32>,
+    pub mean: Vec<f32>,
+    pub std: Vec<f32>,
+}
+
+impl ProtoNet {
+    pub fn latent(&self, obs: &[f32]) -> Vec<f32> {
+        self.encoder.forward(obs)
+    }
+
+    pub fn prototype(&self, i: usize) -> &[f32] {
+        &self.prototypes[i * self.latent_dim..(i + 1) * self.latent_dim]
+    }
+
+    pub fn mu_of(&self, i: usize) -> &[f32] {
+        &self.mu[i * self.act_dim..(i + 1) * self.act_dim]
+    }
+
+    pub fn sigma_of(&self, i: usize) -> &[f32] {
+        &self.sigma[i * self.act_dim..(i + 1) * self.act_dim]
+    }
+
+    /// d_i = ‖z − p_i‖₂, sim_i = log((d_i + 1)/(d_i + ε)) (eq. 8), logit_i = τ_i sim_i (eq. 10).
+    pub fn similarities(&self, z: &[f32]) -> Similarities {
+        self.similarities_with_tau(z, &self.tau)
+    }
+
+    /// As [`Self::similarities`] with another τ (the randomisation check shuffles it).
+    pub fn similarities_with_tau(&self, z: &[f32], tau: &[f32]) -> Similarities {
+        let mut distance = Vec::with_capacity(self.n);
+        let mut similarity = Vec::with_capacity(self.n);
+        let mut logits = Vec::with_capacity(self.n);
+        for i in 0..self.n {
+            let p = self.prototype(i);
+            let sq: f32 = p.iter().zip(z).map(|(a, b)| (b - a) * (b - a)).sum();
+            let d = sq.max(MIN_SQ_DIST).sqrt();
+            let s = ((d + 1.0) / (d + self.sim_eps)).ln();
+            distance.push(d);
+            similarity.push(s);
+            logits.push(tau[i] * s);
+        }
+        Similarities { distance, similarity, logits }
+    }
+
+    /// Eq. 10–11 over the prototypes with `keep[i]` (all when `None`): the softmax is
+    /// renormalised over the kept ones, which is how fidelity and pruning remove prototypes.
+    /// With nothing kept the mixture is zero (action 0), the policy with no prototypes.
+    pub fn mixture(&self, logits: &[f32], keep: Option<&[bool]>) -> Mixture {
+        let kept = |i: usize| keep.is_none_or(|k| k[i]);
+        let max = (0..self.n).filter(|&i| kept(i)).map(|i| logits[i]).fold(f32::NEG_INFINITY, f32::max);
+        let mut weights = vec![0f32; self.n];
+        if max.is_finite() {
+            let mut total = 0f64;
+            for i in (0..self.n).filter(|&i| kept(i)) {
+                let e = ((logits[i] - max) as f64).exp();
+                weights[i] = e as f32;
+                total += e;
+            }
+            weights.iter_mut().for_each(|w| *w = (*w as f64 / total) as f32);
+        }
+        let mut mean = vec![0f32; self.act_dim];
+        let mut std = vec![0f32; self.act_dim];
+        for (i, &w) in weights.iter().enumerate() {
+            if w == 0.0 {
+                continue;
+            }
+            for j in 0..self.act_dim {
+                mean[j] += w * self.mu[i * self.act_dim + j];
+                std[j] += w * self.sigma[i * self.act_dim + j];
+            }
+        }
+        Mixture { weights, mean, std }
+    }
+
+    /// tanh(μ_z): the deterministic action in [-1, 1] of the prototypes in `keep`.
+    pub fn action_from_logits(&self, logits: &[f32], keep: Option<&[bool]>) -> Vec<f32> {
+        self.mixture(logits, keep).mean.iter().map(|m| m.tanh()).collect()
+    }
+}
+
+/// What kind of network a model is.
+#[derive(Clone, Debug)]
+pub enum Net {
+    Sac(SacNet),
+    Proto(ProtoNet),
+}
+
+/// A checkpoint loaded for inference.
+#[derive(Clone, Debug)]
+pub struct Model {
+    pub info: ModelInfo,
+    /// The checkpoint's whole config, as written.
+    pub config: serde_json::Value,
+    pub net: Net,
+}
+
+impl Model {
+    /// Loads the tensors inference needs from a SAC or ProtoSAC checkpoint.
+    pub fn load(path: &Path) -> Result<Self> {
+        let needed = |name: &str| {
+            name.starts_with("actor.latent_pi.")
+                || name.starts_with("actor.mu")
+                || name.starts_with("actor.log_std.")
+                || name.starts_with("encoder.")
+                || matches!(
+                    name,
+                    "actor.prototypes"
+                        | "actor.tau"
+                        | "actor.sigma"
+                        | "actor.source_states"
+                        | "actor.source_steps"
+                        | "actor.drift"
+                        | "actor.nearest_states"
+                )
+        };
+        let file = ModelFile::read(path, needed)?;
+        Self::from_file(file)
+    }
+
+    pub fn from_file(mut file: ModelFile) -> Result<Self> {
+        let path = file.path.clone();
+        let bad = |m: String| ExplainError::checkpoint(&path, m);
+        let cfg: InferenceConfig =
+            serde_json::from_value(file.config.clone()).map_err(|e| bad(format!("config: {e}")))?;
+        if cfg.observation_normalization != "none" {
+            return Err(bad(format!(
+                "unsupported observation_normalization `{}`",
+                cfg.observation_normalization
+            )));
+        }
+        let (od, ad) = (cfg.observation_space.dim(), cfg.action_space.dim());
+        if od == 0 || ad == 0 {
+            return Err(bad("observation and action spaces must have at least one dimension".into()));
+        }
+        let net = match cfg.algo.as_str() {
+            "sac" => {
+                let mut layers = Vec::new();
+                let mut n_in = od;
+                for (k, &h) in cfg.architecture.actor_net_arch.iter().enumerate() {
+                    layers.push(Dense::read(
+                        &mut file,
+                        &format!("actor.latent_pi.{}", 2 * k),
+                        n_in,
+                        h,
+                        Activation::Relu,
+                    )?);
+                    n_in = h;
+                }
+                let mu = Dense::read(&mut file, "actor.mu", n_in, ad, Activation::Identity)?;
+                let use_sde = cfg.hyperparams.as_ref().is_some_and(|h| h.use_sde);
+                let log_std = if use_sde {
+                    None
+                } else {
+                    Some(Dense::read(&mut file, "actor.log_std", n_in, ad, Activation::Identity)?)
+                };
+                Net::Sac(SacNet { latent_pi: Mlp { layers }, mu, log_std })
+            }
+            "protosac" => {
+                let specs = cfg
+                    .architecture
+                    .encoder
+                    .as_ref()
+                    .ok_or_else(|| bad("config has no architecture.encoder".into()))?;
+                let sim_eps = cfg.sim_eps.ok_or_else(|| bad("config has no sim_eps".into()))? as f32;
+                let mut layers = Vec::new();
+                let mut n_in = od;
+                for (k, l) in specs.iter().enumerate() {
+                    let act = match l.activation.as_str() {
+                        "relu" => Activation::Relu,
+                        "layernorm_tanh" => Activation::LayerNormTanh,
+                        "identity" | "none" => Activation::Identity,
+                        other => return Err(bad(format!("encoder layer {k}: unknown activation `{other}`"))),
+                    };
+                    if l.input != n_in {
+                        return Err(bad(format!(
+                            "encoder layer {k} takes {} inputs, the previous layer gives {n_in}",
+                            l.input
+                        )));
+                    }
+                    layers.push(Dense::read(&mut file, &format!("encoder.{k}"), l.input, l.output, act)?);
+                    n_in = l.output;
+                }
+                if layers.is_empty() {
+                    return Err(bad("architecture.encoder is empty".into()));
+                }
+                let h = n_in;
+                let n = file
+                    .tensors
+                    .get("actor.tau")
+                    .map(|t| t.shape.first().copied().unwrap_or(0))
+                    .ok_or_else(|| bad("missing tensor `actor.tau`".into()))?;
+                if n == 0 {
+                    return Err(bad("the model has no prototypes".into()));
+                }
+                let tau = file.take("actor.tau", &[n])?;
+                let prototypes = file.take("actor.prototypes", &[n, h])?;
+                let mu = file.take("actor.mu", &[n, ad])?;
+                let sigma = file.take("actor.sigma", &[n, ad])?;
+                if tau.iter().any(|t| !t.is_finite() || *t < 0.0)
+                    || sigma.iter().any(|s| !s.is_finite() || *s <= 0.0)
+                {
+                    return Err(
+                        bad("actor.tau must be finite and ≥ 0 and actor.sigma finite and > 0".into()),
+                    );
+                }
+                Net::Proto(ProtoNet {
+                    encoder: Mlp { layers },
+                    n,
+                    latent_dim: h,
+                    act_dim: ad,
+                    prototypes,
+                    tau,
+                    mu,
+                    sigma,
+                    sim_eps,
+                    source_states: file.take_optional("actor.source_states", &[n, od])?,
+                    source_steps: file.take_optional("actor.source_steps", &[n])?,
+                    drift: file.take_optional("actor.drift", &[n])?,
+                    nearest_states: file.take_optional("actor.nearest_states", &[n, od])?,
+                })
+            }
+            other => return Err(bad(format!("unsupported algo `{other}`"))),
+        };
+        let info = ModelInfo {
+            path: path.clone(),
+            algo: cfg.algo,
+            env_id: cfg.env_id,
+            observation_space: cfg.observation_space,
+            action_space: cfg.action_space,
+            step: cfg.step,
+            seed: cfg.seed,
+        };
+        Ok(Self { info, config: file.config, net })
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.info.observation_space.dim()
+    }
+
+    pub fn act_dim(&self) -> usize {
+        self.info.action_space.dim()
+    }
+
+    pub fn proto(&self) -> Option<&ProtoNet> {
+        match &self.net {
+            Net::Proto(p) => Some(p),
+            Net::Sac(_) => None,
+        }
+    }
+
+    pub fn n_prototypes(&self) -> usize {
+        self.proto().map(|p| p.n).unwrap_or(0)
+    }
+
+    /// Checks that `state` is an observation this model takes: the right length, finite.
+    pub fn check_state(&self, state: &[f32]) -> Result<()> {
+        if state.len() != self.obs_dim() {
+            return Err(ExplainError::invalid(format!(
+                "state has {} values, {} observations have {}",
+                state.len(),
+                self.info.env_id,
+                self.obs_dim()
+            )));
+        }
+        if let Some(i) = state.iter().position(|v| !v.is_finite()) {
+            return Err(ExplainError::invalid(format!(
+                "state value {i} is {}, not a finite number",
+                state[i]
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// A ProtoSAC policy restricted to some prototypes (pruning).
+pub struct Masked<'a> {
+    pub net: &'a ProtoNet,
+    pub keep: &'a [bool],
+    pub obs_dim: usize,
+}
+
+impl Policy for Masked<'_> {
+    fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    fn act_dim(&self) -> usize {
+        self.net.act_dim
+    }
+    fn deterministic_actions(&self, obs: &[f32], n: usize) -> Vec<f32> {
+        let mut out = Vec::with_capacity(n * self.net.act_dim);
+        for s in obs.chunks_exact(self.obs_dim).take(n) {
+            let sims = self.net.similarities(&self.net.latent(s));
+            out.extend(self.net.action_from_logits(&sims.logits, Some(self.keep)));
+        }
+        out
+    }
+}
+
+impl Policy for Model {
+    fn obs_dim(&self) -> usize {
+        Model::obs_dim(self)
+    }
+    fn act_dim(&self) -> usize {
+        Model::act_dim(self)
+    }
+    fn deterministic_actions(&self, obs: &[f32], n: usize) -> Vec<f32> {
+        let od = self.obs_dim();
+        let mut out = Vec::with_capacity(n * self.act_dim());
+        for s in obs.chunks_exact(od).take(n) {
+            match &self.net {
+                Net::Sac(net) => out.extend(net.forward(s).mean.iter().map(|m| m.tanh())),
+                Net::Proto(net) => {
+                    let sims = net.similarities(&net.latent(s));
+                    out.extend(net.action_from_logits(&sims.logits, None));
+                }
+            }
+        }
+        out
+    }
+}

@@ -1,0 +1,121 @@
+//! The pruning sweep (paper Figure 5): remove the k prototypes with the smallest τ, renormalise
+//! eq. 10 over the rest and evaluate the deterministic return; k = 0 … N−1 or given ks. Each k
+//! runs its E episodes as one batch; ks are spread over the machine's cores.
+
+use crate::error::{ExplainError, Result};
+use crate::evaluate::evaluate;
+use crate::model::{Masked, Model};
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+/// The most episodes per k one sweep may run (the server's documented limit).
+pub const MAX_EPISODES: usize = 100;
+/// A pruned model "keeps" the return when it loses at most this fraction of |full return|.
+pub const KEEP_FRACTION: f64 = 0.95;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PruningPoint {
+    /// Prototypes removed (the k smallest τ).
+    pub removed: usize,
+    pub kept: usize,
+    pub mean: f64,
+    pub std: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PruningSweep {
+    pub episodes: usize,
+    pub seed: u64,
+    pub n_prototypes: usize,
+    /// Prototype indices in the order they are removed (τ ascending, index on ties).
+    pub removal_order: Vec<usize>,
+    /// By `removed`, ascending.
+    pub points: Vec<PruningPoint>,
+    /// The smallest number of kept prototypes whose return is ≥ R₀ − (1 − 0.95)·|R₀|, R₀ the
+    /// return with all of them, among the swept points (null when k = 0 was not swept).
+    pub smallest_kept_95: Option<usize>,
+}
+
+/// Which prototypes remain after removing the `k` with the smallest τ.
+pub fn keep_mask(order: &[usize], k: usize) -> Vec<bool> {
+    let mut keep = vec![true; order.len()];
+    for &i in &order[..k] {
+        keep[i] = false;
+    }
+    keep
+}
+
+/// Runs the sweep. `ks` defaults to 0 … N−1; `progress(done, total)` is called after each k;
+/// setting `cancel` stops it early with an error.
+pub fn pruning_sweep(
+    model: &Model,
+    episodes: usize,
+    seed: u64,
+    ks: Option<&[usize]>,
+    progress: &(dyn Fn(usize, usize) + Sync),
+    cancel: &AtomicBool,
+) -> Result<PruningSweep> {
+    let net = model.proto().ok_or_else(|| {
+        ExplainError::invalid(format!(
+            "{} is a {} model; pruning needs prototypes",
+            model.info.path.display(),
+            model.info.algo
+        ))
+    })?;
+    if episodes == 0 || episodes > MAX_EPISODES {
+        return Err(ExplainError::invalid(format!(
+            "episodes must be between 1 and {MAX_EPISODES}, got {episodes}"
+        )));
+    }
+    let n = net.n;
+    let mut ks: Vec<usize> = ks.map(|k| k.to_vec()).unwrap_or_else(|| (0..n).collect());
+    ks.sort_unstable();
+    ks.dedup();
+    if ks.is_empty() {
+        return Err(ExplainError::invalid("ks is empty"));
+    }
+    if let Some(&k) = ks.iter().find(|&&k| k >= n) {
+        return Err(ExplainError::invalid(format!(
+            "k = {k} would remove every prototype; ks must be in 0..{n}"
+        )));
+    }
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&i, &j| net.tau[i].total_cmp(&net.tau[j]).then(i.cmp(&j)));
+
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let results: Mutex<Vec<Result<PruningPoint>>> = Mutex::new(Vec::new());
+    let workers = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).min(ks.len());
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| loop {
+                let j = next.fetch_add(1, Ordering::Relaxed);
+                if j >= ks.len() || cancel.load(Ordering::Relaxed) {
+                    break;
+                }
+                let k = ks[j];
+                let keep = keep_mask(&order, k);
+                let policy = Masked { net, keep: &keep, obs_dim: model.obs_dim() };
+                let r = evaluate(&policy, &model.info.env_id, episodes, seed).map(|e| PruningPoint {
+                    removed: k,
+                    kept: n - k,
+                    mean: e.mean,
+                    std: e.std,
+                });
+                results.lock().expect("results lock").push(r);
+                progress(done.fetch_add(1, Ordering::Relaxed) + 1, ks.len());
+            });
+        }
+    });
+    if cancel.load(Ordering::Relaxed) {
+        return Err(ExplainError::invalid("the pruning sweep was cancelled"));
+    }
+    let mut points = results.into_inner().expect("results lock").into_iter().collect::<Result<Vec<_>>>()?;
+    points.sort_by_key(|p| p.removed);
+    let smallest_kept_95 = points.first().filter(|p| p.removed == 0).map(|full| {
+        let floor = full.mean - (1.0 - KEEP_FRACTION) * full.mean.abs();
+        points.iter().filter(|p| p.mean >= floor).map(|p| p.kept).min().unwrap_or(n)
+    });
+    Ok(PruningSweep { episodes, seed, n_prototypes: n, removal_order: order, points, smallest_kept_95 })
+}

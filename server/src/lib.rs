@@ -1,0 +1,184 @@
+//! The ProtoSAC Inspector explanation server: a REST API over the models in a directory and
+//! the browser dashboard (`web/index.html`). Handlers are thin: parse, call inspector-explain,
+//! serialise. This crate does not link libtorch, so the server stays small (≤ 150 MB RSS with
+//! ten models) and a single-state explanation is a few microseconds of arithmetic.
+
+pub mod auth;
+pub mod error;
+pub mod jobs;
+pub mod metrics;
+pub mod openapi;
+pub mod params;
+pub mod registry;
+pub mod routes;
+
+use axum::extract::DefaultBodyLimit;
+use axum::middleware;
+use axum::routing::{get, post};
+use axum::Router;
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// Request bodies larger than this get 413.
+pub const MAX_BODY_BYTES: usize = 1 << 20;
+/// URIs (path + query) longer than this get 414.
+pub const MAX_URI_BYTES: usize = 8 << 10;
+/// Requests taking longer than this get 408 (fidelity over the maximum episodes fits well inside).
+pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(60);
+/// The most states one `POST /api/models/{id}/explain` may hold.
+pub const MAX_BATCH: usize = 1024;
+
+/// Everything the handlers share.
+#[derive(Clone)]
+pub struct AppState {
+    pub registry: Arc<registry::Registry>,
+    pub jobs: Arc<jobs::Jobs>,
+    pub metrics: Arc<metrics::Metrics>,
+    /// `Authorization: Bearer <token>` required on /api and /explain when set.
+    pub token: Option<Arc<str>>,
+    pub caches: Arc<Caches>,
+}
+
+/// Results that are costly to recompute, keyed by model id and version.
+#[derive(Default)]
+pub struct Caches {
+    pub fidelity: Mutex<HashMap<(String, u64, usize, u64), Arc<inspector_explain::fidelity::FidelityReport>>>,
+    pub state_png: Mutex<HashMap<(String, u64, usize), Arc<Vec<u8>>>>,
+}
+
+/// Every route template, for the metrics registry and the OpenAPI test.
+pub const ROUTES: &[&str] = &[
+    "/",
+    "/healthz",
+    "/readyz",
+    "/metrics",
+    "/openapi.json",
+    "/explain",
+    "/api/models",
+    "/api/models/{id}",
+    "/api/models/{id}/prototypes",
+    "/api/models/{id}/prototypes/{i}/state.png",
+    "/api/models/{id}/prototypes/{i}/gaussian.svg",
+    "/api/models/{id}/tau.svg",
+    "/api/models/{id}/explain",
+    "/api/models/{id}/fidelity",
+    "/api/models/{id}/pruning",
+    "/api/models/{id}/pruning.svg",
+    "/api/jobs/{id}",
+];
+
+impl AppState {
+    pub fn new(registry: Arc<registry::Registry>, token: Option<String>) -> Self {
+        Self {
+            registry,
+            jobs: Arc::new(jobs::Jobs::new()),
+            metrics: metrics::Metrics::new(ROUTES),
+            token: token.map(Arc::from),
+            caches: Arc::default(),
+        }
+    }
+}
+
+/// The application: routes, then (inside out) route tagging, auth, limits, timeout, metrics.
+pub fn app(state: AppState) -> Router {
+    use routes::{explain, models, ops, runs};
+    Router::new()
+        .route("/", get(ops::index))
+        .route("/healthz", get(ops::healthz))
+        .route("/readyz", get(ops::readyz))
+        .route("/metrics", get(ops::metrics))
+        .route("/openapi.json", get(ops::openapi))
+        .route("/explain", get(explain::explain_get))
+        .route("/api/models", get(models::list))
+        .route("/api/models/{id}", get(models::config))
+        .route("/api/models/{id}/prototypes", get(models::prototypes))
+        .route("/api/models/{id}/prototypes/{i}/state.png", get(models::state_png))
+        .route("/api/models/{id}/prototypes/{i}/gaussian.svg", get(models::gaussian_svg))
+        .route("/api/models/{id}/tau.svg", get(models::tau_svg))
+        .route("/api/models/{id}/explain", post(explain::explain_batch))
+        .route("/api/models/{id}/fidelity", get(runs::fidelity))
+        .route("/api/models/{id}/pruning", post(runs::pruning_submit))
+        .route("/api/models/{id}/pruning.svg", get(runs::pruning_svg))
+        .route("/api/jobs/{id}", get(runs::job))
+        .route_layer(middleware::from_fn(metrics::tag_route))
+        .fallback(ops::not_found)
+        .method_not_allowed_fallback(ops::method_not_allowed)
+        .layer(middleware::from_fn_with_state(state.clone(), auth::require_token))
+        .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
+        .layer(middleware::from_fn(ops::limit_uri))
+        .layer(middleware::from_fn(ops::timeout))
+        .layer(middleware::from_fn_with_state(state.metrics.clone(), metrics::track))
+        .with_state(state)
+}
+
+/// How `protosac serve` runs.
+pub struct ServeOptions {
+    pub models: std::path::PathBuf,
+    pub addr: SocketAddr,
+    pub token: Option<String>,
+    pub poll: Duration,
+}
+
+/// Checks the options that must hold before binding: a non-loopback address needs a token.
+pub fn check_options(o: &ServeOptions) -> anyhow::Result<()> {
+    anyhow::ensure!(o.models.is_dir(), "--models {}: not a directory", o.models.display());
+    if !o.addr.ip().is_loopback() {
+        anyhow::ensure!(
+            o.token.as_deref().is_some_and(|t| !t.is_empty()),
+            "binding {} (not loopback) needs --token: every /api and /explain request must then send `Authorization: Bearer <token>`",
+            o.addr
+        );
+    }
+    Ok(())
+}
+
+/// Loads the models, starts the watcher and serves until SIGINT/SIGTERM, then drains.
+pub async fn serve(o: ServeOptions) -> anyhow::Result<()> {
+    check_options(&o)?;
+    let registry = Arc::new(registry::Registry::new(o.models.clone()));
+    {
+        let r = registry.clone();
+        tokio::task::spawn_blocking(move || r.refresh()).await?;
+    }
+    for f in registry.failures() {
+        eprintln!("warning: {} not loaded: {}", f.file, f.error);
+    }
+    let state = AppState::new(registry.clone(), o.token.clone());
+    let cancel = state.jobs.cancel.clone();
+    tokio::spawn(registry::watch(registry.clone(), o.poll));
+    let listener = tokio::net::TcpListener::bind(o.addr)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e}", o.addr))?;
+    let local = listener.local_addr()?;
+    eprintln!(
+        "serving {} model(s) from {} on http://{local}/ (watching for new checkpoints every {} ms)",
+        registry.list().len(),
+        o.models.display(),
+        o.poll.as_millis()
+    );
+    axum::serve(listener, app(state))
+        .with_graceful_shutdown(async move {
+            shutdown_signal().await;
+            cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+            eprintln!("shutting down: finishing requests in flight");
+        })
+        .await?;
+    Ok(())
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        if let Ok(mut s) = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            s.recv().await;
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! { _ = ctrl_c => {}, _ = term => {} }
+}

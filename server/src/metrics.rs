@@ -1,0 +1,116 @@
+//! Prometheus metrics: request counts by route and status, and latency histograms by route.
+//! Routes are the router's templates (`/api/models/{id}`), fixed at start-up, so recording a
+//! request is a few relaxed atomic adds and never takes a lock.
+
+use axum::extract::{MatchedPath, Request, State};
+use axum::middleware::Next;
+use axum::response::Response;
+use std::collections::HashMap;
+use std::fmt::Write;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Instant;
+
+/// Upper bounds of the latency buckets, in seconds.
+const BUCKETS: [f64; 13] =
+    [0.00005, 0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.05, 0.1, 0.5, 1.0, 5.0];
+/// Status codes counted individually; others are counted as `other`.
+const CODES: [u16; 16] = [200, 202, 204, 304, 400, 401, 404, 405, 408, 409, 413, 414, 415, 422, 429, 500];
+
+#[derive(Default)]
+struct RouteStats {
+    by_code: [AtomicU64; CODES.len() + 1],
+    buckets: [AtomicU64; BUCKETS.len()],
+    count: AtomicU64,
+    sum_ns: AtomicU64,
+}
+
+/// The registry of per-route metrics.
+pub struct Metrics {
+    routes: HashMap<&'static str, RouteStats>,
+    unmatched: RouteStats,
+}
+
+impl Metrics {
+    pub fn new(routes: &[&'static str]) -> Arc<Self> {
+        Arc::new(Self {
+            routes: routes.iter().map(|r| (*r, RouteStats::default())).collect(),
+            unmatched: Default::default(),
+        })
+    }
+
+    fn record(&self, route: Option<&str>, status: u16, seconds: f64) {
+        let stats = route.and_then(|r| self.routes.get(r)).unwrap_or(&self.unmatched);
+        let slot = CODES.iter().position(|&c| c == status).unwrap_or(CODES.len());
+        stats.by_code[slot].fetch_add(1, Ordering::Relaxed);
+        if let Some(b) = BUCKETS.iter().position(|&b| seconds <= b) {
+            stats.buckets[b].fetch_add(1, Ordering::Relaxed);
+        }
+        stats.count.fetch_add(1, Ordering::Relaxed);
+        stats.sum_ns.fetch_add((seconds * 1e9) as u64, Ordering::Relaxed);
+    }
+
+    /// The Prometheus text exposition (format 0.0.4).
+    pub fn render(&self) -> String {
+        let mut out = String::new();
+        out.push_str("# HELP protosac_http_requests_total HTTP requests by route and status.\n");
+        out.push_str("# TYPE protosac_http_requests_total counter\n");
+        let mut routes: Vec<(&str, &RouteStats)> = self.routes.iter().map(|(k, v)| (*k, v)).collect();
+        routes.sort_by_key(|(k, _)| *k);
+        routes.push(("unmatched", &self.unmatched));
+        for (route, s) in &routes {
+            for (slot, n) in s.by_code.iter().enumerate() {
+                let n = n.load(Ordering::Relaxed);
+                if n > 0 {
+                    let code = CODES.get(slot).map(|c| c.to_string()).unwrap_or_else(|| "other".into());
+                    let _ = writeln!(
+                        out,
+                        "protosac_http_requests_total{{route=\"{route}\",status=\"{code}\"}} {n}"
+                    );
+                }
+            }
+        }
+        out.push_str("# HELP protosac_http_request_duration_seconds Request latency by route.\n");
+        out.push_str("# TYPE protosac_http_request_duration_seconds histogram\n");
+        for (route, s) in &routes {
+            let mut cum = 0;
+            for (b, n) in BUCKETS.iter().zip(&s.buckets) {
+                cum += n.load(Ordering::Relaxed);
+                let _ = writeln!(
+                    out,
+                    "protosac_http_request_duration_seconds_bucket{{route=\"{route}\",le=\"{b}\"}} {cum}"
+                );
+            }
+            let count = s.count.load(Ordering::Relaxed);
+            let _ = writeln!(
+                out,
+                "protosac_http_request_duration_seconds_bucket{{route=\"{route}\",le=\"+Inf\"}} {count}"
+            );
+            let sum = s.sum_ns.load(Ordering::Relaxed) as f64 / 1e9;
+            let _ = writeln!(out, "protosac_http_request_duration_seconds_sum{{route=\"{route}\"}} {sum}");
+            let _ =
+                writeln!(out, "protosac_http_request_duration_seconds_count{{route=\"{route}\"}} {count}");
+        }
+        out
+    }
+}
+
+/// Middleware (outermost): time the request and count it under its route template, which
+/// [`tag_route`] passes out on the response (the router sets it only after this layer runs).
+pub async fn track(State(metrics): State<Arc<Metrics>>, req: Request, next: Next) -> Response {
+    let start = Instant::now();
+    let res = next.run(req).await;
+    let route = res.extensions().get::<MatchedPath>().map(|m| m.as_str());
+    metrics.record(route, res.status().as_u16(), start.elapsed().as_secs_f64());
+    res
+}
+
+/// Route layer: copies the matched route template onto the response for [`track`].
+pub async fn tag_route(req: Request, next: Next) -> Response {
+    let matched = req.extensions().get::<MatchedPath>().cloned();
+    let mut res = next.run(req).await;
+    if let Some(m) = matched {
+        res.extensions_mut().insert(m);
+    }
+    res
+}

@@ -1,0 +1,128 @@
+//! The OpenAPI 3.1 description of every route (`GET /openapi.json`). A test checks that it
+//! lists exactly the router's routes, and schemathesis fuzzes the server against it.
+
+use serde_json::{json, Value};
+use std::sync::OnceLock;
+
+fn error_response(description: &str) -> Value {
+    json!({ "description": description, "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Error" } } } })
+}
+
+fn json_ok(description: &str, schema: Value) -> Value {
+    json!({ "description": description, "content": { "application/json": { "schema": schema } } })
+}
+
+fn id_param() -> Value {
+    json!({ "name": "id", "in": "path", "required": true, "description": "Model id: the checkpoint path under the models directory without `.safetensors`, components joined by `:`", "schema": { "type": "string", "maxLength": 256 } })
+}
+
+fn index_param() -> Value {
+    json!({ "name": "i", "in": "path", "required": true, "description": "Prototype index", "schema": { "type": "integer", "minimum": 0 } })
+}
+
+fn errors() -> Value {
+    json!({
+        "400": error_response("Bad input: the message says which parameter and why"),
+        "401": error_response("Missing or wrong bearer token (when the server has one)"),
+        "404": error_response("Unknown model, prototype or job"),
+    })
+}
+
+fn merge(mut a: Value, b: Value) -> Value {
+    if let (Some(a), Value::Object(b)) = (a.as_object_mut(), b) {
+        a.extend(b);
+    }
+    a
+}
+
+fn op(summary: &str, params: Vec<Value>, ok: Value) -> Value {
+    json!({ "summary": summary, "parameters": params, "responses": merge(json!({ "200": ok }), errors()) })
+}
+
+fn build() -> Value {
+    let svg = json!({ "description": "SVG image", "content": { "image/svg+xml": { "schema": { "type": "string" } } } });
+    let number_list = json!({ "type": "array", "items": { "type": "number" } });
+    json!({
+        "openapi": "3.1.0",
+        "info": {
+            "title": "ProtoSAC Inspector explanation server",
+            "version": env!("CARGO_PKG_VERSION"),
+            "description": "Explanations of ProtoSAC (prototype-based SAC) and SAC checkpoints: per-state breakdowns, prototype gallery, fidelity and pruning. Errors are {\"error\": \"...\"} with a 4xx status. With --token (always on a non-loopback address) /api and /explain need `Authorization: Bearer <token>`. Limits: URI 8 KiB, body 1 MiB, 1024 states per batch, fidelity ≤ 200 episodes, pruning ≤ 100 episodes per k."
+        },
+        "components": {
+            "securitySchemes": { "bearer": { "type": "http", "scheme": "bearer" } },
+            "schemas": {
+                "Error": { "type": "object", "required": ["error"], "properties": { "error": { "type": "string" } } },
+                "ModelSummary": { "type": "object", "required": ["id", "env", "algo", "step", "n_prototypes", "obs_dim", "act_dim", "version"],
+                    "properties": { "id": {"type": "string"}, "file": {"type": "string"}, "env": {"type": "string"}, "algo": {"type": "string", "enum": ["sac", "protosac"]},
+                        "step": {"type": "integer"}, "seed": {"type": "integer"}, "n_prototypes": {"type": "integer"}, "obs_dim": {"type": "integer"}, "act_dim": {"type": "integer"}, "version": {"type": "integer"} } },
+                "PrototypeTerm": { "type": "object", "required": ["index", "distance", "similarity", "tau", "weight", "mu", "sigma", "action_mode", "contribution"],
+                    "properties": { "index": {"type": "integer"}, "distance": {"type": "number"}, "similarity": {"type": "number"}, "tau": {"type": "number"}, "weight": {"type": "number"},
+                        "mu": number_list, "sigma": number_list, "action_mode": number_list, "contribution": number_list } },
+                "Explanation": { "type": "object", "required": ["model", "state", "latent", "action", "mean", "most_active", "deviation", "prototypes"],
+                    "properties": { "model": {"type": "string"}, "state": number_list, "latent": number_list, "action": number_list, "mean": number_list,
+                        "std": {"type": ["array", "null"], "items": {"type": "number"}}, "most_active": {"type": ["integer", "null"]},
+                        "action_without_most_active": {"type": ["array", "null"], "items": {"type": "number"}}, "deviation": {"type": ["number", "null"]},
+                        "n_prototypes": {"type": "integer"}, "prototypes": { "type": "array", "items": { "$ref": "#/components/schemas/PrototypeTerm" } } } },
+                "Job": { "type": "object", "required": ["id", "status", "progress"], "properties": { "id": {"type": "integer"}, "kind": {"type": "string"}, "model": {"type": "string"},
+                    "status": {"type": "string", "enum": ["queued", "running", "done", "failed"]}, "progress": {"type": "object", "properties": {"done": {"type": "integer"}, "total": {"type": "integer"}}},
+                    "result": {"type": "object", "description": "The sweep: points [{removed, kept, mean, std}], removal_order, smallest_kept_95"}, "error": {"type": "string"} } }
+            }
+        },
+        "paths": {
+            "/": { "get": { "summary": "The dashboard", "responses": { "200": { "description": "HTML page", "content": { "text/html": { "schema": { "type": "string" } } } } } } },
+            "/healthz": { "get": { "summary": "Liveness", "responses": { "200": json_ok("Alive", json!({"type": "object"})) } } },
+            "/readyz": { "get": { "summary": "Readiness: the models directory has been scanned", "responses": { "200": json_ok("Ready", json!({"type": "object"})), "503": json_ok("Still loading", json!({"type": "object"})) } } },
+            "/metrics": { "get": { "summary": "Prometheus metrics: request counts and latency histograms per route", "responses": { "200": { "description": "Prometheus text format", "content": { "text/plain": { "schema": { "type": "string" } } } } } } },
+            "/openapi.json": { "get": { "summary": "This document", "responses": { "200": json_ok("OpenAPI document", json!({"type": "object"})) } } },
+            "/explain": { "get": op("Explain one state: prototype weights, Gaussians, action and the action without the most active prototype", vec![
+                json!({ "name": "state", "in": "query", "required": true, "description": "Comma-separated observation, e.g. 1,0,0.5 (finite numbers, obs_dim of them)", "schema": { "type": "string" } }),
+                json!({ "name": "model", "in": "query", "required": false, "description": "Model id; may be omitted when one model is loaded", "schema": { "type": "string" } }),
+                json!({ "name": "top", "in": "query", "required": false, "description": "List only the K heaviest prototypes", "schema": { "type": "integer", "minimum": 1 } }),
+            ], json_ok("The breakdown", json!({ "$ref": "#/components/schemas/Explanation" }))) },
+            "/api/models": { "get": op("List the loaded models", vec![], json_ok("Models", json!({ "type": "array", "items": { "$ref": "#/components/schemas/ModelSummary" } }))) },
+            "/api/models/{id}": { "get": op("A model's summary and its whole checkpoint config", vec![id_param()], json_ok("Model", json!({"type": "object"}))) },
+            "/api/models/{id}/prototypes": { "get": op("Prototypes by τ descending: tau, mu, sigma, action mode, source state and step, drift, image URL", vec![id_param(),
+                json!({ "name": "top", "in": "query", "required": false, "schema": { "type": "integer", "minimum": 1 } })], json_ok("Prototypes", json!({"type": "array", "items": {"type": "object"}}))) },
+            "/api/models/{id}/prototypes/{i}/state.png": { "get": op("The prototype's source state, rendered", vec![id_param(), index_param()], json!({ "description": "PNG", "content": { "image/png": { "schema": { "type": "string", "format": "binary" } } } })) },
+            "/api/models/{id}/prototypes/{i}/gaussian.svg": { "get": op("The prototype's action distribution (paper Figures 3, 4, 8)", vec![id_param(), index_param()], svg.clone()) },
+            "/api/models/{id}/tau.svg": { "get": op("τ of every prototype", vec![id_param()], svg.clone()) },
+            "/api/models/{id}/explain": { "post": {
+                "summary": "Explain up to 1024 states",
+                "parameters": [id_param()],
+                "requestBody": { "required": true, "content": { "application/json": { "schema": { "type": "object", "required": ["states"], "additionalProperties": false,
+                    "properties": { "states": { "type": "array", "minItems": 1, "maxItems": 1024, "items": number_list }, "top": { "type": "integer", "minimum": 1 } } } } } },
+                "responses": merge(json!({ "200": json_ok("One breakdown per state", json!({ "type": "array", "items": { "$ref": "#/components/schemas/Explanation" } })),
+                    "413": error_response("Body over 1 MiB"), "415": error_response("Not application/json"), "422": error_response("JSON of the wrong shape") }), errors())
+            } },
+            "/api/models/{id}/fidelity": { "get": op("Fidelity (paper Table 3) with deletion/insertion curves, top-k vs bottom-k gap and the randomisation check", vec![id_param(),
+                json!({ "name": "episodes", "in": "query", "required": false, "schema": { "type": "integer", "minimum": 1, "maximum": 200, "default": 30 } }),
+                json!({ "name": "seed", "in": "query", "required": false, "schema": { "type": "integer", "minimum": 0, "maximum": 4294967295u64, "default": 0 } })],
+                json_ok("Fidelity report", json!({"type": "object"}))) },
+            "/api/models/{id}/pruning": { "post": {
+                "summary": "Start a pruning sweep (paper Figure 5): remove the k least-τ prototypes, evaluate E episodes each",
+                "parameters": [id_param()],
+                "requestBody": { "required": true, "content": { "application/json": { "schema": { "type": "object", "additionalProperties": false,
+                    "properties": { "episodes": { "type": "integer", "minimum": 1, "maximum": 100, "default": 30 }, "seed": { "type": "integer", "minimum": 0, "maximum": 4294967295u64 },
+                        "ks": { "type": "array", "items": { "type": "integer", "minimum": 0 }, "minItems": 1 } } } } } },
+                "responses": merge(json!({ "202": json_ok("The job (done at once when the same sweep is cached)", json!({ "$ref": "#/components/schemas/Job" })),
+                    "413": error_response("Body over 1 MiB"), "415": error_response("Not application/json"), "422": error_response("JSON of the wrong shape"), "429": error_response("Too many sweeps queued") }), errors())
+            } },
+            "/api/models/{id}/pruning.svg": { "get": op("The latest finished sweep of the model's current version", vec![id_param()], svg) },
+            "/api/jobs/{id}": { "get": op("A job's progress and result", vec![json!({ "name": "id", "in": "path", "required": true, "schema": { "type": "integer", "minimum": 0 } })],
+                json_ok("Job", json!({ "$ref": "#/components/schemas/Job" }))) }
+        },
+        "security": [ {}, { "bearer": [] } ]
+    })
+}
+
+/// The document, serialised once.
+pub fn document() -> &'static str {
+    static DOC: OnceLock<String> = OnceLock::new();
+    DOC.get_or_init(|| serde_json::to_string_pretty(&build()).expect("static JSON"))
+}
+
+/// The paths the document describes (for the test that compares them with the router).
+pub fn paths() -> Vec<String> {
+    build()["paths"].as_object().map(|m| m.keys().cloned().collect()).unwrap_or_default()
+}

@@ -1,0 +1,81 @@
+//! Strict parsing of query strings and values: unknown, empty or repeated parameters, values
+//! that are not numbers or not finite, and values beyond the documented limits are rejected
+//! with a message that says which parameter and why.
+
+use crate::error::ApiError;
+use std::collections::HashMap;
+
+/// The most numbers one `state` may hold.
+pub const MAX_STATE_VALUES: usize = 4096;
+
+/// The parameters of one query string, each given at most once.
+pub struct Params(HashMap<String, String>);
+
+impl Params {
+    /// Parses `query`, allowing only the names in `allowed`.
+    pub fn parse(query: Option<&str>, allowed: &[&str]) -> Result<Self, ApiError> {
+        let mut map = HashMap::new();
+        for (k, v) in form_urlencoded::parse(query.unwrap_or("").as_bytes()) {
+            if !allowed.contains(&k.as_ref()) {
+                let hint = if allowed.is_empty() {
+                    "this route takes none".to_string()
+                } else {
+                    format!("allowed: {}", allowed.join(", "))
+                };
+                return Err(ApiError::bad(format!("unknown query parameter `{k}` ({hint})")));
+            }
+            if map.insert(k.to_string(), v.to_string()).is_some() {
+                return Err(ApiError::bad(format!("query parameter `{k}` is given more than once")));
+            }
+        }
+        for (k, v) in &map {
+            if v.trim().is_empty() {
+                return Err(ApiError::bad(format!("query parameter `{k}` is empty")));
+            }
+        }
+        Ok(Self(map))
+    }
+
+    pub fn str(&self, name: &str) -> Option<&str> {
+        self.0.get(name).map(|s| s.as_str())
+    }
+
+    pub fn required(&self, name: &str) -> Result<&str, ApiError> {
+        self.str(name).ok_or_else(|| ApiError::bad(format!("query parameter `{name}` is required")))
+    }
+
+    /// An integer in `min..=max`, or `default` when absent.
+    pub fn int(&self, name: &str, default: u64, min: u64, max: u64) -> Result<u64, ApiError> {
+        match self.str(name) {
+            None => Ok(default),
+            Some(s) => parse_int(s, name, min, max),
+        }
+    }
+}
+
+pub fn parse_int(s: &str, name: &str, min: u64, max: u64) -> Result<u64, ApiError> {
+    let v: u64 =
+        s.trim().parse().map_err(|_| ApiError::bad(format!("`{name}` must be a whole number, got `{s}`")))?;
+    if v < min || v > max {
+        return Err(ApiError::bad(format!("`{name}` must be between {min} and {max}, got {v}")));
+    }
+    Ok(v)
+}
+
+/// `v1,v2,...` → finite f32s.
+pub fn parse_state(s: &str) -> Result<Vec<f32>, ApiError> {
+    let mut out = Vec::new();
+    for (i, part) in s.split(',').enumerate() {
+        if i >= MAX_STATE_VALUES {
+            return Err(ApiError::bad(format!("state has more than {MAX_STATE_VALUES} values")));
+        }
+        let part = part.trim();
+        let v: f32 =
+            part.parse().map_err(|_| ApiError::bad(format!("state value {i} (`{part}`) is not a number")))?;
+        if !v.is_finite() {
+            return Err(ApiError::bad(format!("state value {i} (`{part}`) is not a finite number")));
+        }
+        out.push(v);
+    }
+    Ok(out)
+}

@@ -1,0 +1,188 @@
+//! The models the server serves: every `*.safetensors` under the models directory, loaded
+//! without libtorch, and kept in step with the directory by a watcher that polls it. A new or
+//! changed file is loaded in the background and swapped in whole; a file that fails to load
+//! keeps its previous version serving (the failure is reported on `/api/models` and `/readyz`);
+//! a deleted file is dropped. Readers take a snapshot (`Arc`) and never wait for a load.
+
+use inspector_explain::Model;
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, RwLock};
+use std::time::SystemTime;
+
+/// One loaded model and which version of its file it is.
+pub struct Loaded {
+    pub id: String,
+    /// The file, relative to the models directory.
+    pub file: String,
+    pub model: Arc<Model>,
+    /// Increases by one each time the file is reloaded; caches are keyed by it.
+    pub version: u64,
+    pub loaded_at: SystemTime,
+    /// What the file looked like when it was read (size, mtime).
+    stamp: (u64, SystemTime),
+}
+
+/// A file that failed to (re)load.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct LoadFailure {
+    pub id: String,
+    pub file: String,
+    pub error: String,
+    /// Whether an older version of it is still being served.
+    pub serving_previous: bool,
+}
+
+#[derive(Default)]
+struct Snapshot {
+    models: BTreeMap<String, Arc<Loaded>>,
+    failures: BTreeMap<String, (LoadFailure, (u64, SystemTime))>,
+}
+
+/// The registry shared by the handlers and the watcher.
+pub struct Registry {
+    pub dir: PathBuf,
+    inner: RwLock<Arc<Snapshot>>,
+    scans: std::sync::atomic::AtomicU64,
+}
+
+/// The model id of a file: its path under the models directory without `.safetensors`,
+/// components joined by `:` (e.g. `demo:agent`, `demo:checkpoints:step_30000`), so an id is one
+/// URL path segment and never names a file by itself.
+pub fn id_for(rel: &Path) -> String {
+    let s = rel.with_extension("");
+    s.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect::<Vec<_>>().join(":")
+}
+
+/// Whether `id` could be a model id at all (ids come from file names: no `/`, `\`, `..`).
+pub fn plausible_id(id: &str) -> bool {
+    !id.is_empty()
+        && id.len() <= 256
+        && !id.contains("..")
+        && id.chars().all(|c| c.is_alphanumeric() || matches!(c, ':' | '_' | '-' | '.' | '@' | '+'))
+}
+
+fn stamp(meta: &std::fs::Metadata) -> (u64, SystemTime) {
+    (meta.len(), meta.modified().unwrap_or(SystemTime::UNIX_EPOCH))
+}
+
+/// Every checkpoint file under `dir` (temp files of atomic writes, which start with `.`, skipped).
+fn scan(dir: &Path) -> Vec<(PathBuf, (u64, SystemTime))> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&d) else { continue };
+        for e in entries.flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            if name.starts_with('.') {
+                continue;
+            }
+            let Ok(meta) = e.metadata() else { continue };
+            let path = e.path();
+            if meta.is_dir() {
+                stack.push(path);
+            } else if name.ends_with(".safetensors") {
+                out.push((path, stamp(&meta)));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+impl Registry {
+    pub fn new(dir: PathBuf) -> Self {
+        Self { dir, inner: RwLock::new(Arc::new(Snapshot::default())), scans: Default::default() }
+    }
+
+    fn snapshot(&self) -> Arc<Snapshot> {
+        self.inner.read().expect("registry lock").clone()
+    }
+
+    pub fn get(&self, id: &str) -> Option<Arc<Loaded>> {
+        self.snapshot().models.get(id).cloned()
+    }
+
+    pub fn list(&self) -> Vec<Arc<Loaded>> {
+        self.snapshot().models.values().cloned().collect()
+    }
+
+    pub fn failures(&self) -> Vec<LoadFailure> {
+        self.snapshot().failures.values().map(|(f, _)| f.clone()).collect()
+    }
+
+    /// How many scans have completed (readiness: at least one).
+    pub fn scans(&self) -> u64 {
+        self.scans.load(std::sync::atomic::Ordering::Acquire)
+    }
+
+    /// Brings the registry in step with the directory once; returns the ids (re)loaded.
+    /// Blocking (reads files): call from a blocking thread.
+    pub fn refresh(&self) -> Vec<String> {
+        let old = self.snapshot();
+        let mut models = BTreeMap::new();
+        let mut failures = BTreeMap::new();
+        let mut changed = Vec::new();
+        let mut seen: HashMap<String, ()> = HashMap::new();
+        for (path, st) in scan(&self.dir) {
+            let rel = path.strip_prefix(&self.dir).unwrap_or(&path).to_path_buf();
+            let id = id_for(&rel);
+            if seen.insert(id.clone(), ()).is_some() {
+                continue;
+            }
+            let previous = old.models.get(&id);
+            if let Some(p) = previous.filter(|p| p.stamp == st) {
+                models.insert(id, p.clone());
+                continue;
+            }
+            // A file that already failed in this exact state is not retried until it changes.
+            if let Some((f, fst)) = old.failures.get(&id).filter(|(_, fst)| *fst == st) {
+                if let Some(p) = previous {
+                    models.insert(id.clone(), p.clone());
+                }
+                failures.insert(id, (f.clone(), *fst));
+                continue;
+            }
+            let file = rel.to_string_lossy().into_owned();
+            match Model::load(&path) {
+                Ok(model) => {
+                    let version = previous.map(|p| p.version + 1).unwrap_or(1);
+                    let loaded = Loaded {
+                        id: id.clone(),
+                        file,
+                        model: Arc::new(model),
+                        version,
+                        loaded_at: SystemTime::now(),
+                        stamp: st,
+                    };
+                    models.insert(id.clone(), Arc::new(loaded));
+                    changed.push(id);
+                }
+                Err(e) => {
+                    let failure = LoadFailure {
+                        id: id.clone(),
+                        file,
+                        error: e.to_string(),
+                        serving_previous: previous.is_some(),
+                    };
+                    if let Some(p) = previous {
+                        models.insert(id.clone(), p.clone());
+                    }
+                    failures.insert(id, (failure, st));
+                }
+            }
+        }
+        *self.inner.write().expect("registry lock") = Arc::new(Snapshot { models, failures });
+        self.scans.fetch_add(1, std::sync::atomic::Ordering::Release);
+        changed
+    }
+}
+
+/// Polls the directory every `interval` until the process ends.
+pub async fn watch(registry: Arc<Registry>, interval: std::time::Duration) {
+    loop {
+        let r = registry.clone();
+        let _ = tokio::task::spawn_blocking(move || r.refresh()).await;
+        tokio::time::sleep(interval).await;
+    }
+}

@@ -1,0 +1,170 @@
+//! The models and their prototypes: listing, config, gallery, images and plots.
+
+use super::{model, proto_model};
+use crate::error::{ApiError, ApiResult};
+use crate::params::{parse_int, Params};
+use crate::registry::Loaded;
+use crate::AppState;
+use axum::extract::{Path, RawQuery, State};
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use inspector_explain::{gallery, plots};
+use serde::Serialize;
+use std::sync::Arc;
+
+#[derive(Serialize)]
+pub struct ModelSummary {
+    pub id: String,
+    pub file: String,
+    pub env: String,
+    pub algo: String,
+    pub step: u64,
+    pub seed: u64,
+    pub n_prototypes: usize,
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub version: u64,
+}
+
+pub fn summary(l: &Loaded) -> ModelSummary {
+    let m = &l.model;
+    ModelSummary {
+        id: l.id.clone(),
+        file: l.file.clone(),
+        env: m.info.env_id.clone(),
+        algo: m.info.algo.clone(),
+        step: m.info.step,
+        seed: m.info.seed,
+        n_prototypes: m.n_prototypes(),
+        obs_dim: m.obs_dim(),
+        act_dim: m.act_dim(),
+        version: l.version,
+    }
+}
+
+pub async fn list(
+    State(state): State<AppState>,
+    RawQuery(q): RawQuery,
+) -> ApiResult<Json<Vec<ModelSummary>>> {
+    Params::parse(q.as_deref(), &[])?;
+    Ok(Json(state.registry.list().iter().map(|l| summary(l)).collect()))
+}
+
+/// The model's summary plus its checkpoint config, whole.
+pub async fn config(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    RawQuery(q): RawQuery,
+) -> ApiResult<Json<serde_json::Value>> {
+    Params::parse(q.as_deref(), &[])?;
+    let l = model(&state, &id)?;
+    let mut v = serde_json::to_value(summary(&l)).map_err(|e| ApiError::Internal(e.to_string()))?;
+    v["config"] = l.model.config.clone();
+    v["observation_space"] = serde_json::json!({"low": l.model.info.observation_space.low, "high": l.model.info.observation_space.high});
+    v["action_space"] =
+        serde_json::json!({"low": l.model.info.action_space.low, "high": l.model.info.action_space.high});
+    Ok(Json(v))
+}
+
+#[derive(Serialize)]
+pub struct PrototypeEntry {
+    #[serde(flatten)]
+    pub card: gallery::PrototypeCard,
+    /// The rendered source state (null when the checkpoint has no state for it).
+    pub image_url: Option<String>,
+    pub gaussian_url: String,
+}
+
+pub async fn prototypes(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    RawQuery(q): RawQuery,
+) -> ApiResult<Json<Vec<PrototypeEntry>>> {
+    let p = Params::parse(q.as_deref(), &["top"])?;
+    let l = proto_model(&state, &id)?;
+    let n = l.model.n_prototypes() as u64;
+    let top = p.int("top", n, 1, n.max(1))? as usize;
+    let cards = gallery::gallery(&l.model, Some(top))?;
+    let out = cards
+        .into_iter()
+        .map(|card| {
+            let has_image = card.source_state.is_some() || card.nearest_state.is_some();
+            PrototypeEntry {
+                image_url: has_image.then(|| format!("/api/models/{id}/prototypes/{}/state.png", card.index)),
+                gaussian_url: format!("/api/models/{id}/prototypes/{}/gaussian.svg", card.index),
+                card,
+            }
+        })
+        .collect();
+    Ok(Json(out))
+}
+
+fn prototype_index(l: &Loaded, raw: &str) -> ApiResult<usize> {
+    let n = l.model.n_prototypes() as u64;
+    let i = parse_int(raw, "prototype index", 0, u64::MAX)?;
+    if i >= n {
+        return Err(ApiError::NotFound(format!(
+            "prototype {i} does not exist: model `{}` has {n} (0..{})",
+            l.id,
+            n.saturating_sub(1)
+        )));
+    }
+    Ok(i as usize)
+}
+
+fn svg(body: String) -> Response {
+    ([(header::CONTENT_TYPE, "image/svg+xml"), (header::CACHE_CONTROL, "no-cache")], body).into_response()
+}
+
+pub async fn state_png(
+    State(state): State<AppState>,
+    Path((id, i)): Path<(String, String)>,
+    RawQuery(q): RawQuery,
+) -> ApiResult<Response> {
+    Params::parse(q.as_deref(), &[])?;
+    let l = proto_model(&state, &id)?;
+    let i = prototype_index(&l, &i)?;
+    let key = (l.id.clone(), l.version, i);
+    let cached = state.caches.state_png.lock().expect("cache lock").get(&key).cloned();
+    let png = match cached {
+        Some(p) => p,
+        None => {
+            let model = l.model.clone();
+            let png = tokio::task::spawn_blocking(move || gallery::state_png(&model, i))
+                .await
+                .map_err(|e| ApiError::Internal(e.to_string()))??
+                .ok_or_else(|| {
+                    ApiError::NotFound(format!(
+                        "prototype {i} of `{id}` has no source state in its checkpoint"
+                    ))
+                })?;
+            let png = Arc::new(png);
+            state.caches.state_png.lock().expect("cache lock").insert(key, png.clone());
+            png
+        }
+    };
+    Ok(([(header::CONTENT_TYPE, "image/png")], png.as_ref().clone()).into_response())
+}
+
+pub async fn gaussian_svg(
+    State(state): State<AppState>,
+    Path((id, i)): Path<(String, String)>,
+    RawQuery(q): RawQuery,
+) -> ApiResult<Response> {
+    Params::parse(q.as_deref(), &[])?;
+    let l = proto_model(&state, &id)?;
+    let i = prototype_index(&l, &i)?;
+    let net = l.model.proto().expect("checked by proto_model");
+    Ok(svg(plots::gaussian_svg(net, i, &l.model.info.action_space)))
+}
+
+pub async fn tau_svg(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    RawQuery(q): RawQuery,
+) -> ApiResult<Response> {
+    Params::parse(q.as_deref(), &[])?;
+    let l = proto_model(&state, &id)?;
+    Ok(svg(plots::tau_svg(&l.model.proto().expect("checked by proto_model").tau)))
+}

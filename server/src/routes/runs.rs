@@ -1,0 +1,141 @@
+//! Metrics that run episodes: fidelity (synchronous, cached) and pruning sweeps (jobs).
+
+use super::proto_model;
+use crate::error::{ApiError, ApiResult};
+use crate::jobs::{JobView, PruningParams, SubmitError};
+use crate::params::{parse_int, Params};
+use crate::AppState;
+use axum::extract::rejection::JsonRejection;
+use axum::extract::{Path, RawQuery, State};
+use axum::http::{header, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use inspector_explain::fidelity::{
+    fidelity as compute_fidelity, FidelityReport, MAX_EPISODES as MAX_FIDELITY_EPISODES,
+};
+use inspector_explain::plots;
+use inspector_explain::pruning::MAX_EPISODES as MAX_PRUNING_EPISODES;
+use serde::Deserialize;
+use std::sync::Arc;
+
+/// `GET /api/models/{id}/fidelity?episodes=E&seed=S` (E ≤ 200, default 30; S default 0).
+pub async fn fidelity(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    RawQuery(q): RawQuery,
+) -> ApiResult<Json<Arc<FidelityReport>>> {
+    let p = Params::parse(q.as_deref(), &["episodes", "seed"])?;
+    let episodes = p.int("episodes", 30, 1, MAX_FIDELITY_EPISODES as u64)? as usize;
+    let seed = p.int("seed", 0, 0, u32::MAX as u64)?;
+    let l = proto_model(&state, &id)?;
+    let key = (l.id.clone(), l.version, episodes, seed);
+    if let Some(r) = state.caches.fidelity.lock().expect("cache lock").get(&key) {
+        return Ok(Json(r.clone()));
+    }
+    let model = l.model.clone();
+    let report = tokio::task::spawn_blocking(move || compute_fidelity(&model, episodes, seed))
+        .await
+        .map_err(|e| ApiError::Internal(e.to_string()))??;
+    let report = Arc::new(report);
+    state.caches.fidelity.lock().expect("cache lock").insert(key, report.clone());
+    Ok(Json(report))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PruningRequest {
+    #[serde(default = "default_episodes")]
+    episodes: u64,
+    #[serde(default)]
+    seed: u64,
+    #[serde(default)]
+    ks: Option<Vec<u64>>,
+}
+
+fn default_episodes() -> u64 {
+    30
+}
+
+/// `POST /api/models/{id}/pruning` → 202 and the job (done at once when cached).
+pub async fn pruning_submit(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    RawQuery(q): RawQuery,
+    body: Result<Json<PruningRequest>, JsonRejection>,
+) -> ApiResult<Response> {
+    Params::parse(q.as_deref(), &[])?;
+    let l = proto_model(&state, &id)?;
+    let Json(req) = body?;
+    let n = l.model.n_prototypes();
+    let episodes = parse_int(&req.episodes.to_string(), "episodes", 1, MAX_PRUNING_EPISODES as u64)? as usize;
+    let seed = parse_int(&req.seed.to_string(), "seed", 0, u32::MAX as u64)?;
+    let ks = match req.ks {
+        None => None,
+        Some(ks) => {
+            if ks.is_empty() {
+                return Err(ApiError::bad("`ks` is empty (omit it to sweep k = 0 … N−1)"));
+            }
+            if ks.len() > n {
+                return Err(ApiError::bad(format!(
+                    "`ks` has {} entries; the model has {n} prototypes",
+                    ks.len()
+                )));
+            }
+            let mut out = Vec::with_capacity(ks.len());
+            for k in ks {
+                if k >= n as u64 {
+                    return Err(ApiError::bad(format!(
+                        "k = {k} would remove every prototype; ks must be in 0..{n}"
+                    )));
+                }
+                out.push(k as usize);
+            }
+            out.sort_unstable();
+            out.dedup();
+            Some(out)
+        }
+    };
+    let params = PruningParams { episodes, seed, ks };
+    match state.jobs.submit(&l.id, l.version, l.model.clone(), params) {
+        Ok(job) => {
+            let url = format!("/api/jobs/{}", job.id);
+            Ok((StatusCode::ACCEPTED, [(header::LOCATION, url)], Json(job.view())).into_response())
+        }
+        Err(SubmitError::Busy) => Err(ApiError::TooManyRequests(format!(
+            "{} sweeps are already queued or running; try again when one finishes",
+            crate::jobs::MAX_PENDING
+        ))),
+    }
+}
+
+pub async fn job(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    RawQuery(q): RawQuery,
+) -> ApiResult<Json<JobView>> {
+    Params::parse(q.as_deref(), &[])?;
+    let n = parse_int(&id, "job id", 0, u64::MAX)?;
+    let job = state.jobs.get(n).ok_or_else(|| ApiError::NotFound(format!("no job {n}")))?;
+    Ok(Json(job.view()))
+}
+
+/// The latest finished sweep of the model's current version.
+pub async fn pruning_svg(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    RawQuery(q): RawQuery,
+) -> ApiResult<Response> {
+    Params::parse(q.as_deref(), &[])?;
+    let l = proto_model(&state, &id)?;
+    let sweep = state.jobs.latest(&l.id, l.version).ok_or_else(|| {
+        ApiError::NotFound(format!(
+            "no finished pruning sweep for `{id}` (version {}); POST /api/models/{id}/pruning first",
+            l.version
+        ))
+    })?;
+    Ok((
+        [(header::CONTENT_TYPE, "image/svg+xml"), (header::CACHE_CONTROL, "no-cache")],
+        plots::pruning_svg(&sweep),
+    )
+        .into_response())
+}
