@@ -18,6 +18,7 @@ setup:
 
 setup-test:
 	@scripts/setup-venv.sh --test >/dev/null
+	@scripts/setup-browser.sh
 
 build: setup
 	$(CARGO) build --release

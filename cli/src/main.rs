@@ -1,4 +1,4 @@
-//! `protosac`: train, evaluate, roll out and benchmark ProtoSAC Inspector agents.
+//! `protosac`: train, evaluate, roll out, explain, serve and benchmark ProtoSAC Inspector agents.
 //!
 //! Thin edge over inspector-core: parse flags, call the library, print. Errors become one
 //! line on stderr and a non-zero exit status.
@@ -29,6 +29,10 @@ enum Command {
     Bench(cli::bench::BenchArgs),
     /// Print a checkpoint's config and tensor shapes as JSON.
     Inspect(cli::inspect::InspectArgs),
+    /// Explain one state: prototype weights, Gaussians, action and counterfactual (JSON).
+    Explain(cli::explain::ExplainArgs),
+    /// Serve the explanation API and dashboard for a directory of checkpoints.
+    Serve(cli::serve::ServeArgs),
 }
 
 fn main() {
@@ -47,6 +51,8 @@ fn main() {
         Command::Rollout(a) => cli::rollout::run(a),
         Command::Bench(a) => cli::bench::run(a),
         Command::Inspect(a) => cli::inspect::run(a),
+        Command::Explain(a) => cli::explain::run(a),
+        Command::Serve(a) => cli::serve::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

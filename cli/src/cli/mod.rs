@@ -2,8 +2,10 @@
 
 pub mod bench;
 pub mod eval;
+pub mod explain;
 pub mod inspect;
 pub mod rollout;
+pub mod serve;
 pub mod train;
 
 /// Parses `v1,v2,...` into finite numbers.

@@ -1,0 +1,1 @@
+//! The explanation server's API through tower `oneshot` (no socket): routes, shapes, errors.
