@@ -77,7 +77,12 @@ fn sac_forward_matches_tch_to_1e5() {
     let tch_model = SacPolicy::load(&path, Device::Cpu).unwrap();
     let model = Model::load(&path).unwrap();
     let obs = states(300);
-    close(&model.deterministic_actions(&obs, 300), &tch_model.deterministic_actions(&obs, 300), 1e-5, "action");
+    close(
+        &model.deterministic_actions(&obs, 300),
+        &tch_model.deterministic_actions(&obs, 300),
+        1e-5,
+        "action",
+    );
 }
 
 #[test]
