@@ -4,7 +4,7 @@
 //! action without the most active prototype (the paper's fidelity test, Table 3).
 
 use crate::error::Result;
-use crate::model::{Model, Net, ProtoNet};
+use crate::model::{Mixture, Model, Net, ProtoNet, Similarities};
 use serde::{Deserialize, Serialize};
 
 /// One prototype's part in an explanation.
@@ -83,6 +83,35 @@ pub fn without_most_active(
     (top, a, dev)
 }
 
+/// The numbers of one ProtoSAC explanation, before they are laid out (shared by [`explain`]
+/// and the server's JSON writer).
+pub struct ProtoBreakdown {
+    pub latent: Vec<f32>,
+    pub similarities: Similarities,
+    pub mixture: Mixture,
+    /// tanh(μ_z), in [-1, 1].
+    pub action: Vec<f32>,
+    pub most_active: usize,
+    /// The action in [-1, 1] without the most active prototype.
+    pub without_most_active: Vec<f32>,
+    pub deviation: f32,
+    /// Prototype indices by weight, descending (index on ties).
+    pub order: Vec<usize>,
+}
+
+/// Eq. 8–11 and the counterfactual for one (checked) state.
+pub fn proto_breakdown(net: &ProtoNet, state: &[f32]) -> ProtoBreakdown {
+    let latent = net.latent(state);
+    let similarities = net.similarities(&latent);
+    let mixture = net.mixture(&similarities.logits, None);
+    let action: Vec<f32> = mixture.mean.iter().map(|m| m.tanh()).collect();
+    let (most_active, without_most_active, deviation) =
+        without_most_active(net, &similarities.logits, &mixture.weights, &action);
+    let mut order: Vec<usize> = (0..net.n).collect();
+    order.sort_by(|&i, &j| mixture.weights[j].total_cmp(&mixture.weights[i]).then(i.cmp(&j)));
+    ProtoBreakdown { latent, similarities, mixture, action, most_active, without_most_active, deviation, order }
+}
+
 /// Explains `state` (an observation; checked) under `model`; `top` keeps the K heaviest
 /// prototypes in the list (the action and the counterfactual always use all of them).
 pub fn explain(model: &Model, model_id: &str, state: &[f32], top: Option<usize>) -> Result<Explanation> {
@@ -107,14 +136,10 @@ pub fn explain(model: &Model, model_id: &str, state: &[f32], top: Option<usize>)
             })
         }
         Net::Proto(net) => {
-            let z = net.latent(state);
-            let sims = net.similarities(&z);
-            let mix = net.mixture(&sims.logits, None);
-            let a: Vec<f32> = mix.mean.iter().map(|m| m.tanh()).collect();
-            let (top_i, without, dev) = without_most_active(net, &sims.logits, &mix.weights, &a);
-            let mut order: Vec<usize> = (0..net.n).collect();
-            order.sort_by(|&i, &j| mix.weights[j].total_cmp(&mix.weights[i]).then(i.cmp(&j)));
+            let b = proto_breakdown(net, state);
+            let mut order = b.order;
             order.truncate(top.unwrap_or(net.n));
+            let (sims, mix) = (&b.similarities, &b.mixture);
             let prototypes = order
                 .into_iter()
                 .map(|i| {
@@ -134,6 +159,8 @@ pub fn explain(model: &Model, model_id: &str, state: &[f32], top: Option<usize>)
                     }
                 })
                 .collect();
+            let (z, mix) = (b.latent, b.mixture);
+            let (a, without, dev, top_i) = (b.action, b.without_most_active, b.deviation, b.most_active);
             Ok(Explanation {
                 model: model_id.to_string(),
                 state: state.to_vec(),

@@ -6,7 +6,7 @@
 //! - [`model_file`]: the safetensors reader and the format-version check;
 //! - [`model`]: a pure-Rust forward over the checkpoint's interpretable tensors (eq. 8–11);
 //! - [`evaluate`]: batched deterministic evaluation;
-//! - [`breakdown`]: the explanation of one state;
+//! - [`breakdown`]: the explanation of one state ([`breakdown_json`]: the same as JSON, fast);
 //! - [`fidelity`]: the paper's fidelity metric (Table 3), deletion/insertion curves, the
 //!   top-k vs bottom-k gap and the randomisation check;
 //! - [`pruning`]: the pruning sweep (Figure 5);
@@ -14,6 +14,7 @@
 //! - [`plots`]: SVG plots.
 
 pub mod breakdown;
+pub mod breakdown_json;
 pub mod error;
 pub mod evaluate;
 pub mod fidelity;

@@ -386,7 +386,7 @@ impl Model {
                 };
                 Net::Sac(SacNet { latent_pi: Mlp { layers }, mu, log_std })
             }
-            "protosac" => {
+            "protosac" | "shared_pw_net" => {
                 let specs = cfg
                     .architecture
                     .encoder

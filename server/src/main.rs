@@ -2,6 +2,11 @@
 //! does not load libtorch).
 
 use clap::Parser;
+
+/// mimalloc: an explanation allocates ~100 small buffers; glibc's malloc was ~12% of the
+/// server's CPU under load.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use std::path::PathBuf;
 
 #[derive(Parser)]
@@ -12,8 +17,8 @@ use std::path::PathBuf;
 )]
 struct Args {
     /// Directory of checkpoints (searched recursively for *.safetensors, watched for changes).
-    #[arg(long)]
-    models: PathBuf,
+    #[arg(long, required_unless_present = "bench_baseline")]
+    models: Option<PathBuf>,
     /// Address to listen on; a non-loopback address requires --token.
     #[arg(long, default_value = "127.0.0.1:8080")]
     addr: std::net::SocketAddr,
@@ -26,12 +31,16 @@ struct Args {
     /// Worker threads (default: one per core).
     #[arg(long)]
     threads: Option<usize>,
+    /// Benchmark baseline: serve only a bare `GET /ok` answering "ok", on the same runtime
+    /// (what `protosac bench serve` compares /explain against).
+    #[arg(long, hide = true)]
+    bench_baseline: bool,
 }
 
 fn main() {
     let a = Args::parse();
     let opts = protosac_server::ServeOptions {
-        models: a.models,
+        models: a.models.unwrap_or_default(),
         addr: a.addr,
         token: a.token.filter(|t| !t.is_empty()),
         poll: std::time::Duration::from_millis(a.poll_ms),
@@ -42,7 +51,13 @@ fn main() {
         rt.worker_threads(n);
     }
     let result =
-        rt.build().map_err(anyhow::Error::from).and_then(|rt| rt.block_on(protosac_server::serve(opts)));
+        rt.build().map_err(anyhow::Error::from).and_then(|rt| {
+        if a.bench_baseline {
+            rt.block_on(protosac_server::serve_baseline(opts.addr))
+        } else {
+            rt.block_on(protosac_server::serve(opts))
+        }
+    });
     if let Err(e) = result {
         eprintln!("error: {e:#}");
         std::process::exit(1);

@@ -4,6 +4,7 @@
 //! keeps its previous version serving (the failure is reported on `/api/models` and `/readyz`);
 //! a deleted file is dropped. Readers take a snapshot (`Arc`) and never wait for a load.
 
+use inspector_explain::breakdown_json::JsonExplainer;
 use inspector_explain::Model;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -16,6 +17,8 @@ pub struct Loaded {
     /// The file, relative to the models directory.
     pub file: String,
     pub model: Arc<Model>,
+    /// The model's pre-rendered explanation JSON pieces (the `/explain` hot path).
+    pub json: JsonExplainer,
     /// Increases by one each time the file is reloaded; caches are keyed by it.
     pub version: u64,
     pub loaded_at: SystemTime,
@@ -150,6 +153,7 @@ impl Registry {
                     let loaded = Loaded {
                         id: id.clone(),
                         file,
+                        json: JsonExplainer::new(&model, &id),
                         model: Arc::new(model),
                         version,
                         loaded_at: SystemTime::now(),

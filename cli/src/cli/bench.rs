@@ -27,6 +27,9 @@ pub struct BenchArgs {
 
 #[derive(clap::Subcommand)]
 enum Which {
+    /// Explanation server: /explain throughput vs a bare route (wrk), fidelity and pruning
+    /// times, RSS with ten models.
+    Serve(super::bench_serve::ServeBenchArgs),
     /// Training throughput (1 gradient step per env step), each algo in turn.
     Throughput {
         #[arg(long, default_value = "Pendulum-v1")]
@@ -88,6 +91,7 @@ enum Which {
 
 pub fn run(a: BenchArgs) -> Result<()> {
     match a.which {
+        Which::Serve(a) => super::bench_serve::run(a),
         Which::Throughput { env, algo, steps, device } => throughput(&env, &algo, steps, &device),
         Which::Learn { env, algo, seeds, steps, episodes, threshold, out, device, checkpoint_every } => {
             learn(&env, &algo, &seeds, steps, episodes, threshold, &out, &device, checkpoint_every)

@@ -6,6 +6,8 @@ use crate::params::{parse_state, Params};
 use crate::{AppState, MAX_BATCH};
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path, RawQuery, State};
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
 use axum::Json;
 use inspector_explain::{explain, Explanation};
 use serde::Deserialize;
@@ -43,7 +45,7 @@ fn top_of(p: Option<u64>, n: usize) -> ApiResult<Option<usize>> {
 pub async fn explain_get(
     State(state): State<AppState>,
     RawQuery(q): RawQuery,
-) -> ApiResult<Json<Explanation>> {
+) -> ApiResult<Response> {
     let p = Params::parse(q.as_deref(), &["state", "model", "top"])?;
     let s = parse_state(p.required("state")?)?;
     let l = pick(&state, p.str("model"))?;
@@ -51,7 +53,9 @@ pub async fn explain_get(
         Some(_) => top_of(Some(p.int("top", 0, 0, 1 << 20)?), l.model.n_prototypes())?,
         None => None,
     };
-    Ok(Json(explain(&l.model, &l.id, &s, top)?))
+    let mut body = Vec::with_capacity(8 << 10);
+    l.json.write(&l.model, &l.id, &s, top, &mut body)?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
 }
 
 #[derive(Deserialize)]
