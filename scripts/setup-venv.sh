@@ -16,9 +16,9 @@ if [ ! -f "$STAMP" ]; then
   touch "$STAMP"
 fi
 # Python packages the test suite and its fixture scripts use (Gymnasium for env parity; the
-# MCAP and Rerun readers for recordings); the stamp names their hash, so
+# MCAP and Rerun readers for recordings; schemathesis for the server); the stamp names their hash, so
 # changing the list reinstalls.
-TEST_REQS=("gymnasium==1.4.0" "pygame==2.6.1" "mcap==1.6.0" "rerun-sdk==0.36.3")
+TEST_REQS=("gymnasium==1.4.0" "pygame==2.6.1" "mcap==1.6.0" "rerun-sdk==0.36.3" "schemathesis==4.32.5" "hypothesis==6.173.2")
 TEST_STAMP="$VENV/.protosac-test-$(printf '%s\n' "${TEST_REQS[@]}" | md5sum | cut -c1-12)"
 if [ "$want_extras" = "--test" ] && [ ! -f "$TEST_STAMP" ]; then
   echo "setup: installing test tools into $VENV (${TEST_REQS[*]})" >&2

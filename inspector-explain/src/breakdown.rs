@@ -109,7 +109,16 @@ pub fn proto_breakdown(net: &ProtoNet, state: &[f32]) -> ProtoBreakdown {
         without_most_active(net, &similarities.logits, &mixture.weights, &action);
     let mut order: Vec<usize> = (0..net.n).collect();
     order.sort_by(|&i, &j| mixture.weights[j].total_cmp(&mixture.weights[i]).then(i.cmp(&j)));
-    ProtoBreakdown { latent, similarities, mixture, action, most_active, without_most_active, deviation, order }
+    ProtoBreakdown {
+        latent,
+        similarities,
+        mixture,
+        action,
+        most_active,
+        without_most_active,
+        deviation,
+        order,
+    }
 }
 
 /// Explains `state` (an observation; checked) under `model`; `top` keeps the K heaviest

@@ -65,7 +65,14 @@ impl JsonExplainer {
     }
 
     /// Appends the explanation of `state` (checked) to `out`.
-    pub fn write(&self, model: &Model, model_id: &str, state: &[f32], top: Option<usize>, out: &mut Vec<u8>) -> Result<()> {
+    pub fn write(
+        &self,
+        model: &Model,
+        model_id: &str,
+        state: &[f32],
+        top: Option<usize>,
+        out: &mut Vec<u8>,
+    ) -> Result<()> {
         model.check_state(state)?;
         let Net::Proto(net) = &model.net else {
             let e = explain(model, model_id, state, top)?;
@@ -151,8 +158,10 @@ mod tests {
                     let mut out = Vec::new();
                     fast.write(&model, id, s, top, &mut out).unwrap();
                     let got: serde_json::Value = serde_json::from_slice(&out).unwrap();
-                    let want: serde_json::Value =
-                        serde_json::from_str(&serde_json::to_string(&explain(&model, id, s, top).unwrap()).unwrap()).unwrap();
+                    let want: serde_json::Value = serde_json::from_str(
+                        &serde_json::to_string(&explain(&model, id, s, top).unwrap()).unwrap(),
+                    )
+                    .unwrap();
                     assert_eq!(got, want, "{file} state {k} top {top:?}");
                 }
             }

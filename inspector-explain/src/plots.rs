@@ -142,11 +142,12 @@ impl LineChart {
         );
         for (x, label) in &self.markers {
             let xx = px(*x);
+            // Labels near the right edge run leftwards so they stay inside the plot.
+            let (lx, anchor) = if xx > W - RIGHT - 90.0 { (xx - 3.0, "end") } else { (xx + 3.0, "start") };
             let _ = write!(
                 s,
-                r##"<line x1="{xx:.1}" x2="{xx:.1}" y1="{TOP}" y2="{}" stroke="#555" stroke-dasharray="2 3"/><text x="{:.1}" y="{}" font-size="10">{}</text>"##,
+                r##"<line x1="{xx:.1}" x2="{xx:.1}" y1="{TOP}" y2="{}" stroke="#555" stroke-dasharray="2 3"/><text x="{lx:.1}" y="{}" font-size="10" text-anchor="{anchor}">{}</text>"##,
                 H - BOTTOM,
-                xx + 3.0,
                 TOP + 12.0,
                 esc(label)
             );
@@ -201,40 +202,41 @@ impl LineChart {
     }
 }
 
-/// Density of a = tanh(u), u ~ N(μ, σ), at a ∈ (−1, 1): N(atanh a; μ, σ) / (1 − a²).
-pub fn squashed_density(a: f64, mu: f64, sigma: f64) -> f64 {
-    let u = a.atanh();
-    let z = (u - mu) / sigma;
-    (-0.5 * z * z).exp() / (sigma * (2.0 * std::f64::consts::PI).sqrt()) / (1.0 - a * a)
-}
-
-/// Prototype `i`'s action distribution, per action dimension, in env units: the density of
-/// tanh(N(μ_i, σ_i)) rescaled to the bounds, with its mode tanh(μ_i) marked.
+/// Prototype `i`'s action Gaussians N(μ_i, σ_i), one per action dimension, before tanh (as the
+/// paper's Figures 3, 4 and 8 draw them): the policy's action is tanh(u) rescaled to the bounds,
+/// so |u| ≳ 3 is a saturated action. Drawn before the squashing because after it a saturated
+/// prototype (|μ| ≫ 1, most of the high-τ ones) is a spike at the bound that shows nothing.
 pub fn gaussian_svg(net: &ProtoNet, i: usize, space: &BoxSpace) -> String {
     let mut series = Vec::new();
     let mut markers = Vec::new();
+    let (mut lo_u, mut hi_u) = (-3.0f64, 3.0f64);
     for j in 0..net.act_dim {
         let (mu, sigma) = (net.mu_of(i)[j] as f64, net.sigma_of(i)[j] as f64);
-        let (lo, hi) = (space.low[j] as f64, space.high[j] as f64);
-        let half = 0.5 * (hi - lo);
-        let points = (1..400)
+        lo_u = lo_u.min(mu - 4.0 * sigma);
+        hi_u = hi_u.max(mu + 4.0 * sigma);
+    }
+    for j in 0..net.act_dim {
+        let (mu, sigma) = (net.mu_of(i)[j] as f64, net.sigma_of(i)[j] as f64);
+        let points = (0..=400)
             .map(|k| {
-                let a = -1.0 + 2.0 * k as f64 / 400.0;
-                // density in env units: p(a) / half-range
-                (lo + (a + 1.0) * half, squashed_density(a, mu, sigma) / half)
+                let u = lo_u + (hi_u - lo_u) * k as f64 / 400.0;
+                let z = (u - mu) / sigma;
+                (u, (-0.5 * z * z).exp() / (sigma * (2.0 * std::f64::consts::PI).sqrt()))
             })
             .collect();
+        let (lo, hi) = (space.low[j] as f64, space.high[j] as f64);
+        let mode = lo + 0.5 * (mu.tanh() + 1.0) * (hi - lo);
         series.push(Series {
             label: format!("a[{j}]: μ={mu:.2}, σ={sigma:.2}"),
             points,
             band: None,
             dashed: false,
         });
-        markers.push((lo + (mu.tanh() + 1.0) * half, format!("mode a[{j}]")));
+        markers.push((mu, format!("a[{j}] = {mode:.2}")));
     }
     LineChart {
-        title: format!("Prototype {i}: action distribution (τ = {:.2})", net.tau[i]),
-        x_label: "action (env units)".into(),
+        title: format!("Prototype {i}: action Gaussian (τ = {:.2})", net.tau[i]),
+        x_label: "u before tanh (action = tanh(u), rescaled to the bounds)".into(),
         y_label: "density".into(),
         series,
         markers,

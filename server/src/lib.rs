@@ -170,7 +170,9 @@ pub async fn serve(o: ServeOptions) -> anyhow::Result<()> {
 
 /// The benchmark baseline: a bare axum route answering "ok" (no middleware, no state).
 pub async fn serve_baseline(addr: SocketAddr) -> anyhow::Result<()> {
-    let listener = tokio::net::TcpListener::bind(addr).await.map_err(|e| anyhow::anyhow!("cannot listen on {addr}: {e}"))?;
+    let listener = tokio::net::TcpListener::bind(addr)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot listen on {addr}: {e}"))?;
     eprintln!("serving the bare baseline route on http://{}/ok", listener.local_addr()?);
     let app = Router::new().route("/ok", get(|| async { "ok" }));
     axum::serve(listener, app).with_graceful_shutdown(shutdown_signal()).await?;

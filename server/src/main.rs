@@ -50,8 +50,7 @@ fn main() {
     if let Some(n) = a.threads.filter(|&n| n > 0) {
         rt.worker_threads(n);
     }
-    let result =
-        rt.build().map_err(anyhow::Error::from).and_then(|rt| {
+    let result = rt.build().map_err(anyhow::Error::from).and_then(|rt| {
         if a.bench_baseline {
             rt.block_on(protosac_server::serve_baseline(opts.addr))
         } else {

@@ -13,7 +13,7 @@ fn json_ok(description: &str, schema: Value) -> Value {
 }
 
 fn id_param() -> Value {
-    json!({ "name": "id", "in": "path", "required": true, "description": "Model id: the checkpoint path under the models directory without `.safetensors`, components joined by `:`", "schema": { "type": "string", "maxLength": 256 } })
+    json!({ "name": "id", "in": "path", "required": true, "description": "Model id: the checkpoint path under the models directory without `.safetensors`, components joined by `:`", "schema": { "type": "string", "maxLength": 256, "pattern": "^[A-Za-z0-9:_.@+-]+$" } })
 }
 
 fn index_param() -> Value {
@@ -78,12 +78,12 @@ fn build() -> Value {
             "/explain": { "get": op("Explain one state: prototype weights, Gaussians, action and the action without the most active prototype", vec![
                 json!({ "name": "state", "in": "query", "required": true, "description": "Comma-separated observation, e.g. 1,0,0.5 (finite numbers, obs_dim of them)", "schema": { "type": "string" } }),
                 json!({ "name": "model", "in": "query", "required": false, "description": "Model id; may be omitted when one model is loaded", "schema": { "type": "string" } }),
-                json!({ "name": "top", "in": "query", "required": false, "description": "List only the K heaviest prototypes", "schema": { "type": "integer", "minimum": 1 } }),
+                json!({ "name": "top", "in": "query", "required": false, "description": "List only the K heaviest prototypes (more than N: all)", "schema": { "type": "integer", "minimum": 1, "maximum": 1048576 } }),
             ], json_ok("The breakdown", json!({ "$ref": "#/components/schemas/Explanation" }))) },
             "/api/models": { "get": op("List the loaded models", vec![], json_ok("Models", json!({ "type": "array", "items": { "$ref": "#/components/schemas/ModelSummary" } }))) },
             "/api/models/{id}": { "get": op("A model's summary and its whole checkpoint config", vec![id_param()], json_ok("Model", json!({"type": "object"}))) },
             "/api/models/{id}/prototypes": { "get": op("Prototypes by τ descending: tau, mu, sigma, action mode, source state and step, drift, image URL", vec![id_param(),
-                json!({ "name": "top", "in": "query", "required": false, "schema": { "type": "integer", "minimum": 1 } })], json_ok("Prototypes", json!({"type": "array", "items": {"type": "object"}}))) },
+                json!({ "name": "top", "in": "query", "required": false, "description": "At most K prototypes (more than N: all)", "schema": { "type": "integer", "minimum": 1, "maximum": 1048576 } })], json_ok("Prototypes", json!({"type": "array", "items": {"type": "object"}}))) },
             "/api/models/{id}/prototypes/{i}/state.png": { "get": op("The prototype's source state, rendered", vec![id_param(), index_param()], json!({ "description": "PNG", "content": { "image/png": { "schema": { "type": "string", "format": "binary" } } } })) },
             "/api/models/{id}/prototypes/{i}/gaussian.svg": { "get": op("The prototype's action distribution (paper Figures 3, 4, 8)", vec![id_param(), index_param()], svg.clone()) },
             "/api/models/{id}/tau.svg": { "get": op("τ of every prototype", vec![id_param()], svg.clone()) },
@@ -91,7 +91,7 @@ fn build() -> Value {
                 "summary": "Explain up to 1024 states",
                 "parameters": [id_param()],
                 "requestBody": { "required": true, "content": { "application/json": { "schema": { "type": "object", "required": ["states"], "additionalProperties": false,
-                    "properties": { "states": { "type": "array", "minItems": 1, "maxItems": 1024, "items": number_list }, "top": { "type": "integer", "minimum": 1 } } } } } },
+                    "properties": { "states": { "type": "array", "minItems": 1, "maxItems": 1024, "items": number_list }, "top": { "type": "integer", "minimum": 1, "maximum": 1048576 } } } } } },
                 "responses": merge(json!({ "200": json_ok("One breakdown per state", json!({ "type": "array", "items": { "$ref": "#/components/schemas/Explanation" } })),
                     "413": error_response("Body over 1 MiB"), "415": error_response("Not application/json"), "422": error_response("JSON of the wrong shape") }), errors())
             } },
@@ -104,7 +104,7 @@ fn build() -> Value {
                 "parameters": [id_param()],
                 "requestBody": { "required": true, "content": { "application/json": { "schema": { "type": "object", "additionalProperties": false,
                     "properties": { "episodes": { "type": "integer", "minimum": 1, "maximum": 100, "default": 30 }, "seed": { "type": "integer", "minimum": 0, "maximum": 4294967295u64 },
-                        "ks": { "type": "array", "items": { "type": "integer", "minimum": 0 }, "minItems": 1 } } } } } },
+                        "ks": { "type": ["array", "null"], "items": { "type": "integer", "minimum": 0 }, "minItems": 1, "description": "ks to sweep (null or absent: 0 … N−1)" } } } } } },
                 "responses": merge(json!({ "202": json_ok("The job (done at once when the same sweep is cached)", json!({ "$ref": "#/components/schemas/Job" })),
                     "413": error_response("Body over 1 MiB"), "415": error_response("Not application/json"), "422": error_response("JSON of the wrong shape"), "429": error_response("Too many sweeps queued") }), errors())
             } },

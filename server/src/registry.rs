@@ -57,12 +57,13 @@ pub fn id_for(rel: &Path) -> String {
     s.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect::<Vec<_>>().join(":")
 }
 
-/// Whether `id` could be a model id at all (ids come from file names: no `/`, `\`, `..`).
+/// Whether `id` could be a model id at all (ids come from file names; ASCII letters, digits and
+/// `:_-.@+`, no `..`). Files with other characters in their path are skipped by [`scan`].
 pub fn plausible_id(id: &str) -> bool {
     !id.is_empty()
         && id.len() <= 256
         && !id.contains("..")
-        && id.chars().all(|c| c.is_alphanumeric() || matches!(c, ':' | '_' | '-' | '.' | '@' | '+'))
+        && id.chars().all(|c| c.is_ascii_alphanumeric() || matches!(c, ':' | '_' | '-' | '.' | '@' | '+'))
 }
 
 fn stamp(meta: &std::fs::Metadata) -> (u64, SystemTime) {
@@ -130,6 +131,14 @@ impl Registry {
         for (path, st) in scan(&self.dir) {
             let rel = path.strip_prefix(&self.dir).unwrap_or(&path).to_path_buf();
             let id = id_for(&rel);
+            if !plausible_id(&id) {
+                let file = rel.to_string_lossy().into_owned();
+                let error =
+                    "its path has characters a model id cannot hold (ASCII letters, digits and :_-.@+ only)"
+                        .to_string();
+                failures.insert(id.clone(), (LoadFailure { id, file, error, serving_previous: false }, st));
+                continue;
+            }
             if seen.insert(id.clone(), ()).is_some() {
                 continue;
             }

@@ -48,7 +48,11 @@ fn free_port() -> Result<u16> {
 }
 
 fn agent() -> ureq::Agent {
-    ureq::Agent::config_builder().http_status_as_error(false).timeout_global(Some(Duration::from_secs(120))).build().into()
+    ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .timeout_global(Some(Duration::from_secs(120)))
+        .build()
+        .into()
 }
 
 fn get(url: &str) -> Result<(u16, String)> {
@@ -57,7 +61,11 @@ fn get(url: &str) -> Result<(u16, String)> {
 }
 
 fn post(url: &str, body: &str) -> Result<(u16, String)> {
-    let mut r = agent().post(url).header("content-type", "application/json").send(body).with_context(|| format!("POST {url}"))?;
+    let mut r = agent()
+        .post(url)
+        .header("content-type", "application/json")
+        .send(body)
+        .with_context(|| format!("POST {url}"))?;
     Ok((r.status().as_u16(), r.body_mut().read_to_string()?))
 }
 
@@ -66,12 +74,18 @@ fn start(args: &[&str]) -> Result<(Server, String)> {
     anyhow::ensure!(exe.exists(), "{} not found: run `cargo build --release`", exe.display());
     let port = free_port()?;
     let addr = format!("127.0.0.1:{port}");
-    let child = Command::new(&exe).args(args).args(["--addr", &addr]).stdout(Stdio::null()).stderr(Stdio::null()).spawn()?;
+    let child = Command::new(&exe)
+        .args(args)
+        .args(["--addr", &addr])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()?;
     let server = Server(child);
     let base = format!("http://{addr}");
     let deadline = Instant::now() + Duration::from_secs(30);
     loop {
-        let probe = if args.contains(&"--bench-baseline") { format!("{base}/ok") } else { format!("{base}/readyz") };
+        let probe =
+            if args.contains(&"--bench-baseline") { format!("{base}/ok") } else { format!("{base}/readyz") };
         if get(&probe).map(|(s, _)| s == 200).unwrap_or(false) {
             break;
         }
@@ -113,7 +127,16 @@ fn parse_latency(s: &str) -> Option<f64> {
 
 fn wrk(url: &str, a: &ServeBenchArgs) -> Result<WrkResult> {
     let out = Command::new("wrk")
-        .args(["-t", &a.wrk_threads.to_string(), "-c", &a.connections.to_string(), "-d", &format!("{}s", a.duration), "--latency", url])
+        .args([
+            "-t",
+            &a.wrk_threads.to_string(),
+            "-c",
+            &a.connections.to_string(),
+            "-d",
+            &format!("{}s", a.duration),
+            "--latency",
+            url,
+        ])
         .output()
         .context("running wrk (Debian package `wrk`; `make setup-test` installs it)")?;
     let text = String::from_utf8_lossy(&out.stdout);
@@ -142,7 +165,8 @@ fn copy_models(a: &ServeBenchArgs, dir: &Path) -> Result<Vec<String>> {
     for k in 0..a.copies {
         let src = &a.model[k % a.model.len()];
         let id = format!("m{k}");
-        std::fs::copy(src, dir.join(format!("{id}.safetensors"))).with_context(|| format!("copying {}", src.display()))?;
+        std::fs::copy(src, dir.join(format!("{id}.safetensors")))
+            .with_context(|| format!("copying {}", src.display()))?;
         ids.push(id);
     }
     Ok(ids)
@@ -221,10 +245,28 @@ fn bench(a: &ServeBenchArgs, dir: &Path) -> Result<()> {
     println!();
     println!("| figure | measured | target | |");
     println!("|---|---|---|---|");
-    println!("| /explain vs bare route (wrk, {} conns, {} s × {}) | {:.1}% mean, {:.1}% best | ≥ 40% | {} |", a.connections, a.duration, a.repeats, 100.0 * mean_ratio, 100.0 * best, verdict(mean_ratio >= 0.4));
+    println!(
+        "| /explain vs bare route (wrk, {} conns, {} s × {}) | {:.1}% mean, {:.1}% best | ≥ 40% | {} |",
+        a.connections,
+        a.duration,
+        a.repeats,
+        100.0 * mean_ratio,
+        100.0 * best,
+        verdict(mean_ratio >= 0.4)
+    );
     println!("| /explain p99 | {worst_p99:.2} ms (worst run) | ≤ 2 ms | {} |", verdict(worst_p99 <= 2.0));
-    println!("| fidelity, 30 episodes | {fid_mean:.3} s (mean of 3) | ≤ 1 s | {} |", verdict(fid_mean <= 1.0));
-    println!("| pruning sweep, {n_protos} prototypes × 30 episodes | {sweep_s:.2} s | ≤ 15 s | {} |", verdict(sweep_s <= 15.0));
-    println!("| RSS, {} models | {rss_loaded:.1} MB loaded, {rss_after:.1} MB after the runs | ≤ 150 MB | {} |", ids.len(), verdict(rss_after.max(rss_loaded) <= 150.0));
+    println!(
+        "| fidelity, 30 episodes | {fid_mean:.3} s (mean of 3) | ≤ 1 s | {} |",
+        verdict(fid_mean <= 1.0)
+    );
+    println!(
+        "| pruning sweep, {n_protos} prototypes × 30 episodes | {sweep_s:.2} s | ≤ 15 s | {} |",
+        verdict(sweep_s <= 15.0)
+    );
+    println!(
+        "| RSS, {} models | {rss_loaded:.1} MB loaded, {rss_after:.1} MB after the runs | ≤ 150 MB | {} |",
+        ids.len(),
+        verdict(rss_after.max(rss_loaded) <= 150.0)
+    );
     Ok(())
 }

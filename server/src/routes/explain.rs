@@ -42,10 +42,7 @@ fn top_of(p: Option<u64>, n: usize) -> ApiResult<Option<usize>> {
     }
 }
 
-pub async fn explain_get(
-    State(state): State<AppState>,
-    RawQuery(q): RawQuery,
-) -> ApiResult<Response> {
+pub async fn explain_get(State(state): State<AppState>, RawQuery(q): RawQuery) -> ApiResult<Response> {
     let p = Params::parse(q.as_deref(), &["state", "model", "top"])?;
     let s = parse_state(p.required("state")?)?;
     let l = pick(&state, p.str("model"))?;

@@ -84,7 +84,7 @@ pub async fn prototypes(
     let p = Params::parse(q.as_deref(), &["top"])?;
     let l = proto_model(&state, &id)?;
     let n = l.model.n_prototypes() as u64;
-    let top = p.int("top", n, 1, n.max(1))? as usize;
+    let top = p.int("top", n, 1, 1 << 20)?.min(n) as usize;
     let cards = gallery::gallery(&l.model, Some(top))?;
     let out = cards
         .into_iter()
