@@ -1,5 +1,6 @@
 # Two commands for a newcomer (see README):
-#   make demo   set up what is missing, train ProtoSAC on Pendulum-v1 into recordings/demo, evaluate it
+#   make demo   set up what is missing, train ProtoSAC on Pendulum-v1 into recordings/demo, evaluate it,
+#               then serve the dashboard on it (http://127.0.0.1:8080/, Ctrl-C stops)
 #   make test   set up what is missing, run the whole test suite
 # Setup is idempotent: the PyTorch venv lives in ~/.cache/protosac/torch-2.13.0 (or
 # $PROTOSAC_VENV) and is created only when missing.
@@ -10,6 +11,7 @@ DEMO_ENV ?= Pendulum-v1
 DEMO_ALGO ?= protosac
 DEMO_STEPS ?= 30000
 DEMO_SEED ?= 0
+DEMO_ADDR ?= 127.0.0.1:8080
 
 .PHONY: setup setup-test build demo test lint bench
 
@@ -26,6 +28,8 @@ build: setup
 demo: build
 	./target/release/protosac train --env $(DEMO_ENV) --algo $(DEMO_ALGO) --steps $(DEMO_STEPS) --seed $(DEMO_SEED) --out recordings/demo
 	./target/release/protosac eval --model recordings/demo/agent.safetensors --episodes 30 --seed 0
+	@echo "dashboard: http://$(DEMO_ADDR)/  (Ctrl-C stops the server)"
+	./target/release/protosac serve --models recordings/demo --addr $(DEMO_ADDR)
 
 test: setup-test
 	$(CARGO) test --release --workspace
@@ -37,6 +41,7 @@ lint:
 # Learning results and speed (not part of the tests). About 45 min on 2 cores.
 bench: build
 	./target/release/protosac bench throughput --env Pendulum-v1 --algo sac,protosac --steps 2000
+	./target/release/protosac bench serve
 	./target/release/protosac bench learn --env Pendulum-v1 --algo sac --seeds 0,1,2 --steps 20000 --episodes 30 --threshold -200
 	./target/release/protosac bench learn --env Pendulum-v1 --algo protosac --seeds 0,1,2 --steps 30000 --episodes 30 --threshold -200
 	./target/release/protosac bench learn --env MountainCarContinuous-v0 --algo sac --seeds 0 --steps 50000 --episodes 30 --threshold 90
