@@ -239,7 +239,9 @@ async fn malformed_input_gets_a_4xx_with_a_message() {
     let s = state_for(dir.path(), None);
     let p = format!("/api/models/{PROTO}");
     let huge_query = format!("/explain?state={}", "1,".repeat(6000));
-    let cases: Vec<(&str, String, Option<(&str, Vec<u8>)>, u16, &str)> = vec![
+    // (method, URI, (content type, body), expected status, part of the expected message)
+    type Case<'a> = (&'a str, String, Option<(&'a str, Vec<u8>)>, u16, &'a str);
+    let cases: Vec<Case> = vec![
         ("GET", format!("/explain?state=1,0&model={PROTO}"), None, 400, "state has 2 values"),
         ("GET", format!("/explain?state=1,0,0,0&model={PROTO}"), None, 400, "state has 4 values"),
         ("GET", format!("/explain?state=1,NaN,0&model={PROTO}"), None, 400, "not a finite number"),
@@ -378,7 +380,7 @@ async fn malformed_input_gets_a_4xx_with_a_message() {
             422,
             "invalid JSON body",
         ),
-        ("DELETE", format!("{p}"), None, 405, "not allowed"),
+        ("DELETE", p.clone(), None, 405, "not allowed"),
         ("GET", "/api/jobs/12345".into(), None, 404, "no job 12345"),
         ("GET", "/api/jobs/abc".into(), None, 400, "whole number"),
         ("GET", format!("{p}/pruning.svg"), None, 404, "no finished pruning sweep"),

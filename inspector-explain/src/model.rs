@@ -261,14 +261,13 @@ impl ProtoNet {
         let mut distance = Vec::with_capacity(self.n);
         let mut similarity = Vec::with_capacity(self.n);
         let mut logits = Vec::with_capacity(self.n);
-        for i in 0..self.n {
-            let p = self.prototype(i);
+        for (p, t) in self.prototypes.chunks_exact(self.latent_dim).zip(tau) {
             let sq: f32 = p.iter().zip(z).map(|(a, b)| (b - a) * (b - a)).sum();
             let d = sq.max(MIN_SQ_DIST).sqrt();
             let s = ((d + 1.0) / (d + self.sim_eps)).ln();
             distance.push(d);
             similarity.push(s);
-            logits.push(tau[i] * s);
+            logits.push(t * s);
         }
         Similarities { distance, similarity, logits }
     }

@@ -41,11 +41,16 @@ pub struct AppState {
     pub caches: Arc<Caches>,
 }
 
+/// (model id, model version, episodes, seed).
+pub type FidelityKey = (String, u64, usize, u64);
+/// (model id, model version, prototype index).
+pub type ImageKey = (String, u64, usize);
+
 /// Results that are costly to recompute, keyed by model id and version.
 #[derive(Default)]
 pub struct Caches {
-    pub fidelity: Mutex<HashMap<(String, u64, usize, u64), Arc<inspector_explain::fidelity::FidelityReport>>>,
-    pub state_png: Mutex<HashMap<(String, u64, usize), Arc<Vec<u8>>>>,
+    pub fidelity: Mutex<HashMap<FidelityKey, Arc<inspector_explain::fidelity::FidelityReport>>>,
+    pub state_png: Mutex<HashMap<ImageKey, Arc<Vec<u8>>>>,
 }
 
 /// Every route template, for the metrics registry and the OpenAPI test.
