@@ -33,6 +33,10 @@ enum Command {
     Explain(cli::explain::ExplainArgs),
     /// Serve the explanation API and dashboard for a directory of checkpoints.
     Serve(cli::serve::ServeArgs),
+    /// Batch fidelity report (HTML, JSON, Markdown) over checkpoints.
+    Report(cli::report::ReportArgs),
+    /// Train ProtoSAC and SAC for several seeds, then report beside the paper's numbers.
+    Reproduce(cli::reproduce::ReproduceArgs),
 }
 
 fn main() {
@@ -53,6 +57,8 @@ fn main() {
         Command::Inspect(a) => cli::inspect::run(a),
         Command::Explain(a) => cli::explain::run(a),
         Command::Serve(a) => cli::serve::run(a),
+        Command::Report(a) => cli::report::run(a),
+        Command::Reproduce(a) => cli::reproduce::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -23,6 +23,7 @@ pub mod model;
 pub mod model_file;
 pub mod plots;
 pub mod pruning;
+pub mod report;
 
 pub use breakdown::{explain, Explanation};
 pub use error::{ExplainError, Result};

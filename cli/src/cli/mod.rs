@@ -5,6 +5,8 @@ pub mod bench_serve;
 pub mod eval;
 pub mod explain;
 pub mod inspect;
+pub mod report;
+pub mod reproduce;
 pub mod rollout;
 pub mod serve;
 pub mod train;

@@ -1,0 +1,157 @@
+//! The comparison across models (the paper's Tables 2–3): models grouped by (env, algo), each
+//! group's per-model numbers aggregated as mean ± std across the group's models (its seeds),
+//! with the paper's value for the same env and algo beside them. Nothing is recomputed: every
+//! input is a number of a [`ModelReport`]. Standard deviations are population ones (NumPy's
+//! default, as [`crate::evaluate::mean_std`] everywhere).
+
+use super::paper;
+use super::ModelReport;
+use crate::fidelity::MeanStd;
+use serde::{Deserialize, Serialize};
+
+/// One (env, algo) group.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ComparisonRow {
+    pub env: String,
+    pub algo: String,
+    pub models: Vec<String>,
+    /// Training seeds of the models, in model order.
+    pub seeds: Vec<u64>,
+    /// Env steps each model was trained for.
+    pub steps: Vec<u64>,
+    /// Mean ± std across models of each model's mean return.
+    pub return_across_seeds: MeanStd,
+    /// Mean ± std over every episode of every model (for one model: Table 2's number).
+    pub return_episodes: MeanStd,
+    /// ProtoSAC: mean ± std across models of each model's fidelity mean (Table 3's metric).
+    pub fidelity_across_seeds: Option<MeanStd>,
+    /// ProtoSAC: mean ± std of the per-state deviation pooled over every state of every model
+    /// (for one model: its fidelity report's own mean ± std, Table 3's number).
+    pub fidelity_states: Option<MeanStd>,
+    pub deletion_auc: Option<MeanStd>,
+    pub deletion_auc_random: Option<MeanStd>,
+    pub insertion_auc: Option<MeanStd>,
+    pub insertion_auc_random: Option<MeanStd>,
+    /// Top-1 minus bottom-1 deviation.
+    pub gap_k1: Option<MeanStd>,
+    /// Smallest number of prototypes keeping 95% of the return, across the swept models.
+    pub smallest_kept_95: Option<MeanStd>,
+    /// Models whose randomisation check passed, of those with prototypes.
+    pub randomization_passed: Option<usize>,
+    pub n_prototypes: Vec<usize>,
+    /// The paper's return (Table 2), fidelity (Table 3) and prototypes sufficient (Figure 5).
+    pub paper_return: Option<MeanStd>,
+    pub paper_fidelity: Option<MeanStd>,
+    pub paper_prototypes_sufficient: Option<usize>,
+}
+
+/// Mean ± std of `xs`, `None` when empty.
+fn agg(xs: impl IntoIterator<Item = f64>) -> Option<MeanStd> {
+    let v: Vec<f64> = xs.into_iter().collect();
+    (!v.is_empty()).then(|| MeanStd::of(&v))
+}
+
+/// Mean ± std over the union of groups given each group's (n, mean, std) (population std):
+/// the mean weighted by n, the variance Σ n_i (std_i² + (mean_i − mean)²) / Σ n_i. One group
+/// is returned as it is.
+pub fn pooled(groups: &[(usize, f64, f64)]) -> Option<MeanStd> {
+    let n: usize = groups.iter().map(|g| g.0).sum();
+    if n == 0 {
+        return None;
+    }
+    if let [(_, mean, std)] = groups {
+        return Some(MeanStd { mean: *mean, std: *std });
+    }
+    let nf = n as f64;
+    let mean = groups.iter().map(|&(k, m, _)| k as f64 * m).sum::<f64>() / nf;
+    let var = groups.iter().map(|&(k, m, s)| k as f64 * (s * s + (m - mean).powi(2))).sum::<f64>() / nf;
+    Some(MeanStd { mean, std: var.sqrt() })
+}
+
+fn algo_rank(algo: &str) -> usize {
+    match algo {
+        "sac" => 0,
+        "protosac" => 1,
+        _ => 2,
+    }
+}
+
+/// Groups `models` by (env, algo): envs in order of first appearance, SAC before ProtoSAC.
+pub fn compare(models: &[ModelReport]) -> Vec<ComparisonRow> {
+    let mut keys: Vec<(usize, usize, String, String)> = Vec::new();
+    let mut envs: Vec<&str> = Vec::new();
+    for m in models {
+        if !envs.contains(&m.env.as_str()) {
+            envs.push(&m.env);
+        }
+        let e = envs.iter().position(|e| *e == m.env).expect("listed");
+        if !keys.iter().any(|k| k.2 == m.env && k.3 == m.algo) {
+            keys.push((e, algo_rank(&m.algo), m.env.clone(), m.algo.clone()));
+        }
+    }
+    keys.sort();
+    keys.into_iter().map(|(_, _, env, algo)| row(models, &env, &algo)).collect()
+}
+
+fn row(models: &[ModelReport], env: &str, algo: &str) -> ComparisonRow {
+    let group: Vec<&ModelReport> = models.iter().filter(|m| m.env == env && m.algo == algo).collect();
+    let protos: Vec<_> = group.iter().filter_map(|m| m.protosac.as_ref()).collect();
+    let all_returns: Vec<f64> = group.iter().flat_map(|m| m.evaluation.returns.iter().copied()).collect();
+    let fid = |f: fn(&super::ProtoSection) -> f64| agg(protos.iter().map(|p| f(p)));
+    let p = paper::for_env(env);
+    ComparisonRow {
+        env: env.into(),
+        algo: algo.into(),
+        models: group.iter().map(|m| m.id.clone()).collect(),
+        seeds: group.iter().map(|m| m.seed).collect(),
+        steps: group.iter().map(|m| m.step).collect(),
+        return_across_seeds: MeanStd::of(&group.iter().map(|m| m.evaluation.mean).collect::<Vec<_>>()),
+        return_episodes: MeanStd::of(&all_returns),
+        fidelity_across_seeds: fid(|p| p.fidelity.fidelity.mean),
+        fidelity_states: pooled(
+            &protos
+                .iter()
+                .map(|p| (p.fidelity.n_states, p.fidelity.fidelity.mean, p.fidelity.fidelity.std))
+                .collect::<Vec<_>>(),
+        ),
+        deletion_auc: fid(|p| p.fidelity.deletion.auc),
+        deletion_auc_random: fid(|p| p.fidelity.deletion_random.auc),
+        insertion_auc: fid(|p| p.fidelity.insertion.auc),
+        insertion_auc_random: fid(|p| p.fidelity.insertion_random.auc),
+        gap_k1: agg(protos
+            .iter()
+            .filter_map(|p| p.fidelity.top_bottom.iter().find(|g| g.k == 1))
+            .map(|g| g.gap)),
+        smallest_kept_95: agg(protos
+            .iter()
+            .filter_map(|p| p.pruning.as_ref()?.smallest_kept_95)
+            .map(|k| k as f64)),
+        randomization_passed: (!protos.is_empty())
+            .then(|| protos.iter().filter(|p| p.fidelity.randomization.passed).count()),
+        n_prototypes: group.iter().map(|m| m.n_prototypes).collect(),
+        paper_return: p.as_ref().and_then(|p| p.return_of(algo)),
+        paper_fidelity: p.as_ref().and_then(|p| p.fidelity_of(algo)),
+        paper_prototypes_sufficient: p
+            .as_ref()
+            .filter(|_| algo == "protosac")
+            .and_then(|p| p.prototypes_sufficient),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pooled_equals_the_statistics_of_the_union() {
+        let a = [1.0, 2.0, 4.0];
+        let b = [3.0, 7.0];
+        let (ma, mb) = (MeanStd::of(&a), MeanStd::of(&b));
+        let all: Vec<f64> = a.iter().chain(&b).copied().collect();
+        let want = MeanStd::of(&all);
+        let got = pooled(&[(3, ma.mean, ma.std), (2, mb.mean, mb.std)]).unwrap();
+        assert!((got.mean - want.mean).abs() < 1e-12 && (got.std - want.std).abs() < 1e-12);
+        assert_eq!(pooled(&[]), None);
+        assert_eq!(pooled(&[(3, ma.mean, ma.std)]), Some(ma));
+    }
+}

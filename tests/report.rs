@@ -1,0 +1,337 @@
+//! `protosac report` and `protosac reproduce` end to end: report.json's numbers are the
+//! server's for the same model and seed (the real `protosac-serve` over HTTP), the HTML renders
+//! in headless chromium with every image decoded, and `reproduce` trains, reuses finished runs
+//! and reports beside the paper's numbers.
+
+use serde_json::Value;
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn fixtures() -> PathBuf {
+    repo().join("tests/fixtures/models")
+}
+
+fn protosac(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_protosac")).args(args).output().expect("run protosac")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = protosac(args);
+    assert!(
+        out.status.success(),
+        "protosac {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap() + &String::from_utf8_lossy(&out.stderr)
+}
+
+fn read_json(p: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
+        .unwrap()
+}
+
+/// The server process, killed when dropped.
+struct Server {
+    child: Child,
+    addr: SocketAddr,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// Starts `protosac-serve` (built beside `protosac` by `cargo build --release`) on `models`
+/// and waits for its `serving N model(s) from DIR on http://ADDR/` line.
+fn start_server(models: &Path) -> Server {
+    let bin = Path::new(env!("CARGO_BIN_EXE_protosac")).with_file_name("protosac-serve");
+    assert!(
+        bin.is_file(),
+        "{} is missing: build the server first with `cargo build --release -p protosac-server` \
+         (`cargo build --release` and `make test` build it)",
+        bin.display()
+    );
+    let addr = format!("127.0.0.1:{}", free_port());
+    let mut child = Command::new(&bin)
+        .args(["--models", models.to_str().unwrap(), "--addr", &addr])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start protosac-serve");
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            if let Some(rest) = line.strip_prefix("serving ") {
+                let url = rest.split(" on http://").nth(1).unwrap_or("").split('/').next().unwrap_or("");
+                let _ = tx.send(url.to_string());
+            }
+        }
+    });
+    let mut server = Server { child, addr: addr.parse().unwrap() };
+    match rx.recv_timeout(Duration::from_secs(20)) {
+        Ok(a) => server.addr = a.parse().unwrap_or(server.addr),
+        Err(_) => panic!("protosac-serve did not print `serving …` within 20 s"),
+    }
+    server
+}
+
+/// One HTTP/1.1 request with `Connection: close`; returns (status, body).
+fn http(addr: SocketAddr, method: &str, path: &str, body: Option<&str>) -> (u16, String) {
+    let mut s = TcpStream::connect(addr).expect("connect to the server");
+    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    let body = body.unwrap_or("");
+    write!(
+        s,
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
+        body.len()
+    )
+    .unwrap();
+    let mut raw = Vec::new();
+    s.read_to_end(&mut raw).unwrap();
+    let text = String::from_utf8(raw).expect("utf-8 response");
+    let (head, rest) = text.split_once("\r\n\r\n").expect("a header block");
+    let status: u16 = head.split_whitespace().nth(1).and_then(|c| c.parse().ok()).expect("a status code");
+    let chunked = head.lines().any(|l| {
+        let l = l.to_ascii_lowercase();
+        l.starts_with("transfer-encoding:") && l.contains("chunked")
+    });
+    if !chunked {
+        return (status, rest.to_string());
+    }
+    let (mut out, mut rest) = (String::new(), rest);
+    loop {
+        let (size, after) = rest.split_once("\r\n").expect("a chunk size");
+        let n = usize::from_str_radix(size.trim(), 16).expect("hex chunk size");
+        if n == 0 {
+            break;
+        }
+        out.push_str(&after[..n]);
+        rest = &after[n + 2..];
+    }
+    (status, out)
+}
+
+fn get_json(addr: SocketAddr, path: &str) -> Value {
+    let (status, body) = http(addr, "GET", path, None);
+    assert_eq!(status, 200, "GET {path}: {body}");
+    serde_json::from_str(&body).unwrap()
+}
+
+#[test]
+fn report_json_equals_the_server() {
+    let (episodes, seed) = (3, 11);
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("report");
+    let proto = fixtures().join("pendulum-protosac-seed0.safetensors");
+    let sac = fixtures().join("pendulum-sac-seed0.safetensors");
+    let (e, s) = (episodes.to_string(), seed.to_string());
+    let stdout = ok(&[
+        "report",
+        "--model",
+        proto.to_str().unwrap(),
+        "--model",
+        sac.to_str().unwrap(),
+        "--episodes",
+        &e,
+        "--seed",
+        &s,
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(stdout.contains("report on 2 model(s) in "), "{stdout}");
+    for f in ["report.html", "report.json", "report.md"] {
+        assert!(out.join(f).is_file(), "missing {f}");
+    }
+    let report = read_json(&out.join("report.json"));
+    assert_eq!(report["format"], "protosac-report/1");
+    let models = report["models"].as_array().unwrap();
+    assert_eq!(models.len(), 2);
+    let (rp, rs) = (&models[0], &models[1]);
+    assert_eq!(rp["id"], "pendulum-protosac-seed0");
+    assert_eq!(rs["id"], "pendulum-sac-seed0");
+    assert!(rs["protosac"].is_null(), "SAC gets returns only");
+    assert_eq!(rs["evaluation"]["returns"].as_array().unwrap().len(), episodes);
+
+    let server = start_server(&fixtures());
+    let listed = get_json(server.addr, "/api/models");
+    assert!(listed.as_array().unwrap().iter().any(|m| m["id"] == "pendulum-protosac-seed0"), "{listed}");
+
+    // Fidelity: the whole FidelityReport, number for number.
+    let fid = get_json(
+        server.addr,
+        &format!("/api/models/pendulum-protosac-seed0/fidelity?episodes={episodes}&seed={seed}"),
+    );
+    assert_eq!(rp["protosac"]["fidelity"], fid, "report.json fidelity differs from the server's");
+    // The report's evaluation is the same episodes' return.
+    assert_eq!(rp["evaluation"]["mean"], fid["return"]["mean"]);
+    assert_eq!(rp["evaluation"]["std"], fid["return"]["std"]);
+
+    // Pruning: submit, poll the job, compare the sweep.
+    let body = format!("{{\"episodes\": {episodes}, \"seed\": {seed}}}");
+    let (status, job) = http(server.addr, "POST", "/api/models/pendulum-protosac-seed0/pruning", Some(&body));
+    assert_eq!(status, 202, "{job}");
+    let job: Value = serde_json::from_str(&job).unwrap();
+    let id = job["id"].as_u64().unwrap();
+    let t = Instant::now();
+    let sweep = loop {
+        let j = get_json(server.addr, &format!("/api/jobs/{id}"));
+        match j["status"].as_str().unwrap() {
+            "done" => break j["result"].clone(),
+            "failed" => panic!("pruning job failed: {j}"),
+            _ => {}
+        }
+        assert!(t.elapsed() < Duration::from_secs(25), "pruning job still not done: {j}");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert_eq!(rp["protosac"]["pruning"], sweep, "report.json pruning sweep differs from the server's");
+    assert!(sweep["smallest_kept_95"].as_u64().is_some());
+
+    // Prototypes: the server's gallery (its image URL aside) is the report's, in the same order.
+    let gallery = get_json(server.addr, "/api/models/pendulum-protosac-seed0/prototypes");
+    let ours = rp["protosac"]["prototypes"].as_array().unwrap();
+    let theirs =
+        gallery.as_array().or_else(|| gallery["prototypes"].as_array()).expect("a list of prototypes");
+    assert_eq!(ours.len(), theirs.len());
+    for (a, b) in ours.iter().zip(theirs) {
+        for key in ["index", "tau", "mu", "sigma", "drift", "source_step"] {
+            assert_eq!(a[key], b[key], "prototype {} `{key}`", a["index"]);
+        }
+    }
+
+    // The comparison table and the paper's Pendulum numbers.
+    let cmp = report["comparison"].as_array().unwrap();
+    assert_eq!(cmp.len(), 2);
+    assert_eq!((cmp[0]["algo"].as_str(), cmp[1]["algo"].as_str()), (Some("sac"), Some("protosac")));
+    assert_eq!(cmp[1]["fidelity_states"], fid["fidelity"]);
+    assert_eq!(cmp[1]["return_episodes"]["mean"], fid["return"]["mean"]);
+    assert_eq!(cmp[0]["paper_return"]["mean"], -141.79);
+    assert_eq!(cmp[1]["paper_return"]["mean"], -152.24);
+    assert_eq!(cmp[1]["paper_prototypes_sufficient"], 5);
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("-152.24 ± 83.50") && md.contains("pendulum-protosac-seed0"), "{md}");
+}
+
+#[test]
+fn report_html_renders_in_headless_chromium() {
+    let node_modules = repo().join("tests/browser/node_modules/playwright-core");
+    let node = Command::new("node").arg("--version").output();
+    assert!(
+        node.as_ref().is_ok_and(|o| o.status.success()) && Path::new("/usr/bin/chromium").exists() && node_modules.is_dir(),
+        "the browser test needs node, /usr/bin/chromium and tests/browser/node_modules/playwright-core: run `make setup-test`"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("report");
+    let proto = fixtures().join("pendulum-protosac-seed0.safetensors");
+    let sac = fixtures().join("pendulum-sac-seed0.safetensors");
+    ok(&[
+        "report",
+        "--model",
+        proto.to_str().unwrap(),
+        "--model",
+        sac.to_str().unwrap(),
+        "--episodes",
+        "2",
+        "--top",
+        "4",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    // Self-contained: nothing fetched from elsewhere.
+    for needle in ["http://", "https://", "src=\"assets", "<script", "<link"] {
+        let outside_svg_ns = html.replace("http://www.w3.org/2000/svg", "");
+        assert!(!outside_svg_ns.contains(needle), "report.html contains `{needle}`");
+    }
+    assert_eq!(html.matches("<img src=\"data:image/png;base64,").count(), 4, "four top-τ source states");
+    let shot = dir.path().join("report.png");
+    let run = Command::new("node")
+        .arg(repo().join("tests/browser/report.mjs"))
+        .arg(out.join("report.html"))
+        .arg(&shot)
+        .output()
+        .expect("run node");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "browser check failed:\n{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let seen: Value = serde_json::from_str(stdout.lines().last().unwrap_or("{}")).unwrap();
+    assert_eq!(seen["images"], 4, "{seen}");
+    // Per ProtoSAC model: curves, pruning, τ, drift and one Gaussian per card.
+    assert!(seen["svgs"].as_u64().unwrap() >= 8, "{seen}");
+    let png = std::fs::read(&shot).unwrap();
+    assert!(png.len() > 10_000 && png.starts_with(b"\x89PNG"), "screenshot of {} bytes", png.len());
+}
+
+#[test]
+fn reproduce_trains_each_seed_and_reports_beside_the_paper() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("repro");
+    #[rustfmt::skip]
+    let args = [
+        "reproduce", "--env", "Pendulum-v1", "--seeds", "0,1", "--steps", "200",
+        "--hp", "learning_starts=100", "--hp", "batch_size=32", "--hp", "policy_kwargs=dict(net_arch=[32, 32])",
+        "--hp", "warmup_updates=50", "--hp", "n_prototypes=6", "--record", "none",
+        "--episodes", "2", "--pruning-episodes", "1", "--out", out.to_str().unwrap(),
+    ];
+    let first = ok(&args);
+    for run in [
+        "Pendulum-v1-protosac-seed0",
+        "Pendulum-v1-sac-seed0",
+        "Pendulum-v1-protosac-seed1",
+        "Pendulum-v1-sac-seed1",
+    ] {
+        assert!(out.join(run).join("agent.safetensors").is_file(), "missing {run}\n{first}");
+    }
+    assert!(first.contains("trained 200 steps"), "{first}");
+    let report = read_json(&out.join("report/report.json"));
+    let cmp = report["comparison"].as_array().unwrap();
+    assert_eq!(cmp.len(), 2, "{cmp:?}");
+    for row in cmp {
+        assert_eq!(row["seeds"], serde_json::json!([0, 1]));
+        assert_eq!(row["steps"], serde_json::json!([200, 200]));
+        // Two seeds: mean ± std across the seeds' means.
+        let means: Vec<f64> = row["models"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|id| {
+                let m = report["models"].as_array().unwrap().iter().find(|m| &m["id"] == id).unwrap();
+                m["evaluation"]["mean"].as_f64().unwrap()
+            })
+            .collect();
+        let mean = (means[0] + means[1]) / 2.0;
+        assert!((row["return_across_seeds"]["mean"].as_f64().unwrap() - mean).abs() < 1e-9);
+        assert!(
+            (row["return_across_seeds"]["std"].as_f64().unwrap() - (means[0] - means[1]).abs() / 2.0).abs()
+                < 1e-9
+        );
+    }
+    assert_eq!(cmp[0]["paper_return"]["mean"], -141.79);
+    assert_eq!(cmp[1]["paper_return"]["mean"], -152.24);
+    assert_eq!(report["paper"][0]["return_shared_pw_net"]["mean"], -524.33);
+    let html = std::fs::read_to_string(out.join("report/report.html")).unwrap();
+    assert!(html.contains("Paper return (Table 2)") && html.contains("-152.24 ± 83.50"));
+
+    // A second run reuses the finished runs and reports the same numbers.
+    let second = ok(&args);
+    assert_eq!(second.matches("already trained").count(), 4, "{second}");
+    let again = read_json(&out.join("report/report.json"));
+    assert_eq!(again["comparison"], report["comparison"]);
+}
