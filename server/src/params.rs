@@ -3,18 +3,19 @@
 //! with a message that says which parameter and why.
 
 use crate::error::ApiError;
-use std::collections::HashMap;
+use std::borrow::Cow;
 
 /// The most numbers one `state` may hold.
 pub const MAX_STATE_VALUES: usize = 4096;
 
-/// The parameters of one query string, each given at most once.
-pub struct Params(HashMap<String, String>);
+/// The parameters of one query string, each given at most once. Values borrow from the query
+/// unless they needed percent-decoding (this is on `/explain`'s hot path; routes take ≤ 3).
+pub struct Params<'q>(Vec<(Cow<'q, str>, Cow<'q, str>)>);
 
-impl Params {
+impl<'q> Params<'q> {
     /// Parses `query`, allowing only the names in `allowed`.
-    pub fn parse(query: Option<&str>, allowed: &[&str]) -> Result<Self, ApiError> {
-        let mut map = HashMap::new();
+    pub fn parse(query: Option<&'q str>, allowed: &[&str]) -> Result<Self, ApiError> {
+        let mut map: Vec<(Cow<'q, str>, Cow<'q, str>)> = Vec::new();
         for (k, v) in form_urlencoded::parse(query.unwrap_or("").as_bytes()) {
             if !allowed.contains(&k.as_ref()) {
                 let hint = if allowed.is_empty() {
@@ -24,9 +25,10 @@ impl Params {
                 };
                 return Err(ApiError::bad(format!("unknown query parameter `{k}` ({hint})")));
             }
-            if map.insert(k.to_string(), v.to_string()).is_some() {
+            if map.iter().any(|(seen, _)| *seen == k) {
                 return Err(ApiError::bad(format!("query parameter `{k}` is given more than once")));
             }
+            map.push((k, v));
         }
         for (k, v) in &map {
             if v.trim().is_empty() {
@@ -37,7 +39,7 @@ impl Params {
     }
 
     pub fn str(&self, name: &str) -> Option<&str> {
-        self.0.get(name).map(|s| s.as_str())
+        self.0.iter().find(|(k, _)| k == name).map(|(_, v)| v.as_ref())
     }
 
     pub fn required(&self, name: &str) -> Result<&str, ApiError> {
