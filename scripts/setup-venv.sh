@@ -15,6 +15,18 @@ if [ ! -f "$STAMP" ]; then
   "$VENV/bin/pip" install --quiet "torch==$TORCH_VERSION" numpy
   touch "$STAMP"
 fi
+# Gymnasium for the bridge (`--env InvertedPendulum-v5` etc., scripts/gym_worker.py): a main
+# feature, so the plain setup installs it. These are exactly the pins of
+# `gymnasium[mujoco,box2d]==1.4.0`'s extras (gymnasium, mujoco, box2d, imageio) except that
+# pygame 2.6.1 stands in for the extra's pygame-ce: both install the same `pygame` module
+# files, and pygame 2.6.1 is what the render fixtures were made with.
+GYM_REQS=("gymnasium==1.4.0" "mujoco==4.0.1" "box2d==2.3.10" "imageio==2.38.2" "pygame==2.6.1")
+GYM_STAMP="$VENV/.protosac-gym-$(printf '%s\n' "${GYM_REQS[@]}" | md5sum | cut -c1-12)"
+if [ ! -f "$GYM_STAMP" ]; then
+  echo "setup: installing the Gymnasium bridge's packages into $VENV (${GYM_REQS[*]})" >&2
+  "$VENV/bin/pip" install --quiet "${GYM_REQS[@]}"
+  touch "$GYM_STAMP"
+fi
 # Python packages the test suite and its fixture scripts use (Gymnasium for env parity; the
 # MCAP and Rerun readers for recordings; schemathesis for the server); the stamp names their hash, so
 # changing the list reinstalls.

@@ -3,8 +3,10 @@
 //! The [`Env`] trait mirrors Gymnasium's API (`reset(seed) -> obs`,
 //! `step(action) -> (obs, reward, terminated, truncated)`, Box spaces with bounds), and
 //! [`TimeLimit`] adds the truncation Gymnasium's registry wraps each env in. Native ports live
-//! in their own modules; [`make_env`] is the registry that maps an env id to one of them.
+//! in their own modules; [`make_env`] is the registry that maps an env id to one of them, and
+//! every other id (or `gym:ID`) to the Gymnasium bridge ([`bridge`]).
 
+pub mod bridge;
 pub mod mountain_car;
 pub mod pendulum;
 pub mod render;
@@ -18,8 +20,14 @@ pub use render::RgbImage;
 /// Errors of the environment layer: unknown ids, malformed actions or states.
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
-    #[error("unknown environment id `{0}` (native envs: {known})", known = NATIVE_ENV_IDS.join(", "))]
+    #[error("unknown environment id `{0}` (native envs: {known}; other ids go to Gymnasium 1.4.0 through the bridge, which does not know it either)", known = NATIVE_ENV_IDS.join(", "))]
     UnknownEnv(String),
+    /// The Gymnasium bridge failed: worker missing, crashed, hung or raised (with its traceback).
+    #[error("Gymnasium bridge ({env}): {message}")]
+    Bridge { env: String, message: String },
+    /// The env exists but the bridge cannot do what was asked (non-Box spaces, set_state).
+    #[error("{env}: {reason}")]
+    Unsupported { env: String, reason: String },
     #[error("{env}: action has {got} dimensions, expected {expected}")]
     ActionDim { env: String, got: usize, expected: usize },
     #[error("{env}: {what} must be finite, got {value}")]
@@ -175,14 +183,19 @@ impl<E: Env> Env for TimeLimit<E> {
     }
 }
 
-/// The env registry: builds a native env by Gymnasium id, wrapped in [`TimeLimit`].
+/// The env registry: builds a native env by Gymnasium id, wrapped in [`TimeLimit`]; any other
+/// id runs in Gymnasium through the bridge ([`bridge::GymEnv`], Gymnasium's own TimeLimit), and
+/// `gym:ID` forces the bridge for a native id too (`gym:Pendulum-v1`).
 pub fn make_env(id: &str) -> Result<Box<dyn Env>, EnvError> {
+    if let Some(gym_id) = id.strip_prefix(bridge::FORCE_PREFIX) {
+        return Ok(Box::new(bridge::GymEnv::make(gym_id, id)?));
+    }
     match id {
         "Pendulum-v1" => Ok(Box::new(TimeLimit::new(pendulum::Pendulum::new()))),
         "MountainCarContinuous-v0" => {
             Ok(Box::new(TimeLimit::new(mountain_car::MountainCarContinuous::new())))
         }
-        other => Err(EnvError::UnknownEnv(other.to_string())),
+        other => Ok(Box::new(bridge::GymEnv::make(other, other)?)),
     }
 }
 

@@ -119,7 +119,9 @@ fn bad_states_and_observations_are_errors() {
         // Errors render as messages naming the env.
         assert!(env.set_state(&[1.0]).unwrap_err().to_string().contains(id));
     }
-    assert!(matches!(make_env("CartPole-v1"), Err(EnvError::UnknownEnv(_))));
+    // Non-native ids go to the Gymnasium bridge: an id Gymnasium lacks is still unknown
+    // (CartPole-v1 exists there but has Discrete actions: see tests/bridge.rs).
+    assert!(matches!(make_env("CartPole-v9"), Err(EnvError::UnknownEnv(_))));
 }
 
 #[test]

@@ -1,0 +1,277 @@
+//! The Gymnasium bridge against the native ports and against failing workers. These need the
+//! managed venv with `gymnasium[mujoco,box2d]==1.4.0`; without it they fail and say so (run
+//! `make setup-test`), they are never skipped.
+
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use inspector_envs::bridge::{venv_dir, BridgeOptions, GymBridge, GymEnv};
+use inspector_envs::{make_env, Env, EnvError};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const TOL: f64 = 1e-5;
+
+/// Fails (once, clearly) when the venv cannot run the bridge's envs.
+fn require_bridge() {
+    static CHECK: OnceLock<Result<(), String>> = OnceLock::new();
+    let r = CHECK.get_or_init(|| {
+        let py = BridgeOptions::default().python;
+        let out = std::process::Command::new(&py)
+            .args(["-c", "import gymnasium, mujoco, Box2D; assert gymnasium.__version__ == '1.4.0'"])
+            .output();
+        match out {
+            Ok(o) if o.status.success() => Ok(()),
+            Ok(o) => Err(String::from_utf8_lossy(&o.stderr).into_owned()),
+            Err(e) => Err(format!("{}: {e}", py.display())),
+        }
+    });
+    if let Err(e) = r {
+        panic!(
+            "the Gymnasium bridge needs gymnasium[mujoco,box2d]==1.4.0 in {}: run `make setup-test`\n{e}",
+            venv_dir().display()
+        );
+    }
+}
+
+fn max_abs_diff(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).abs()).fold(0.0, f64::max)
+}
+
+#[test]
+fn native_and_bridged_pendulum_agree() {
+    require_bridge();
+    let mut native = make_env("Pendulum-v1").unwrap();
+    let mut bridged = make_env("gym:Pendulum-v1").unwrap();
+    assert_eq!(bridged.id(), "gym:Pendulum-v1");
+    assert_eq!(native.observation_space(), bridged.observation_space());
+    assert_eq!(native.action_space(), bridged.action_space());
+    assert_eq!(native.max_episode_steps(), bridged.max_episode_steps());
+    assert_eq!(native.state_names(), bridged.state_names());
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let (mut worst_obs, mut worst_reward, mut steps) = (0.0f64, 0.0f64, 0usize);
+    for case in 0..4 {
+        // Reset RNGs differ (numpy PCG64 vs ChaCha8), so both start from the same explicit state.
+        native.reset(Some(case));
+        bridged.reset(Some(case));
+        let state = [rng.gen_range(-3.14..3.14), rng.gen_range(-1.0..1.0)];
+        let (o0, o1) = (native.set_state(&state).unwrap(), bridged.set_state(&state).unwrap());
+        assert!(max_abs_diff(&o0, &o1) <= TOL, "initial obs {o0:?} vs {o1:?}");
+        for t in 0..200 {
+            // Actions beyond the bounds exercise the clipping too.
+            let a = [rng.gen_range(-2.5f32..2.5)];
+            let (s0, s1) = (native.step(&a), bridged.step(&a));
+            let (eo, er) = (max_abs_diff(&s0.obs, &s1.obs), (s0.reward - s1.reward).abs());
+            worst_obs = worst_obs.max(eo);
+            worst_reward = worst_reward.max(er);
+            steps += 1;
+            assert!(eo <= TOL && er <= TOL, "case {case} step {t}: {s0:?} vs {s1:?}");
+            assert_eq!((s0.terminated, s0.truncated), (s1.terminated, s1.truncated), "case {case} step {t}");
+            if s0.truncated {
+                assert_eq!(t, 199, "TimeLimit truncates at 200 steps");
+            }
+        }
+    }
+    println!("native vs bridged Pendulum-v1: {steps} steps, max |obs err| {worst_obs:.2e}, max |reward err| {worst_reward:.2e}");
+}
+
+#[test]
+fn vectorised_reset_and_step() {
+    require_bridge();
+    let mut b = GymBridge::spawn("Pendulum-v1", 4).unwrap();
+    assert_eq!(b.num_envs(), 4);
+    let obs = b.reset(&[Some(1), Some(2), Some(1), None]).unwrap();
+    assert_eq!(obs.len(), 4);
+    assert_eq!(obs[0], obs[2], "same seed, same start");
+    assert_ne!(obs[0], obs[1]);
+    for t in 0..200 {
+        let acts = vec![vec![0.5], vec![-1.0], vec![0.5], vec![2.0]];
+        let steps = b.step(&acts).unwrap();
+        assert_eq!(steps.len(), 4);
+        assert_eq!(steps[0], steps[2], "step {t}: identical copies stay identical");
+        assert_ne!(steps[0].obs, steps[1].obs);
+        let want_trunc = t == 199;
+        assert!(steps.iter().all(|s| s.truncated == want_trunc && !s.terminated), "step {t}");
+    }
+    // A subset of copies, and an action of the wrong length.
+    let s = b.step_indices(&[3], &[vec![0.0]]).unwrap();
+    assert_eq!(s.len(), 1);
+    assert!(matches!(b.step(&vec![vec![0.0, 1.0]; 4]), Err(EnvError::ActionDim { .. })));
+    let img = b.render(1).unwrap();
+    assert_eq!((img.width, img.height), (500, 500));
+}
+
+#[test]
+fn a_raising_worker_gives_its_traceback_and_stays_usable() {
+    require_bridge();
+    let mut b = GymBridge::spawn("Pendulum-v1", 1).unwrap();
+    b.reset(&[Some(0)]).unwrap();
+    let e = b.debug(0).unwrap_err().to_string();
+    println!("raising worker: {e}");
+    assert!(e.contains("Traceback (most recent call last)"), "{e}");
+    assert!(e.contains("RuntimeError: debug: raised on request"), "{e}");
+    // An exception inside Gymnasium itself (set_state on a copy that does not exist).
+    let e = b.set_state(9, &[0.0, 0.0]).unwrap_err().to_string();
+    assert!(e.contains("no env copy 9"), "{e}");
+    assert_eq!(b.step(&[vec![0.0]]).unwrap().len(), 1);
+}
+
+#[test]
+fn a_crashed_worker_gives_a_clear_error_never_a_hang() {
+    require_bridge();
+    // Killed from outside.
+    let mut b = GymBridge::spawn("Pendulum-v1", 1).unwrap();
+    b.reset(&[Some(0)]).unwrap();
+    let pid = b.worker_pid();
+    assert!(std::process::Command::new("kill").args(["-9", &pid.to_string()]).status().unwrap().success());
+    let t = Instant::now();
+    let e = b.step(&[vec![0.0]]).unwrap_err().to_string();
+    assert!(t.elapsed() < Duration::from_secs(5));
+    assert!(e.contains(&format!("pid {pid}")) && (e.contains("exited") || e.contains("signal")), "{e}");
+    assert!(e.contains("Gymnasium bridge (Pendulum-v1)"), "{e}");
+    println!("killed worker: {e}");
+    let e2 = b.reset(&[None]).unwrap_err().to_string();
+    assert!(e2.contains("worker is gone"), "{e2}");
+
+    // Exits by itself, with something on stderr.
+    let mut b = GymBridge::spawn("Pendulum-v1", 1).unwrap();
+    let e = b.debug(2).unwrap_err().to_string();
+    assert!(e.contains("exit status: 3") && e.contains("debug: exiting hard"), "{e}");
+    println!("exiting worker: {e}");
+
+    // Through the Env trait, step has no error channel: it panics with the same message.
+    let mut env = GymEnv::make("MountainCarContinuous-v0", "gym:MountainCarContinuous-v0").unwrap();
+    env.reset(Some(0));
+    let pid = env.worker_pid();
+    std::process::Command::new("kill").args(["-9", &pid.to_string()]).status().unwrap();
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| env.step(&[0.0])));
+    let msg = r.unwrap_err();
+    let msg = msg.downcast_ref::<String>().cloned().unwrap_or_default();
+    assert!(msg.contains("Gymnasium bridge") && msg.contains("no error channel"), "{msg}");
+    // A later make_env for the same id starts a fresh worker.
+    drop(env);
+    let mut env = make_env("gym:MountainCarContinuous-v0").unwrap();
+    env.reset(Some(0));
+    env.step(&[0.5]);
+}
+
+#[test]
+fn a_hanging_worker_times_out_and_is_killed() {
+    require_bridge();
+    let opts = BridgeOptions { timeout: Duration::from_secs(2), ..BridgeOptions::default() };
+    let mut b = GymBridge::spawn_with("Pendulum-v1", 1, &opts).unwrap();
+    let pid = b.worker_pid();
+    let t = Instant::now();
+    let e = b.debug(1).unwrap_err().to_string();
+    let waited = t.elapsed();
+    println!("hung worker: {e}");
+    assert!(waited >= Duration::from_secs(2) && waited < Duration::from_secs(6), "{waited:?}");
+    assert!(e.contains("did not answer `debug` within 2.0 s") && e.contains("killed"), "{e}");
+    let alive = std::process::Command::new("kill")
+        .args(["-0", &pid.to_string()])
+        .stderr(std::process::Stdio::null())
+        .status()
+        .unwrap()
+        .success();
+    assert!(!alive, "the hung worker was killed");
+}
+
+#[test]
+fn the_worker_exits_when_its_parent_lets_go() {
+    require_bridge();
+    let b = GymBridge::spawn("Pendulum-v1", 1).unwrap();
+    let pid = b.worker_pid().to_string();
+    drop(b);
+    let gone = (0..100).any(|_| {
+        std::thread::sleep(Duration::from_millis(20));
+        !std::process::Command::new("kill")
+            .args(["-0", &pid])
+            .stderr(std::process::Stdio::null())
+            .status()
+            .unwrap()
+            .success()
+    });
+    assert!(gone, "worker {pid} still running after its bridge was dropped");
+}
+
+#[test]
+fn unknown_and_unsupported_ids_and_missing_packages_are_clear() {
+    require_bridge();
+    let e = make_env("NoSuchEnv-v0").err().expect("unknown id");
+    assert!(matches!(e, EnvError::UnknownEnv(_)), "{e}");
+    assert!(e.to_string().contains("unknown environment id `NoSuchEnv-v0`"), "{e}");
+    let e = make_env("CartPole-v1").err().expect("discrete actions");
+    assert!(matches!(e, EnvError::Unsupported { .. }) && e.to_string().contains("Discrete"), "{e}");
+
+    // A Python without the packages (the system one has no numpy/gymnasium here).
+    let opts = BridgeOptions { python: "/usr/bin/python3".into(), ..BridgeOptions::default() };
+    if std::process::Command::new("/usr/bin/python3")
+        .args(["-c", "import gymnasium"])
+        .status()
+        .is_ok_and(|s| !s.success())
+    {
+        let e = GymBridge::spawn_with("Pendulum-v1", 1, &opts).err().expect("missing packages").to_string();
+        assert!(e.contains("a Python package is missing") && e.contains("No module named"), "{e}");
+        println!("missing package: {e}");
+        assert!(
+            e.contains("pip install 'gymnasium[mujoco,box2d]==1.4.0'") && e.contains("make setup"),
+            "{e}"
+        );
+    }
+    let opts = BridgeOptions { python: "/nonexistent/bin/python".into(), ..BridgeOptions::default() };
+    let e = GymBridge::spawn_with("Pendulum-v1", 1, &opts).err().expect("no python").to_string();
+    assert!(e.contains("/nonexistent/bin/python") && e.contains("make setup"), "{e}");
+}
+
+#[test]
+fn inverted_pendulum_steps_renders_and_restores() {
+    require_bridge();
+    let mut env = make_env("InvertedPendulum-v5").unwrap();
+    assert_eq!(env.observation_space().dim(), 4);
+    assert_eq!(env.action_space().dim(), 1);
+    assert_eq!(env.max_episode_steps(), 1000);
+    assert_eq!(env.state_names(), &["qpos[0]", "qpos[1]", "qvel[0]", "qvel[1]"]);
+    let obs = env.reset(Some(0));
+    let mut total = 0.0;
+    let mut last = obs.clone();
+    for _ in 0..20 {
+        let s = env.step(&[0.0]);
+        total += s.reward;
+        last = s.obs;
+        if s.terminated {
+            break;
+        }
+    }
+    assert!(total >= 1.0);
+    // Observation = qpos ++ qvel, so restoring it is exact.
+    let state = env.state_from_obs(&last).unwrap();
+    let back = env.set_state(&state).unwrap();
+    assert!(max_abs_diff(&back, &last) < 1e-6, "{back:?} vs {last:?}");
+    // The gallery's path: render_obs = state_from_obs + set_state in a scratch copy + render.
+    let img = env.render_obs(&last).unwrap();
+    assert_eq!((img.width, img.height), (480, 480));
+    let first = &img.data[..3];
+    assert!(img.data.chunks(3).any(|p| p != first), "a frame, not a blank image");
+    let tilted = env.render_obs(&[0.0, 0.15, 0.0, 0.0]).unwrap();
+    assert_ne!(tilted.data, img.data);
+    assert!(matches!(env.render_obs(&[0.0; 3]), Err(EnvError::ObsDim { .. })));
+}
+
+#[test]
+fn mujoco_and_box2d_state_restoration() {
+    require_bridge();
+    for id in ["Hopper-v5", "LunarLanderContinuous-v3"] {
+        let mut env = make_env(id).unwrap();
+        let mut obs = env.reset(Some(1));
+        for _ in 0..5 {
+            obs = env.step(&vec![0.1; env.action_space().dim()]).obs;
+        }
+        let state = env.state_from_obs(&obs).unwrap();
+        let back = env.set_state(&state).unwrap();
+        let n = if id.starts_with("Lunar") { 6 } else { obs.len() };
+        assert!(max_abs_diff(&back[..n], &obs[..n]) < 1e-4, "{id}: {back:?} vs {obs:?}");
+        let img = env.render_obs(&obs).unwrap();
+        assert!(img.width > 0 && img.data.len() == (img.width * img.height * 3) as usize, "{id}");
+    }
+}
