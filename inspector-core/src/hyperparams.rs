@@ -78,14 +78,16 @@ impl SacHyperparams {
     /// from rl-zoo3 (Pendulum-v1: learning_starts 200).
     pub fn for_env_algo(env_id: &str, algo: &str) -> Self {
         let mut hp = Self::for_env(env_id);
-        if algo == "protosac" && env_id == "Pendulum-v1" {
+        if algo == "protosac" && env_id.strip_prefix("gym:").unwrap_or(env_id) == "Pendulum-v1" {
             hp.learning_starts = 200;
         }
         hp
     }
 
-    /// Per-env defaults: rl-zoo3 `hyperparams/sac.yml`, SB3 defaults for the rest.
+    /// Per-env defaults: rl-zoo3 `hyperparams/sac.yml`, SB3 defaults for the rest. A bridged
+    /// id (`gym:Pendulum-v1`) takes the defaults of the env it names.
     pub fn for_env(env_id: &str) -> Self {
+        let env_id = env_id.strip_prefix("gym:").unwrap_or(env_id);
         let mut hp = Self::default();
         match env_id {
             // zoo: n_timesteps 20000, learning_rate 1e-3.
@@ -108,6 +110,34 @@ impl SacHyperparams {
                 hp.use_sde = true;
                 hp.log_std_init = -3.67;
                 hp.net_arch = vec![64, 64];
+            }
+            // Paper Table 4 (the rest are SB3 defaults there too): 1M steps, learning_starts
+            // 10k. rl-zoo3 has no InvertedPendulum-v4/v5 entry.
+            "InvertedPendulum-v5" => {
+                hp.n_timesteps = 1_000_000;
+                hp.learning_starts = 10_000;
+            }
+            // Paper Table 4: lr 7.3e-4, tau 0.01, learning_starts 10k, buffer 1M, batch 256,
+            // auto α; rl-zoo3 sac.yml (where the paper is silent): net_arch [400, 300],
+            // n_timesteps 5e5. zoo decays the learning rate linearly (`lin_7.3e-4`); this keeps
+            // the paper's constant 7.3e-4.
+            "LunarLanderContinuous-v3" => {
+                hp.n_timesteps = 500_000;
+                hp.learning_rate = 7.3e-4;
+                hp.tau = 0.01;
+                hp.learning_starts = 10_000;
+                hp.net_arch = vec![400, 300];
+            }
+            // Not in the paper: rl-zoo3 sac.yml's `mujoco-defaults` (HalfCheetah/Hopper-v4,
+            // same for v5): 1M steps, learning_starts 10k, SB3 defaults otherwise.
+            "Hopper-v5" | "HalfCheetah-v5" => {
+                hp.n_timesteps = 1_000_000;
+                hp.learning_starts = 10_000;
+            }
+            // rl-zoo3 sac.yml Humanoid-v4: mujoco-defaults with n_timesteps 2e6.
+            "Humanoid-v5" => {
+                hp.n_timesteps = 2_000_000;
+                hp.learning_starts = 10_000;
             }
             _ => {}
         }
