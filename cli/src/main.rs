@@ -13,10 +13,6 @@ struct Cli {
     /// Torch intra-op threads (default: libtorch's choice).
     #[arg(long, global = true)]
     threads: Option<i32>,
-    /// MKL threads for matrix products on the main thread (e.g. `--threads 1 --gemm-threads 2`:
-    /// parallel GEMMs without OpenMP fork/join on every small elementwise op).
-    #[arg(long, global = true)]
-    gemm_threads: Option<i32>,
     #[command(subcommand)]
     command: Command,
 }
@@ -52,13 +48,6 @@ fn main() {
             std::process::exit(2);
         }
         tch::set_num_threads(n);
-    }
-    if let Some(n) = cli.gemm_threads {
-        if n < 1 {
-            eprintln!("error: --gemm-threads must be at least 1");
-            std::process::exit(2);
-        }
-        inspector_core::runtime::set_gemm_threads(n);
     }
     let result = match cli.command {
         Command::Train(a) => cli::train::run(a),

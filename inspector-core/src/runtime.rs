@@ -16,19 +16,3 @@ pub fn tune_allocator() {
         libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
     }
 }
-
-#[allow(non_snake_case)]
-extern "C" {
-    /// MKL's per-thread thread count, C calling convention (the pip wheel's libtorch_cpu
-    /// exports it; the lower-case `mkl_set_num_threads_local` is the Fortran entry point,
-    /// which takes a pointer).
-    fn MKL_Set_Num_Threads_Local(n: i32) -> i32;
-}
-
-/// Lets MKL's GEMMs on the calling thread use `n` threads, whatever libtorch's intra-op count.
-pub fn set_gemm_threads(n: i32) {
-    // SAFETY: sets a thread-local MKL setting; no memory is touched.
-    unsafe {
-        MKL_Set_Num_Threads_Local(n);
-    }
-}
