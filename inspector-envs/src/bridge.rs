@@ -422,7 +422,9 @@ impl GymBridge {
         let info = EnvInfo {
             id: spec_id,
             obs_shape,
-            observation_space: BoxSpace::new(olo, ohi),
+            // Unbounded Box dimensions (MuJoCo: ±inf) become ±f32::MAX, so the bounds stay
+            // finite numbers in JSON checkpoint configs (serde_json writes inf as null).
+            observation_space: BoxSpace::new(finite(olo), finite(ohi)),
             action_space: BoxSpace::new(alo, ahi),
             max_episode_steps: (mes >= 0).then_some(mes as usize),
             state_names: Box::leak(names.into_boxed_slice()),
@@ -630,6 +632,10 @@ impl GymBridge {
     pub fn debug(&mut self, kind: u8) -> Result<(), EnvError> {
         self.call("debug", &[OP_DEBUG, kind]).map(|_| ())
     }
+}
+
+fn finite(xs: Vec<f32>) -> Vec<f32> {
+    xs.into_iter().map(|x| if x.is_nan() { 0.0 } else { x.clamp(f32::MIN, f32::MAX) }).collect()
 }
 
 fn worker_error(env: &str, kind: u8, text: String, what: &str) -> EnvError {

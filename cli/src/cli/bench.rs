@@ -3,7 +3,8 @@
 //! - `throughput`: env steps/s of training with one gradient step per env step, plus the
 //!   time of one SAC update and one action selection measured in isolation;
 //! - `learn`: trains several seeds and reports each one's 30-episode deterministic return;
-//! - `recording`: training throughput with recordings (MCAP + Rerun) on vs off.
+//! - `recording`: training throughput with recordings (MCAP + Rerun) on vs off;
+//! - `bridge`: the Gymnasium bridge's cost per step and the bridged envs' steps/s.
 
 use anyhow::{Context, Result};
 use inspector_core::device::parse_device;
@@ -19,6 +20,9 @@ use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Instant;
 
+#[path = "bench_bridge.rs"]
+mod bench_bridge;
+
 #[derive(clap::Args)]
 pub struct BenchArgs {
     #[command(subcommand)]
@@ -30,6 +34,9 @@ enum Which {
     /// Explanation server: /explain throughput vs a bare route (wrk), fidelity and pruning
     /// times, RSS with ten models.
     Serve(super::bench_serve::ServeBenchArgs),
+    /// Gymnasium bridge: Pendulum-v1 native vs bridged steps/s, cost per step vs one update,
+    /// steps/s of the bridged paper envs.
+    Bridge(bench_bridge::BridgeBenchArgs),
     /// Training throughput (1 gradient step per env step), each algo in turn.
     Throughput {
         #[arg(long, default_value = "Pendulum-v1")]
@@ -92,6 +99,7 @@ enum Which {
 pub fn run(a: BenchArgs) -> Result<()> {
     match a.which {
         Which::Serve(a) => super::bench_serve::run(a),
+        Which::Bridge(a) => bench_bridge::run(a),
         Which::Throughput { env, algo, steps, device } => throughput(&env, &algo, steps, &device),
         Which::Learn { env, algo, seeds, steps, episodes, threshold, out, device, checkpoint_every } => {
             learn(&env, &algo, &seeds, steps, episodes, threshold, &out, &device, checkpoint_every)
