@@ -108,9 +108,7 @@ impl Dense {
     /// Writes act(W x + b) into `y` (`y.len() == n_out`).
     pub fn forward(&self, x: &[f32], y: &mut [f32]) {
         debug_assert_eq!(x.len(), self.n_in);
-        for (o, (row, b)) in self.weight.chunks_exact(self.n_in).zip(&self.bias).enumerate() {
-            y[o] = b + dot(row, x);
-        }
+        matvec(&self.weight, &self.bias, self.n_in, x, y);
         match self.activation {
             Activation::Identity => {}
             Activation::Relu => y.iter_mut().for_each(|v| *v = v.max(0.0)),
@@ -125,8 +123,34 @@ impl Dense {
     }
 }
 
+/// y = W x + b for W `[out, in]` row-major: with AVX2 where the CPU has it (decided once, at
+/// run time; the build targets baseline x86-64), else with SSE2.
+fn matvec(weight: &[f32], bias: &[f32], n_in: usize, x: &[f32], y: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { matvec_avx2(weight, bias, n_in, x, y) };
+        }
+    }
+    matvec_portable(weight, bias, n_in, x, y)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn matvec_avx2(weight: &[f32], bias: &[f32], n_in: usize, x: &[f32], y: &mut [f32]) {
+    matvec_portable(weight, bias, n_in, x, y)
+}
+
+#[inline(always)]
+fn matvec_portable(weight: &[f32], bias: &[f32], n_in: usize, x: &[f32], y: &mut [f32]) {
+    for (o, (row, b)) in weight.chunks_exact(n_in).zip(bias).enumerate() {
+        y[o] = b + dot(row, x);
+    }
+}
+
 /// Σ a_i b_i with eight independent accumulators, so the compiler vectorises it.
-#[inline]
+#[inline(always)]
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
