@@ -204,21 +204,23 @@ fn unknown_and_unsupported_ids_and_missing_packages_are_clear() {
     let e = make_env("CartPole-v1").err().expect("discrete actions");
     assert!(matches!(e, EnvError::Unsupported { .. }) && e.to_string().contains("Discrete"), "{e}");
 
-    // A Python without the packages (the system one has no numpy/gymnasium here).
-    let opts = BridgeOptions { python: "/usr/bin/python3".into(), ..BridgeOptions::default() };
-    if std::process::Command::new("/usr/bin/python3")
-        .args(["-c", "import gymnasium"])
+    // A Python without the packages: the system python3 with -E, so the PYTHONPATH shim that
+    // .cargo/config.toml sets (which makes the venv importable) does not apply.
+    let wrapper = std::env::temp_dir().join(format!("protosac-bare-python-{}", std::process::id()));
+    std::fs::write(&wrapper, "#!/bin/sh\nexec /usr/bin/python3 -E -s \"$@\"\n").unwrap();
+    std::fs::set_permissions(&wrapper, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
+    let bare = std::process::Command::new(&wrapper)
+        .args(["-c", "import numpy, gymnasium"])
+        .stderr(std::process::Stdio::null())
         .status()
-        .is_ok_and(|s| !s.success())
-    {
-        let e = GymBridge::spawn_with("Pendulum-v1", 1, &opts).err().expect("missing packages").to_string();
-        assert!(e.contains("a Python package is missing") && e.contains("No module named"), "{e}");
-        println!("missing package: {e}");
-        assert!(
-            e.contains("pip install 'gymnasium[mujoco,box2d]==1.4.0'") && e.contains("make setup"),
-            "{e}"
-        );
-    }
+        .unwrap();
+    assert!(!bare.success(), "the system python3 has numpy and gymnasium: this check needs one without");
+    let opts = BridgeOptions { python: wrapper.clone(), ..BridgeOptions::default() };
+    let e = GymBridge::spawn_with("Pendulum-v1", 1, &opts).err().expect("missing packages").to_string();
+    let _ = std::fs::remove_file(&wrapper);
+    println!("missing package: {e}");
+    assert!(e.contains("a Python package is missing") && e.contains("No module named"), "{e}");
+    assert!(e.contains("pip install 'gymnasium[mujoco,box2d]==1.4.0'") && e.contains("make setup"), "{e}");
     let opts = BridgeOptions { python: "/nonexistent/bin/python".into(), ..BridgeOptions::default() };
     let e = GymBridge::spawn_with("Pendulum-v1", 1, &opts).err().expect("no python").to_string();
     assert!(e.contains("/nonexistent/bin/python") && e.contains("make setup"), "{e}");
