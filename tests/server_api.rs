@@ -216,6 +216,8 @@ async fn routes_answer_with_the_documented_shapes() {
     assert_eq!(again.json()["id"].as_u64(), Some(job), "same sweep → same (cached) job");
     let svg = get(&s, &format!("/api/models/{PROTO}/pruning.svg")).await;
     assert_eq!(svg.status, StatusCode::OK);
+    let latest = get(&s, &format!("/api/models/{PROTO}/pruning")).await.json();
+    assert_eq!(latest, view["result"]);
 
     // Metrics count requests per route template; the OpenAPI document lists every route.
     let metrics = String::from_utf8(get(&s, "/metrics").await.body).unwrap();
@@ -384,6 +386,7 @@ async fn malformed_input_gets_a_4xx_with_a_message() {
         ("GET", "/api/jobs/12345".into(), None, 404, "no job 12345"),
         ("GET", "/api/jobs/abc".into(), None, 400, "whole number"),
         ("GET", format!("{p}/pruning.svg"), None, 404, "no finished pruning sweep"),
+        ("GET", format!("{p}/pruning"), None, 404, "no finished pruning sweep"),
         ("GET", "/no/such/route".into(), None, 404, "no route GET /no/such/route"),
         ("GET", "/api/models?x=1".into(), None, 400, "unknown query parameter"),
     ];

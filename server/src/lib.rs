@@ -104,7 +104,7 @@ pub fn app(state: AppState) -> Router {
         .route("/api/models/{id}/tau.svg", get(models::tau_svg))
         .route("/api/models/{id}/explain", post(explain::explain_batch))
         .route("/api/models/{id}/fidelity", get(runs::fidelity))
-        .route("/api/models/{id}/pruning", post(runs::pruning_submit))
+        .route("/api/models/{id}/pruning", post(runs::pruning_submit).get(runs::pruning_latest))
         .route("/api/models/{id}/pruning.svg", get(runs::pruning_svg))
         .route("/api/jobs/{id}", get(runs::job))
         .route_layer(middleware::from_fn(metrics::tag_route))

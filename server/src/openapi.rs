@@ -99,7 +99,7 @@ fn build() -> Value {
                 json!({ "name": "episodes", "in": "query", "required": false, "schema": { "type": "integer", "minimum": 1, "maximum": 200, "default": 30 } }),
                 json!({ "name": "seed", "in": "query", "required": false, "schema": { "type": "integer", "minimum": 0, "maximum": 4294967295u64, "default": 0 } })],
                 json_ok("Fidelity report", json!({"type": "object"}))) },
-            "/api/models/{id}/pruning": { "post": {
+            "/api/models/{id}/pruning": { "get": op("The latest finished sweep of the model's current version: points [{removed, kept, mean, std}], removal_order, smallest_kept_95", vec![id_param()], json_ok("Sweep", json!({"type": "object"}))), "post": {
                 "summary": "Start a pruning sweep (paper Figure 5): remove the k least-τ prototypes, evaluate E episodes each",
                 "parameters": [id_param()],
                 "requestBody": { "required": true, "content": { "application/json": { "schema": { "type": "object", "additionalProperties": false,

@@ -119,6 +119,24 @@ pub async fn job(
     Ok(Json(job.view()))
 }
 
+/// `GET /api/models/{id}/pruning`: the latest finished sweep of the model's current version
+/// (what a dashboard shows again after a reload).
+pub async fn pruning_latest(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    RawQuery(q): RawQuery,
+) -> ApiResult<Json<Arc<inspector_explain::pruning::PruningSweep>>> {
+    Params::parse(q.as_deref(), &[])?;
+    let l = proto_model(&state, &id)?;
+    let sweep = state.jobs.latest(&l.id, l.version).ok_or_else(|| {
+        ApiError::NotFound(format!(
+            "no finished pruning sweep for `{id}` (version {}); POST /api/models/{id}/pruning first",
+            l.version
+        ))
+    })?;
+    Ok(Json(sweep))
+}
+
 /// The latest finished sweep of the model's current version.
 pub async fn pruning_svg(
     State(state): State<AppState>,
