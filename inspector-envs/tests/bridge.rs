@@ -55,7 +55,7 @@ fn native_and_bridged_pendulum_agree() {
         // Reset RNGs differ (numpy PCG64 vs ChaCha8), so both start from the same explicit state.
         native.reset(Some(case));
         bridged.reset(Some(case));
-        let state = [rng.gen_range(-3.14..3.14), rng.gen_range(-1.0..1.0)];
+        let state = [rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI), rng.gen_range(-1.0..1.0)];
         let (o0, o1) = (native.set_state(&state).unwrap(), bridged.set_state(&state).unwrap());
         assert!(max_abs_diff(&o0, &o1) <= TOL, "initial obs {o0:?} vs {o1:?}");
         for t in 0..200 {
