@@ -11,8 +11,8 @@ stdin/stdout with a small length-prefixed binary protocol (docs/gym-bridge.md):
 Numbers are little-endian: u32/u64 integers, f32 observations and actions, f64 rewards and
 physical states, strings as u32 length + UTF-8. stdout carries nothing but frames (fd 1 is
 pointed at stderr after start-up so library prints cannot corrupt it); stderr carries Python
-tracebacks and warnings. The worker exits when stdin closes, and on Linux also when its
-parent dies (PR_SET_PDEATHSIG).
+tracebacks and warnings. The worker exits when stdin closes, and within a second of its
+parent's death even while busy (it watches for being re-parented).
 """
 
 import os
@@ -45,18 +45,21 @@ class BridgeError(Exception):
 
 
 def die_with_parent():
-    """Linux: deliver SIGTERM to this process when the parent exits (belt and braces with
-    the stdin-EOF exit, e.g. if a grandchild inherited the pipe)."""
-    try:
-        import ctypes
-        import signal
+    """Exit when the parent process goes, even while busy (stdin EOF is only seen between
+    requests): a daemon thread watches for re-parenting. (PR_SET_PDEATHSIG is not used: it
+    fires when the *thread* that spawned the worker exits, which a live parent's short-lived
+    threads do.)"""
+    import threading
 
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-        if os.getppid() == 1:
-            os._exit(0)
-    except Exception:
-        pass
+    parent = os.getppid()
+
+    def watch():
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(0)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 class Reader:

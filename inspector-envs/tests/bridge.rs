@@ -277,3 +277,37 @@ fn mujoco_and_box2d_state_restoration() {
         assert!(img.width > 0 && img.data.len() == (img.width * img.height * 3) as usize, "{id}");
     }
 }
+
+#[test]
+fn the_worker_exits_when_its_parent_process_dies() {
+    require_bridge();
+    // The worker's parent is a shell that exits after 0.3 s while the worker's stdin (this
+    // test's pipe) stays open: only the worker's parent watch can end it.
+    let opts = BridgeOptions::default();
+    let mut sh = std::process::Command::new("sh")
+        .arg("-c")
+        .arg(format!("\"{}\" -u \"{}\" & echo $!; sleep 0.3", opts.python.display(), opts.script.display()))
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(sh.stdout.take().unwrap()), &mut line).unwrap();
+    let pid = line.trim().to_string();
+    assert!(pid.parse::<u32>().is_ok(), "{line}");
+    sh.wait().unwrap();
+    let alive = |pid: &str| {
+        std::process::Command::new("kill")
+            .args(["-0", pid])
+            .stderr(std::process::Stdio::null())
+            .status()
+            .unwrap()
+            .success()
+    };
+    let gone = (0..150).any(|_| {
+        std::thread::sleep(Duration::from_millis(20));
+        !alive(&pid)
+    });
+    assert!(gone, "worker {pid} outlived its parent by 3 s");
+    drop(sh.stdin.take());
+}
