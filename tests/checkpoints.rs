@@ -39,6 +39,7 @@ fn agent_and_config() -> (SacAgent, CheckpointConfig) {
         created_by: "test".into(),
         sim_eps: None,
         protosac: None,
+        distill: None,
         observation_normalization: "none".into(),
     };
     (agent, config)

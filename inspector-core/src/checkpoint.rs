@@ -9,6 +9,7 @@ use crate::envs::BoxSpace;
 use crate::error::{CoreError, Result};
 use crate::explain::model_file;
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
+use crate::train::distill::DistillInfo;
 use safetensors::tensor::{Dtype, TensorView};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
@@ -52,7 +53,7 @@ pub struct LayerSpec {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointConfig {
     pub format_version: u32,
-    /// `sac` (later `protosac`).
+    /// `sac`, `protosac` or `shared_pw_net`.
     pub algo: String,
     pub env_id: String,
     pub observation_space: BoxSpace,
@@ -75,6 +76,10 @@ pub struct CheckpointConfig {
     /// ProtoSAC: its own hyperparameters.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub protosac: Option<ProtoHyperparams>,
+    /// Shared-PW-Net (`algo = "shared_pw_net"`): the teacher and the distillation settings
+    /// (docs/shared-pw-net.md).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distill: Option<DistillInfo>,
     /// Observation normalisation the encoder expects; `none` (raw observations) for now.
     #[serde(default = "no_normalization")]
     pub observation_normalization: String,

@@ -55,9 +55,9 @@ impl Policy for SacPolicy {
     }
 }
 
-/// A ProtoSAC policy rebuilt from a checkpoint's interpretable tensors only (`encoder.*`,
-/// `actor.prototypes`, `actor.tau`, `actor.mu`, `actor.sigma`, `config.sim_eps`): exactly what
-/// docs/checkpoint-format.md tells a NumPy user to compute.
+/// A ProtoSAC (or Shared-PW-Net) policy rebuilt from a checkpoint's interpretable tensors only
+/// (`encoder.*`, `actor.prototypes`, `actor.tau`, `actor.mu`, `actor.sigma`, `config.sim_eps`):
+/// exactly what docs/checkpoint-format.md tells a NumPy user to compute.
 pub struct ProtoPolicy {
     pub config: CheckpointConfig,
     _vs: nn::VarStore,
@@ -73,7 +73,8 @@ pub struct ProtoPolicy {
 impl ProtoPolicy {
     pub fn load(path: &Path, device: Device) -> Result<Self> {
         let (config, t) = checkpoint::load(path)?;
-        checkpoint::expect_algo(path, &config, &["protosac"])?;
+        // Shared-PW-Net checkpoints carry the same interpretable tensors (train/distill.rs).
+        checkpoint::expect_algo(path, &config, &["protosac", "shared_pw_net"])?;
         let bad = |m: &str| CoreError::checkpoint(path, m.to_string());
         let layers =
             config.architecture.encoder.clone().ok_or_else(|| bad("config has no architecture.encoder"))?;
@@ -149,7 +150,7 @@ pub fn load_policy(path: &Path, device: Device) -> Result<Box<dyn Policy>> {
     let config = checkpoint::read_config(path)?;
     match config.algo.as_str() {
         "sac" => Ok(Box::new(SacPolicy::load(path, device)?)),
-        "protosac" => Ok(Box::new(ProtoPolicy::load(path, device)?)),
+        "protosac" | "shared_pw_net" => Ok(Box::new(ProtoPolicy::load(path, device)?)),
         other => Err(CoreError::checkpoint(path, format!("unsupported algo `{other}`"))),
     }
 }

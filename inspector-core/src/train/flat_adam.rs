@@ -72,6 +72,12 @@ impl FlatAdam {
     /// Gradients of `loss` with respect to the group, then one Adam step.
     pub fn backward_step(&mut self, loss: &Tensor) {
         let grads = Tensor::run_backward(&[loss], &self.group.params, false, false);
+        self.step_with_grads(&grads);
+    }
+
+    /// One Adam step with the gradients of the group's parameters, in order (from one
+    /// `run_backward` shared by several groups with their own learning rates; undefined = 0).
+    pub fn step_with_grads(&mut self, grads: &[Tensor]) {
         // A parameter the loss does not reach (ProtoSAC's σ_i under gSDE) has no gradient.
         let flat: Vec<Tensor> = grads
             .iter()

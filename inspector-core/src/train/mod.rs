@@ -4,6 +4,7 @@
 pub mod adam;
 pub mod agent;
 pub mod bellman;
+pub mod distill;
 pub mod entropy;
 pub mod flat_adam;
 pub mod protosac;
@@ -13,6 +14,7 @@ pub mod sac;
 pub mod trainer;
 
 pub use agent::{Agent, AgentEvent, MaintainContext, PrototypeChange};
+pub use distill::{distill, DistillHyperparams, DistillOptions, DistillSummary};
 pub use protosac::ProtoSacAgent;
 pub use replay_buffer::{Batch, ReplayBuffer};
 pub use sac::{SacAgent, UpdateStats};

@@ -415,6 +415,7 @@ pub fn checkpoint_config(
         created_by: format!("protosac {}", env!("CARGO_PKG_VERSION")),
         sim_eps: is_proto.then_some(opts.proto.sim_eps),
         protosac: is_proto.then(|| opts.proto.clone()),
+        distill: None,
         observation_normalization: "none".into(),
     }
 }
