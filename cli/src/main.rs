@@ -23,6 +23,8 @@ enum Command {
     Train(cli::train::TrainArgs),
     /// Evaluate a checkpoint's deterministic policy.
     Eval(cli::eval::EvalArgs),
+    /// Distil a SAC checkpoint into a Shared-PW-Net prototype model (imitation baseline).
+    Distill(cli::distill::DistillArgs),
     /// Step an environment with a fixed action sequence, printing one JSON line per step.
     Rollout(cli::rollout::RolloutArgs),
     /// Benchmarks: training throughput and learning results.
@@ -52,6 +54,7 @@ fn main() {
     let result = match cli.command {
         Command::Train(a) => cli::train::run(a),
         Command::Eval(a) => cli::eval::run(a),
+        Command::Distill(a) => cli::distill::run(a),
         Command::Rollout(a) => cli::rollout::run(a),
         Command::Bench(a) => cli::bench::run(a),
         Command::Inspect(a) => cli::inspect::run(a),

@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod bench_serve;
+pub mod distill;
 pub mod eval;
 pub mod explain;
 pub mod inspect;

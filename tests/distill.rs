@@ -1,0 +1,369 @@
+//! Shared-PW-Net distillation (`inspector_core::train::distill`, `protosac distill`): the losses
+//! against hand computations, the Gumbel-softmax slot assignment, the projection step, and a
+//! tiny distillation of the fixture SAC teacher read back by the torch-free explanation code.
+
+use inspector_core::checkpoint;
+use inspector_core::eval::{evaluate, load_policy};
+use inspector_core::explain::{self, fidelity, Model};
+use inspector_core::train::distill::{
+    anneal_temperature, cluster_loss, collect, distill, gumbel_noise, gumbel_softmax, imitation_loss,
+    separation_loss, sigma_loss, slot_orthogonality_loss, DistillHyperparams, DistillOptions, SharedPwNet,
+    Teacher,
+};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use tch::{Device, Kind, Tensor};
+
+const TEACHER: &str = "tests/fixtures/models/pendulum-sac-seed0.safetensors";
+
+fn teacher_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(TEACHER)
+}
+
+fn t2(v: &[f32], rows: i64, cols: i64) -> Tensor {
+    Tensor::from_slice(v).view([rows, cols])
+}
+
+fn close(a: f64, b: f64, tol: f64) {
+    assert!((a - b).abs() < tol, "{a} vs {b}");
+}
+
+fn values(t: &Tensor) -> Vec<f32> {
+    Vec::<f32>::try_from(t.detach().flatten(0, -1)).unwrap()
+}
+
+fn tiny() -> DistillHyperparams {
+    DistillHyperparams {
+        states: 400,
+        n_prototypes: 4,
+        pool_size: 8,
+        latent_dim: 8,
+        epochs: 4,
+        head_epochs: 2,
+        batch_size: 128,
+        project_every: 2,
+        ..DistillHyperparams::default()
+    }
+}
+
+#[test]
+fn losses_match_hand_computations() {
+    // Imitation: ((0.5 − 0.1)² + (−0.2 − 0.3)²) / 2.
+    let l = imitation_loss(&t2(&[0.5, -0.2], 2, 1), &t2(&[0.1, 0.3], 2, 1));
+    close(l.double_value(&[]), (0.16 + 0.25) / 2.0, 1e-7);
+
+    // Cluster: the nearest prototype of each state, squared, averaged: (1² + 0.5²) / 2.
+    let l = cluster_loss(&t2(&[1.0, 2.0, 3.0, 0.5], 2, 2));
+    close(l.double_value(&[]), (1.0 + 0.25) / 2.0, 1e-7);
+
+    // Separation, margin 1: p0 = (0, 0), p1 = (0.6, 0.8), p2 = (0, 0.5).
+    // ‖p0 − p1‖ = 1 (no penalty), ‖p0 − p2‖ = 0.5, ‖p1 − p2‖ = √0.45.
+    let p = t2(&[0.0, 0.0, 0.6, 0.8, 0.0, 0.5], 3, 2);
+    let d12 = 0.45f64.sqrt();
+    let all = (0.0 + 0.25 + (1.0 - d12).powi(2)) / 3.0;
+    close(separation_loss(&p, &[0, 1, 2], 1.0).double_value(&[]), all, 1e-6);
+    // Slots 0 and 2 on the same pool prototype: only the pairs with different prototypes count.
+    close(separation_loss(&p, &[0, 1, 0], 1.0).double_value(&[]), (0.0 + (1.0 - d12).powi(2)) / 2.0, 1e-6);
+    close(separation_loss(&p, &[3, 3, 3], 1.0).double_value(&[]), 0.0, 1e-12);
+    // A larger margin penalises the unit-distance pair too.
+    let wide = ((2.0f64 - 1.0).powi(2) + 1.5f64.powi(2) + (2.0 - d12).powi(2)) / 3.0;
+    close(separation_loss(&p, &[0, 1, 2], 2.0).double_value(&[]), wide, 1e-6);
+
+    // Slot orthogonality: q1 = (1/4, 3/4), q2 = (3/4, 1/4), ⟨q1, q2⟩ = 3/8 for both ordered pairs.
+    let ln3 = 3f32.ln();
+    let l = slot_orthogonality_loss(&t2(&[0.0, ln3, ln3, 0.0], 2, 2));
+    close(l.double_value(&[]), 0.375, 1e-6);
+    // Two slots sure of the same prototype: 1; sure of different ones: 0.
+    close(slot_orthogonality_loss(&t2(&[30.0, 0.0, 30.0, 0.0], 2, 2)).double_value(&[]), 1.0, 1e-6);
+    close(slot_orthogonality_loss(&t2(&[30.0, 0.0, 0.0, 30.0], 2, 2)).double_value(&[]), 0.0, 1e-6);
+
+    // σ fit: σ_z = 0.5·1 + 0.5·3 = 2 against a teacher std of 1: (ln 2)²; P gets no gradient.
+    let w = t2(&[0.5, 0.5], 1, 2).set_requires_grad(true);
+    let sigma = t2(&[1.0, 3.0], 2, 1).set_requires_grad(true);
+    let l = sigma_loss(&w, &sigma, &t2(&[1.0], 1, 1));
+    close(l.double_value(&[]), 2f64.ln().powi(2), 1e-6);
+    l.backward();
+    assert!(!w.grad().defined() || values(&w.grad()).iter().all(|g| *g == 0.0));
+    // d/dσ_k = 2 ln 2 · P_k / σ_z = ln 2 / 2 for both.
+    for g in values(&sigma.grad()) {
+        close(g as f64, 2f64.ln() / 2.0, 1e-6);
+    }
+}
+
+#[test]
+fn gumbel_slot_assignment() {
+    let logits =
+        t2(&[0.3, -0.2, 0.1, 0.0, 1.0, 0.5, -1.0, 0.2, 0.0, 0.0, 0.4, -0.3], 3, 4).set_requires_grad(true);
+    // Deterministic with a seed; another seed gives other noise.
+    let g = gumbel_noise([3, 4], &mut ChaCha8Rng::seed_from_u64(7), Device::Cpu);
+    let again = gumbel_noise([3, 4], &mut ChaCha8Rng::seed_from_u64(7), Device::Cpu);
+    assert_eq!(values(&g), values(&again));
+    assert_ne!(values(&g), values(&gumbel_noise([3, 4], &mut ChaCha8Rng::seed_from_u64(8), Device::Cpu)));
+
+    // Hard: exactly one-hot in the forward pass, on argmax(logits + g).
+    let q = gumbel_softmax(&logits, &g, 0.5, true);
+    let qv = values(&q);
+    let want = values(&(&logits.detach() + &g).argmax(-1, false).to_kind(Kind::Float));
+    for r in 0..3 {
+        let row = &qv[r * 4..(r + 1) * 4];
+        assert!(row.iter().all(|v| *v == 0.0 || *v == 1.0), "{row:?}");
+        assert_eq!(row.iter().sum::<f32>(), 1.0);
+        assert_eq!(row[want[r] as usize], 1.0);
+    }
+    // The selected rows of a pool come out exactly (Q P picks prototypes, no blending).
+    let pool = Tensor::randn([4, 5], (Kind::Float, Device::Cpu));
+    let picked = q.detach().matmul(&pool);
+    for (r, &j) in want.iter().enumerate() {
+        assert_eq!(values(&picked.get(r as i64)), values(&pool.get(j as i64)));
+    }
+
+    // Gradients flow to the logits through the soft sample (straight-through).
+    let w = Tensor::from_slice(&[1.0f32, -2.0, 0.5, 3.0]).view([1, 4]);
+    (&q * &w).sum(Kind::Float).backward();
+    let grad = values(&logits.grad());
+    assert!(grad.iter().all(|v| v.is_finite()));
+    assert!(grad.iter().any(|v| v.abs() > 1e-4), "{grad:?}");
+    // ... and equal those of the soft Gumbel-softmax.
+    let l2 = logits.detach().set_requires_grad(true);
+    (&gumbel_softmax(&l2, &g, 0.5, false) * &w).sum(Kind::Float).backward();
+    for (a, b) in grad.iter().zip(values(&l2.grad())) {
+        close(*a as f64, b as f64, 1e-6);
+    }
+
+    // Annealing: geometric from the first to the last epoch, and a colder sample is sharper.
+    close(anneal_temperature(0, 4, 1.0, 0.1), 1.0, 1e-12);
+    close(anneal_temperature(1, 4, 1.0, 0.1), 0.1f64.powf(1.0 / 3.0), 1e-12);
+    close(anneal_temperature(3, 4, 1.0, 0.1), 0.1, 1e-12);
+    close(anneal_temperature(9, 4, 1.0, 0.1), 0.1, 1e-12);
+    let ts: Vec<f64> = (0..10).map(|e| anneal_temperature(e, 10, 2.0, 0.05)).collect();
+    assert!(ts.windows(2).all(|w| w[1] < w[0]), "{ts:?}");
+    let peak =
+        |t: f64| gumbel_softmax(&logits.detach(), &g, t, false).max_dim(-1, false).0.min().double_value(&[]);
+    assert!(peak(0.1) > peak(1.0) && peak(1.0) > peak(5.0));
+    // Towards t → 0 the soft sample becomes the hard one.
+    let cold = values(&gumbel_softmax(&logits.detach(), &g, 1e-4, false));
+    assert!(cold.iter().zip(&qv).all(|(a, b)| (a - b).abs() < 1e-3), "{cold:?} vs {qv:?}");
+
+    // Sampling follows the logits: a slot with a clear preference picks it almost always.
+    let sure = t2(&[6.0, 0.0, 0.0], 1, 3);
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let hits = (0..200)
+        .filter(|_| {
+            let q = gumbel_softmax(&sure, &gumbel_noise([1, 3], &mut rng, Device::Cpu), 1.0, true);
+            q.double_value(&[0, 0]) == 1.0
+        })
+        .count();
+    assert!(hits > 190, "{hits}/200");
+}
+
+#[test]
+fn projection_puts_prototypes_on_distinct_training_latents() {
+    tch::manual_seed(0);
+    let hp =
+        DistillHyperparams { n_prototypes: 3, pool_size: 6, latent_dim: 4, ..DistillHyperparams::default() };
+    let mut net = SharedPwNet::new(5, 1, &hp, Device::Cpu);
+    let h = Tensor::randn([40, 5], (Kind::Float, Device::Cpu));
+    let z = tch::no_grad(|| net.encode(&h));
+    // Data rows 100, 101, …: the projection records rows, not positions.
+    let rows: Vec<usize> = (100..140).collect();
+    let before = values(&net.pool);
+    let changes = net.project(&z, &rows);
+    assert_eq!(changes.len(), 6);
+    let mut used = Vec::new();
+    for c in &changes {
+        let b = c.row - 100;
+        assert_eq!(values(&net.pool.get(c.pool_index as i64)), values(&z.get(b as i64)));
+        assert_eq!(net.pool_sources[c.pool_index], Some(c.row));
+        // `moved` is the distance from where the prototype was.
+        let old = &before[c.pool_index * 4..(c.pool_index + 1) * 4];
+        let dz: f64 = values(&z.get(b as i64)).iter().zip(old).map(|(a, o)| ((a - o) as f64).powi(2)).sum();
+        close(c.moved as f64, dz.sqrt(), 1e-5);
+        used.push(c.row);
+    }
+    used.sort_unstable();
+    used.dedup();
+    assert_eq!(used.len(), 6, "two prototypes on one state");
+    // Right after projection, the slot prototypes are real states: drift 0.
+    let protos = net.slot_prototypes(&net.assignment_matrix());
+    let (_, drift) = net.nearest(&protos, &z);
+    assert!(drift.iter().all(|d| *d < 1e-6), "{drift:?}");
+
+    // A contested state goes to the nearest prototype; the other takes its own next nearest.
+    let mut net = SharedPwNet::new(
+        5,
+        1,
+        &DistillHyperparams { n_prototypes: 1, pool_size: 2, latent_dim: 2, ..hp },
+        Device::Cpu,
+    );
+    // p0 = (0.25, 0), p1 = (0, 0); states s0 = (0.1, 0), s1 = (0.9, 0), s2 = (−0.5, 0): both
+    // prototypes are nearest to s0, p1 more so; p0 then takes s1 (0.65 away; s2 is 0.75).
+    tch::no_grad(|| net.pool.copy_(&t2(&[0.25, 0.0, 0.0, 0.0], 2, 2)));
+    let latents = t2(&[0.1, 0.0, 0.9, 0.0, -0.5, 0.0], 3, 2);
+    let c = net.project(&latents, &[0, 1, 2]);
+    assert_eq!((c[0].row, c[1].row), (1, 0), "{c:?}");
+}
+
+#[test]
+fn collection_is_labelled_by_the_teacher_and_deterministic() {
+    let teacher = Teacher::load(&teacher_path(), Device::Cpu).unwrap();
+    let hp = DistillHyperparams { states: 300, ..DistillHyperparams::default() };
+    let a = collect(&teacher, "Pendulum-v1", &hp, 1).unwrap();
+    let b = collect(&teacher, "Pendulum-v1", &hp, 1).unwrap();
+    assert_eq!(a.len(), 300);
+    assert_eq!(a.obs, b.obs);
+    assert_eq!(a.episodes, 2);
+    // Labels are the teacher's deterministic actions on the visited states.
+    let obs = Tensor::from_slice(&a.obs).view([300, 3]);
+    let (act, std) = teacher.act(&obs);
+    for (x, y) in values(&act).iter().zip(&a.actions) {
+        close(*x as f64, *y as f64, 1e-6);
+    }
+    assert!(values(&std).iter().all(|s| *s > 0.0));
+    assert_ne!(collect(&teacher, "Pendulum-v1", &hp, 2).unwrap().obs, a.obs);
+}
+
+#[test]
+fn tiny_distillation_explains_like_protosac() {
+    let dir = tempfile::tempdir().unwrap();
+    let hp = tiny();
+    let opts = DistillOptions {
+        teacher: teacher_path(),
+        out_dir: dir.path().to_path_buf(),
+        seed: 0,
+        hyperparams: hp.clone(),
+        device: Device::Cpu,
+    };
+    let mut seen = Vec::new();
+    let summary = distill(&opts, &mut |s| seen.push((s.stage, s.projected, s.temperature))).unwrap();
+    assert_eq!(seen.len(), hp.epochs + hp.head_epochs);
+    assert_eq!(seen.iter().filter(|s| s.1).count(), 2, "projected after epochs 2 and 4");
+    assert!(seen[0].2.unwrap() > seen[hp.epochs - 1].2.unwrap(), "the temperature anneals");
+    assert!(dir.path().join("distill.json").exists());
+
+    // The config: algo, encoder = teacher's latent_pi (ReLU) + projection (layernorm_tanh).
+    let path = summary.checkpoint.clone();
+    let config = checkpoint::read_config(&path).unwrap();
+    let teacher = checkpoint::read_config(&teacher_path()).unwrap();
+    assert_eq!(config.algo, "shared_pw_net");
+    assert_eq!(config.env_id, "Pendulum-v1");
+    assert_eq!(config.hyperparams, teacher.hyperparams);
+    assert_eq!(config.step, teacher.step + 400);
+    let enc = config.architecture.encoder.clone().unwrap();
+    let acts: Vec<&str> = enc.iter().map(|l| l.activation.as_str()).collect();
+    assert_eq!(acts, ["relu", "relu", "layernorm_tanh"]);
+    assert_eq!((enc[0].input, enc[1].output, enc[2].output), (3, 256, 8));
+    let info = config.distill.clone().unwrap();
+    assert_eq!(info.hyperparams, hp);
+    assert_eq!((info.collected_states, info.train_states, info.val_states), (400, 360, 40));
+    assert_eq!(info.slot_assignment.len(), 4);
+
+    // The teacher's layers are copied in unchanged.
+    let (_, t) = checkpoint::load(&path).unwrap();
+    let (_, tt) = checkpoint::load(&teacher_path()).unwrap();
+    for (ours, theirs) in
+        [("encoder.0.weight", "actor.latent_pi.0.weight"), ("encoder.1.bias", "actor.latent_pi.2.bias")]
+    {
+        assert!(t.get(ours).unwrap().equal(tt.get(theirs).unwrap()), "{ours}");
+    }
+    // Exported prototypes are the pool rows the slots selected.
+    let pool = t.get("distill.pool").unwrap();
+    for (k, &j) in info.slot_assignment.iter().enumerate() {
+        assert!(t.get("actor.prototypes").unwrap().get(k as i64).equal(&pool.get(j)));
+    }
+
+    // The torch-free model reads it as a prototype model; each prototype is the latent of its
+    // recorded source state (drift 0 after the final projection).
+    let model = Model::load(&path).unwrap();
+    let net = model.proto().expect("a prototype model");
+    assert_eq!(net.n, 4);
+    let sources = net.source_states.as_ref().unwrap();
+    for (i, d) in net.drift.as_ref().unwrap().iter().enumerate() {
+        assert!(*d < 1e-3, "drift {d}");
+        let z = net.latent(&sources[i * 3..(i + 1) * 3]);
+        let err = z.iter().zip(net.prototype(i)).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        assert!(err < 1e-4, "prototype {i} is {err} from its source state's latent");
+    }
+    assert!(net.tau.iter().all(|t| *t >= 0.0) && net.sigma.iter().all(|s| *s > 0.0));
+
+    // Explain a state; fidelity over 2 episodes runs; the tch policy agrees with the model.
+    let e = explain::explain(&model, "spw", &[1.0, 0.0, 0.5], None).unwrap();
+    assert_eq!(e.prototypes.len(), 4);
+    assert!(e.most_active.is_some() && e.deviation.is_some());
+    let f = fidelity::fidelity(&model, 2, 0).unwrap();
+    assert_eq!(f.n_prototypes, 4);
+    assert!(f.fidelity.mean.is_finite());
+    let tch_policy = load_policy(&path, Device::Cpu).unwrap();
+    let (a, b) = (
+        evaluate(tch_policy.as_ref(), "Pendulum-v1", 2, 0).unwrap(),
+        evaluate(&model, "Pendulum-v1", 2, 0).unwrap(),
+    );
+    close(a.mean, b.mean, 1e-2);
+}
+
+#[test]
+fn cli_distill_then_eval_and_inspect() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("spw");
+    let bin = env!("CARGO_BIN_EXE_protosac");
+    let teacher = teacher_path();
+    #[rustfmt::skip]
+    let run = Command::new(bin)
+        .args(["distill", "--teacher", teacher.to_str().unwrap(), "--out", out.to_str().unwrap(),
+               "--states", "300", "--epochs", "2", "--prototypes", "3", "--seed", "1",
+               "--hp", "head_epochs=1", "--hp", "latent_dim=4", "--eval-episodes", "1"])
+        .output()
+        .unwrap();
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(stdout.contains("imitation MSE") && stdout.contains("fidelity"), "{stdout}");
+    let model = out.join("agent.safetensors");
+    let eval = Command::new(bin)
+        .args(["eval", "--model", model.to_str().unwrap(), "--episodes", "1"])
+        .output()
+        .unwrap();
+    assert!(eval.status.success(), "{}", String::from_utf8_lossy(&eval.stderr));
+    assert!(String::from_utf8_lossy(&eval.stdout).contains("shared_pw_net"));
+    let inspect = Command::new(bin).args(["inspect", "--model", model.to_str().unwrap()]).output().unwrap();
+    let json: serde_json::Value = serde_json::from_slice(&inspect.stdout).unwrap();
+    assert_eq!(json["config"]["distill"]["hyperparams"]["pool_size"], 6);
+    assert_eq!(json["tensors"]["actor.prototypes"], serde_json::json!([3, 4]));
+
+    // Bad settings: one clear line.
+    let bad = Command::new(bin)
+        .args([
+            "distill",
+            "--teacher",
+            teacher.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--hp",
+            "nope=1",
+        ])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown distillation key `nope`"));
+    // A ProtoSAC checkpoint is no teacher.
+    let proto = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../tests/fixtures/models/pendulum-protosac-seed0.safetensors");
+    let bad = Command::new(bin)
+        .args([
+            "distill",
+            "--teacher",
+            proto.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--states",
+            "300",
+        ])
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("expected sac"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+}
