@@ -102,10 +102,10 @@ fn gumbel_slot_assignment() {
     assert_eq!(values(&g), values(&again));
     assert_ne!(values(&g), values(&gumbel_noise([3, 4], &mut ChaCha8Rng::seed_from_u64(8), Device::Cpu)));
 
-    // Hard: exactly one-hot in the forward pass, on argmax(logits + g).
+    // Hard: exactly one-hot in the forward pass, on argmax(logits / t + g) (ProtoPool's scaling).
     let q = gumbel_softmax(&logits, &g, 0.5, true);
     let qv = values(&q);
-    let want = values(&(&logits.detach() + &g).argmax(-1, false).to_kind(Kind::Float));
+    let want = values(&(&logits.detach() / 0.5 + &g).argmax(-1, false).to_kind(Kind::Float));
     for r in 0..3 {
         let row = &qv[r * 4..(r + 1) * 4];
         assert!(row.iter().all(|v| *v == 0.0 || *v == 1.0), "{row:?}");
@@ -139,12 +139,26 @@ fn gumbel_slot_assignment() {
     close(anneal_temperature(9, 4, 1.0, 0.1), 0.1, 1e-12);
     let ts: Vec<f64> = (0..10).map(|e| anneal_temperature(e, 10, 2.0, 0.05)).collect();
     assert!(ts.windows(2).all(|w| w[1] < w[0]), "{ts:?}");
+    // A colder sample is sharper, and towards t → 0 it is the one-hot of argmax(logits): the
+    // noise no longer decides. At t = 1 it does.
     let peak =
         |t: f64| gumbel_softmax(&logits.detach(), &g, t, false).max_dim(-1, false).0.min().double_value(&[]);
-    assert!(peak(0.1) > peak(1.0) && peak(1.0) > peak(5.0));
-    // Towards t → 0 the soft sample becomes the hard one.
-    let cold = values(&gumbel_softmax(&logits.detach(), &g, 1e-4, false));
-    assert!(cold.iter().zip(&qv).all(|(a, b)| (a - b).abs() < 1e-3), "{cold:?} vs {qv:?}");
+    assert!(peak(0.05) > peak(0.5), "{} {}", peak(0.05), peak(0.5));
+    let best = values(&logits.detach().argmax(-1, false).to_kind(Kind::Float));
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut warm_choices = std::collections::BTreeSet::new();
+    for _ in 0..100 {
+        let noise = gumbel_noise([3, 4], &mut rng, Device::Cpu);
+        let cold = values(&gumbel_softmax(&logits.detach(), &noise, 1e-3, true));
+        for (r, &j) in best.iter().enumerate() {
+            assert_eq!(cold[r * 4 + j as usize], 1.0);
+        }
+        let soft = values(&gumbel_softmax(&logits.detach(), &noise, 1e-3, false));
+        assert!(soft.iter().zip(&cold).all(|(a, b)| (a - b).abs() < 1e-3), "{soft:?}");
+        let warm = gumbel_softmax(&logits.detach(), &noise, 1.0, true).argmax(-1, false);
+        warm_choices.insert(Vec::<i64>::try_from(&warm).unwrap());
+    }
+    assert!(warm_choices.len() > 5, "at t = 1 the noise explores: {warm_choices:?}");
 
     // Sampling follows the logits: a slot with a clear preference picks it almost always.
     let sure = t2(&[6.0, 0.0, 0.0], 1, 3);

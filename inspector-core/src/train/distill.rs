@@ -138,7 +138,7 @@ impl Default for DistillHyperparams {
             cluster_weight: 0.05,
             separation_weight: 0.05,
             separation_margin: 1.0,
-            orthogonality_weight: 0.1,
+            orthogonality_weight: 1.0,
             sigma_weight: 0.1,
             tau_init: 3.0,
         }
@@ -461,11 +461,15 @@ pub fn gumbel_noise(shape: [i64; 2], rng: &mut ChaCha8Rng, device: Device) -> Te
     Tensor::from_slice(&g).view(shape).to_device(device)
 }
 
-/// Gumbel-softmax over the last dimension (Jang et al. 2017; ProtoPool's slot assignment):
-/// y = softmax((logits + g) / t). With `hard`, the forward value is the one-hot of argmax y
-/// exactly and the gradient is that of the soft y (straight-through: one_hot + (y − y.detach())).
+/// Gumbel-softmax over the last dimension with ProtoPool's scaling (Rymarczyk et al. 2022,
+/// supplement): y = softmax(logits / t + g). Unlike Jang et al.'s softmax((logits + g) / t),
+/// the noise counts less as t falls, so annealing t makes the assignment settle on
+/// argmax(logits) (at t = 1 both are the same). With `hard`, the forward value is the one-hot
+/// of argmax y exactly and the gradient is that of the soft y (straight-through:
+/// one_hot + (y − y.detach())), so a slot's prototype is always one pool prototype, never a
+/// blend, and the trained function is the exported one.
 pub fn gumbel_softmax(logits: &Tensor, gumbel: &Tensor, temperature: f64, hard: bool) -> Tensor {
-    let soft = ((logits + gumbel) / temperature).softmax(-1, Kind::Float);
+    let soft = (logits / temperature + gumbel).softmax(-1, Kind::Float);
     if !hard {
         return soft;
     }
