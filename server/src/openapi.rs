@@ -54,7 +54,7 @@ fn build() -> Value {
             "schemas": {
                 "Error": { "type": "object", "required": ["error"], "properties": { "error": { "type": "string" } } },
                 "ModelSummary": { "type": "object", "required": ["id", "env", "algo", "step", "n_prototypes", "obs_dim", "act_dim", "version"],
-                    "properties": { "id": {"type": "string"}, "file": {"type": "string"}, "env": {"type": "string"}, "algo": {"type": "string", "enum": ["sac", "protosac"]},
+                    "properties": { "id": {"type": "string"}, "file": {"type": "string"}, "env": {"type": "string"}, "algo": {"type": "string", "enum": ["sac", "protosac", "shared_pw_net"]},
                         "step": {"type": "integer"}, "seed": {"type": "integer"}, "n_prototypes": {"type": "integer"}, "obs_dim": {"type": "integer"}, "act_dim": {"type": "integer"}, "version": {"type": "integer"} } },
                 "PrototypeTerm": { "type": "object", "required": ["index", "distance", "similarity", "tau", "weight", "mu", "sigma", "action_mode", "contribution"],
                     "properties": { "index": {"type": "integer"}, "distance": {"type": "number"}, "similarity": {"type": "number"}, "tau": {"type": "number"}, "weight": {"type": "number"},

@@ -67,16 +67,21 @@ pub struct PaperEnv {
 }
 
 impl PaperEnv {
-    /// The paper's return for one of our algos (`sac`, `protosac`).
+    /// The paper's return for one of our algos (`sac`, `protosac`, `shared_pw_net`).
     pub fn return_of(&self, algo: &str) -> Option<MeanStd> {
         match algo {
             "sac" => self.return_sac,
             "protosac" => self.return_protosac,
+            "shared_pw_net" => self.return_shared_pw_net,
             _ => None,
         }
     }
     pub fn fidelity_of(&self, algo: &str) -> Option<MeanStd> {
-        (algo == "protosac").then_some(self.fidelity_protosac).flatten()
+        match algo {
+            "protosac" => self.fidelity_protosac,
+            "shared_pw_net" => self.fidelity_shared_pw_net,
+            _ => None,
+        }
     }
 }
 
@@ -120,6 +125,9 @@ mod tests {
         assert_eq!(p.prototypes_sufficient, Some(5));
         assert_eq!(p.timesteps, Some(1_000_000));
         assert_eq!(for_env("Hopper-v5").unwrap().fidelity_of("protosac"), Some(ms(0.534, 0.354)));
+        // `protosac distill` checkpoints (algo `shared_pw_net`) sit beside the paper's Shared-PW-Net.
+        assert_eq!(p.return_of("shared_pw_net"), Some(ms(-524.33, 386.99)));
+        assert_eq!(for_env("Hopper-v5").unwrap().fidelity_of("shared_pw_net"), Some(ms(0.182, 0.174)));
         assert!(for_env("Acrobot-v1").is_none());
     }
 }
