@@ -22,12 +22,17 @@ pub struct ServeBenchArgs {
     duration: u64,
     #[arg(long, default_value_t = 32)]
     connections: usize,
-    /// wrk threads.
-    #[arg(long, default_value_t = 2)]
+    /// wrk threads. With the server's worker threads, at most the machine's cores: on this
+    /// 2-core machine one for wrk and one for the server (with 2 + 2 the four threads share two
+    /// cores and the scheduler's time slices, ~4 ms, show up as p99 even for the bare route).
+    #[arg(long, default_value_t = 1)]
     wrk_threads: usize,
     /// Baseline/explain pairs to run.
     #[arg(long, default_value_t = 2)]
     repeats: usize,
+    /// Worker threads of both servers (the same for both, so the comparison stays fair).
+    #[arg(long, default_value_t = 1)]
+    server_threads: usize,
     /// The state /explain is asked about.
     #[arg(long, default_value = "0.3,-0.95,2.5", allow_hyphen_values = true)]
     state: String,
@@ -69,7 +74,7 @@ fn post(url: &str, body: &str) -> Result<(u16, String)> {
     Ok((r.status().as_u16(), r.body_mut().read_to_string()?))
 }
 
-fn start(args: &[&str]) -> Result<(Server, String)> {
+fn start(args: &[&str], threads: usize) -> Result<(Server, String)> {
     let exe = std::env::current_exe()?.with_file_name("protosac-serve");
     anyhow::ensure!(exe.exists(), "{} not found: run `cargo build --release`", exe.display());
     let port = free_port()?;
@@ -182,7 +187,7 @@ pub fn run(a: ServeBenchArgs) -> Result<()> {
 
 fn bench(a: &ServeBenchArgs, dir: &Path) -> Result<()> {
     let ids = copy_models(a, dir)?;
-    let (server, base) = start(&["--models", &dir.to_string_lossy()])?;
+    let (server, base) = start(&["--models", &dir.to_string_lossy()], a.server_threads)?;
     let (_, models) = get(&format!("{base}/api/models"))?;
     let loaded = serde_json::from_str::<serde_json::Value>(&models)?.as_array().map(|m| m.len()).unwrap_or(0);
     anyhow::ensure!(loaded == ids.len(), "the server loaded {loaded} of {} models", ids.len());
@@ -217,14 +222,16 @@ fn bench(a: &ServeBenchArgs, dir: &Path) -> Result<()> {
     let sweep_s = t.elapsed().as_secs_f64();
 
     // Throughput: baseline and /explain interleaved.
-    let (baseline, baseline_base) = start(&["--bench-baseline"])?;
+    let (baseline, baseline_base) = start(&["--bench-baseline"], a.server_threads)?;
     let mut rows = Vec::new();
     for r in 0..a.repeats {
         let b = wrk(&format!("{baseline_base}/ok"), a)?;
         let e = wrk(&explain_url, a)?;
         println!(
-            "run {}: bare route {:.0} req/s (p99 {:.2} ms) | /explain {:.0} req/s (p99 {:.2} ms, non-2xx {}) | ratio {:.1}%",
+            "run {} (wrk {} thread(s), server {} worker(s)): bare route {:.0} req/s (p99 {:.2} ms) | /explain {:.0} req/s (p99 {:.2} ms, non-2xx {}) | ratio {:.1}%",
             r + 1,
+            a.wrk_threads,
+            a.server_threads,
             b.rps,
             b.p99_ms,
             e.rps,
