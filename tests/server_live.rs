@@ -37,7 +37,14 @@ fn training_run_shows_up_live_and_sigterm_drains() {
     let models = dir.path().join("models");
     std::fs::create_dir_all(&models).unwrap();
     let server = Command::new(server_bin())
-        .args(["--models", models.to_str().unwrap(), "--addr", &format!("127.0.0.1:{port}"), "--poll-ms", "100"])
+        .args([
+            "--models",
+            models.to_str().unwrap(),
+            "--addr",
+            &format!("127.0.0.1:{port}"),
+            "--poll-ms",
+            "100",
+        ])
         .stderr(std::fs::File::create(&stderr_path).unwrap())
         .spawn()
         .unwrap();
@@ -52,7 +59,16 @@ fn training_run_shows_up_live_and_sigterm_drains() {
     let run = models.join("live");
     let mut train = Command::new(env!("CARGO_BIN_EXE_protosac"))
         .args(["train", "--algo", "protosac", "--env", "Pendulum-v1", "--steps", "1200", "--seed", "1"])
-        .args(["--out", run.to_str().unwrap(), "--checkpoint-every", "200", "--eval-episodes", "0", "--record", "none"])
+        .args([
+            "--out",
+            run.to_str().unwrap(),
+            "--checkpoint-every",
+            "200",
+            "--eval-episodes",
+            "0",
+            "--record",
+            "none",
+        ])
         .args(["--prototypes", "6", "--hp", "learning_starts=100", "--hp", "batch_size=32"])
         .args(["--hp", "policy_kwargs=dict(net_arch=[32, 32])"])
         .stdout(Stdio::null())
@@ -84,7 +100,10 @@ fn training_run_shows_up_live_and_sigterm_drains() {
         seen.iter().any(|&(_, step)| step < 1200),
         "a checkpoint written while the run was still training was served: {seen:?}"
     );
-    assert!(seen.windows(2).all(|w| w[1].0 > w[0].0 && w[1].1 > w[0].1), "versions and steps increase: {seen:?}");
+    assert!(
+        seen.windows(2).all(|w| w[1].0 > w[0].0 && w[1].1 > w[0].1),
+        "versions and steps increase: {seen:?}"
+    );
     let (code, models_list) = get(&format!("{base}/api/models"));
     assert_eq!(code, 200);
     for id in ["live:agent", "live:checkpoints:step_200", "live:checkpoints:step_1200"] {
