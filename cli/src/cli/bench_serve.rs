@@ -22,17 +22,18 @@ pub struct ServeBenchArgs {
     duration: u64,
     #[arg(long, default_value_t = 32)]
     connections: usize,
-    /// wrk threads. With the server's worker threads, at most the machine's cores: on this
-    /// 2-core machine one for wrk and one for the server (with 2 + 2 the four threads share two
-    /// cores and the scheduler's time slices, ~4 ms, show up as p99 even for the bare route).
+    /// wrk threads. On this 2-core machine one: with two, wrk's threads and the server's
+    /// workers share the two cores and the scheduler's time slices (~4 ms) show up as p99 even
+    /// for the bare route.
     #[arg(long, default_value_t = 1)]
     wrk_threads: usize,
     /// Baseline/explain pairs to run.
     #[arg(long, default_value_t = 2)]
     repeats: usize,
-    /// Worker threads of both servers (the same for both, so the comparison stays fair).
-    #[arg(long, default_value_t = 1)]
-    server_threads: usize,
+    /// Worker threads of both servers, the same for both so the comparison stays fair
+    /// (default: tokio's, one per core).
+    #[arg(long)]
+    server_threads: Option<usize>,
     /// The state /explain is asked about.
     #[arg(long, default_value = "0.3,-0.95,2.5", allow_hyphen_values = true)]
     state: String,
@@ -74,17 +75,17 @@ fn post(url: &str, body: &str) -> Result<(u16, String)> {
     Ok((r.status().as_u16(), r.body_mut().read_to_string()?))
 }
 
-fn start(args: &[&str], threads: usize) -> Result<(Server, String)> {
+fn start(args: &[&str], threads: Option<usize>) -> Result<(Server, String)> {
     let exe = std::env::current_exe()?.with_file_name("protosac-serve");
     anyhow::ensure!(exe.exists(), "{} not found: run `cargo build --release`", exe.display());
     let port = free_port()?;
     let addr = format!("127.0.0.1:{port}");
-    let child = Command::new(&exe)
-        .args(args)
-        .args(["--addr", &addr])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()?;
+    let mut cmd = Command::new(&exe);
+    cmd.args(args).args(["--addr", &addr]).stdout(Stdio::null()).stderr(Stdio::null());
+    if let Some(n) = threads {
+        cmd.args(["--threads", &n.to_string()]);
+    }
+    let child = cmd.spawn()?;
     let server = Server(child);
     let base = format!("http://{addr}");
     let deadline = Instant::now() + Duration::from_secs(30);
@@ -228,10 +229,10 @@ fn bench(a: &ServeBenchArgs, dir: &Path) -> Result<()> {
         let b = wrk(&format!("{baseline_base}/ok"), a)?;
         let e = wrk(&explain_url, a)?;
         println!(
-            "run {} (wrk {} thread(s), server {} worker(s)): bare route {:.0} req/s (p99 {:.2} ms) | /explain {:.0} req/s (p99 {:.2} ms, non-2xx {}) | ratio {:.1}%",
+            "run {} (wrk {} thread(s), server workers {}): bare route {:.0} req/s (p99 {:.2} ms) | /explain {:.0} req/s (p99 {:.2} ms, non-2xx {}) | ratio {:.1}%",
             r + 1,
             a.wrk_threads,
-            a.server_threads,
+            a.server_threads.map(|n| n.to_string()).unwrap_or_else(|| "per core".into()),
             b.rps,
             b.p99_ms,
             e.rps,
