@@ -32,9 +32,27 @@ pub struct PruningSweep {
     pub removal_order: Vec<usize>,
     /// By `removed`, ascending.
     pub points: Vec<PruningPoint>,
-    /// The smallest number of kept prototypes whose return is ≥ R₀ − (1 − 0.95)·|R₀|, R₀ the
-    /// return with all of them, among the swept points (null when k = 0 was not swept).
+    /// The smallest number of kept prototypes from which on every swept point keeps the return
+    /// ≥ R₀ − (1 − 0.95)·|R₀|, R₀ the return with all of them (see [`smallest_kept`]; null when
+    /// k = 0 was not swept).
     pub smallest_kept_95: Option<usize>,
+}
+
+/// The start of the passing tail: walking from all prototypes (k = 0) towards fewer, the
+/// smallest `kept` before the first point whose return falls below R₀ − (1 − fraction)·|R₀|.
+/// (The smallest passing point alone could name a count that a larger count fails on a bumpy
+/// curve.) `points` sorted by `removed`; `None` without the k = 0 point.
+pub fn smallest_kept(points: &[PruningPoint], fraction: f64) -> Option<usize> {
+    let full = points.first().filter(|p| p.removed == 0)?;
+    let floor = full.mean - (1.0 - fraction) * full.mean.abs();
+    let mut kept = full.kept;
+    for p in points {
+        if p.mean < floor {
+            break;
+        }
+        kept = p.kept;
+    }
+    Some(kept)
 }
 
 /// Which prototypes remain after removing the `k` with the smallest τ.
@@ -113,9 +131,33 @@ pub fn pruning_sweep(
     }
     let mut points = results.into_inner().expect("results lock").into_iter().collect::<Result<Vec<_>>>()?;
     points.sort_by_key(|p| p.removed);
-    let smallest_kept_95 = points.first().filter(|p| p.removed == 0).map(|full| {
-        let floor = full.mean - (1.0 - KEEP_FRACTION) * full.mean.abs();
-        points.iter().filter(|p| p.mean >= floor).map(|p| p.kept).min().unwrap_or(n)
-    });
+    let smallest_kept_95 = smallest_kept(&points, KEEP_FRACTION);
     Ok(PruningSweep { episodes, seed, n_prototypes: n, removal_order: order, points, smallest_kept_95 })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn curve(means: &[f64]) -> Vec<PruningPoint> {
+        let n = means.len();
+        means
+            .iter()
+            .enumerate()
+            .map(|(k, &mean)| PruningPoint { removed: k, kept: n - k, mean, std: 0.0 })
+            .collect()
+    }
+
+    #[test]
+    fn smallest_kept_is_the_start_of_the_passing_tail() {
+        // R0 = -100: floor -105. Kept 5 dips below, kept 3 passes again: the answer is 6.
+        let c = curve(&[-100.0, -101.0, -104.0, -106.0, -103.0, -300.0, -400.0, -500.0]);
+        assert_eq!(smallest_kept(&c, 0.95), Some(6));
+        // Positive returns: floor 95 for R0 = 100.
+        assert_eq!(smallest_kept(&curve(&[100.0, 99.0, 96.0, 94.0]), 0.95), Some(2));
+        // Everything passes: down to the last point.
+        assert_eq!(smallest_kept(&curve(&[-10.0, -10.0, -10.0]), 0.95), Some(1));
+        // Without k = 0 there is no reference.
+        assert_eq!(smallest_kept(&curve(&[-10.0, -10.0])[1..], 0.95), None);
+    }
 }
