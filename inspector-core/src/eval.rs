@@ -13,9 +13,9 @@ use tch::{nn, Device, Tensor};
 /// A SAC actor loaded from a checkpoint.
 pub struct SacPolicy {
     pub config: CheckpointConfig,
-    _vs: nn::VarStore,
-    actor: SacActor,
-    device: Device,
+    pub(crate) _vs: nn::VarStore,
+    pub(crate) actor: SacActor,
+    pub(crate) device: Device,
 }
 
 impl SacPolicy {

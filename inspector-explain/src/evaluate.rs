@@ -42,6 +42,14 @@ pub fn mean_std(xs: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+/// Checks an episode count against a documented maximum.
+pub fn check_episodes(episodes: usize, max: usize) -> Result<()> {
+    if episodes == 0 || episodes > max {
+        return Err(ExplainError::invalid(format!("episodes must be between 1 and {max}, got {episodes}")));
+    }
+    Ok(())
+}
+
 /// Runs `episodes` deterministic episodes of `policy` on `env_id` as one batch.
 pub fn evaluate(policy: &dyn Policy, env_id: &str, episodes: usize, seed: u64) -> Result<EvalResult> {
     rollout(policy, env_id, episodes, seed, |_| {})

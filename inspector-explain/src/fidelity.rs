@@ -11,7 +11,7 @@
 //!   shuffled across prototypes the explanations must change.
 
 use crate::breakdown::{squared_deviation, without_most_active};
-use crate::error::{ExplainError, Result};
+use crate::error::Result;
 use crate::evaluate::{evaluate_collect, mean_std};
 use crate::model::{Model, ProtoNet};
 use rand::seq::SliceRandom;
@@ -128,18 +128,8 @@ fn accumulate_curve(
 
 /// Computes the fidelity report of a ProtoSAC `model` over `episodes` deterministic episodes.
 pub fn fidelity(model: &Model, episodes: usize, seed: u64) -> Result<FidelityReport> {
-    let net = model.proto().ok_or_else(|| {
-        ExplainError::invalid(format!(
-            "{} is a {} model; fidelity needs prototypes",
-            model.info.path.display(),
-            model.info.algo
-        ))
-    })?;
-    if episodes == 0 || episodes > MAX_EPISODES {
-        return Err(ExplainError::invalid(format!(
-            "episodes must be between 1 and {MAX_EPISODES}, got {episodes}"
-        )));
-    }
+    let net = model.require_proto("fidelity")?;
+    crate::evaluate::check_episodes(episodes, MAX_EPISODES)?;
     let (eval, states) = evaluate_collect(model, &model.info.env_id, episodes, seed)?;
     let od = model.obs_dim();
     let n = net.n;

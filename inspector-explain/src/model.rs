@@ -502,6 +502,17 @@ impl Model {
         }
     }
 
+    /// The prototype network, or an error saying that `what` needs prototypes.
+    pub fn require_proto(&self, what: &str) -> Result<&ProtoNet> {
+        self.proto().ok_or_else(|| {
+            ExplainError::invalid(format!(
+                "{} is a {} model; {what} needs prototypes",
+                self.info.path.display(),
+                self.info.algo
+            ))
+        })
+    }
+
     pub fn n_prototypes(&self) -> usize {
         self.proto().map(|p| p.n).unwrap_or(0)
     }

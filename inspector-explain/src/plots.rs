@@ -70,6 +70,30 @@ fn fmt_tick(v: f64) -> String {
     }
 }
 
+/// The opening of every plot: the canvas, a white background and the title.
+fn open_svg(title: &str) -> String {
+    format!(
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" viewBox="0 0 {W} {H}" font-family="DejaVu Sans, Arial, sans-serif" font-size="11"><rect width="100%" height="100%" fill="white"/><text x="{}" y="18" text-anchor="middle" font-size="13" font-weight="bold">{}</text>"#,
+        W / 2.0,
+        esc(title)
+    )
+}
+
+/// Horizontal grid lines with their labels at the y `ticks`, placed by `py`.
+fn y_grid(s: &mut String, ticks: Vec<f64>, py: impl Fn(f64) -> f64) {
+    for t in ticks {
+        let y = py(t);
+        let _ = write!(
+            s,
+            r##"<line x1="{LEFT}" x2="{}" y1="{y:.1}" y2="{y:.1}" stroke="#e5e5e5"/><text x="{}" y="{:.1}" text-anchor="end">{}</text>"##,
+            W - RIGHT,
+            LEFT - 4.0,
+            y + 4.0,
+            fmt_tick(t)
+        );
+    }
+}
+
 impl LineChart {
     pub fn to_svg(&self) -> String {
         let all = self.series.iter().flat_map(|s| {
@@ -100,24 +124,8 @@ impl LineChart {
         let (y0, y1) = (y0 - pad, y1 + pad);
         let px = |x: f64| LEFT + (x - x0) / (x1 - x0) * (W - LEFT - RIGHT);
         let py = |y: f64| TOP + (1.0 - (y - y0) / (y1 - y0)) * (H - TOP - BOTTOM);
-        let mut s = String::new();
-        let _ = write!(
-            s,
-            r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" viewBox="0 0 {W} {H}" font-family="DejaVu Sans, Arial, sans-serif" font-size="11"><rect width="100%" height="100%" fill="white"/><text x="{}" y="18" text-anchor="middle" font-size="13" font-weight="bold">{}</text>"#,
-            W / 2.0,
-            esc(&self.title)
-        );
-        for t in ticks(y0, y1, 5) {
-            let y = py(t);
-            let _ = write!(
-                s,
-                r##"<line x1="{LEFT}" x2="{}" y1="{y:.1}" y2="{y:.1}" stroke="#e5e5e5"/><text x="{}" y="{:.1}" text-anchor="end">{}</text>"##,
-                W - RIGHT,
-                LEFT - 4.0,
-                y + 4.0,
-                fmt_tick(t)
-            );
-        }
+        let mut s = open_svg(&self.title);
+        y_grid(&mut s, ticks(y0, y1, 5), py);
         for t in ticks(x0, x1, 6) {
             let x = px(t);
             let _ = write!(
@@ -252,23 +260,8 @@ pub fn tau_svg(tau: &[f32]) -> String {
     let n = tau.len().max(1) as f64;
     let bw = (W - LEFT - RIGHT) / n;
     let py = |v: f64| TOP + (1.0 - v / max) * (H - TOP - BOTTOM);
-    let mut s = String::new();
-    let _ = write!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" viewBox="0 0 {W} {H}" font-family="DejaVu Sans, Arial, sans-serif" font-size="11"><rect width="100%" height="100%" fill="white"/><text x="{}" y="18" text-anchor="middle" font-size="13" font-weight="bold">Prototype importance τ (eq. 10)</text>"#,
-        W / 2.0
-    );
-    for t in ticks(0.0, max, 5) {
-        let y = py(t);
-        let _ = write!(
-            s,
-            r##"<line x1="{LEFT}" x2="{}" y1="{y:.1}" y2="{y:.1}" stroke="#e5e5e5"/><text x="{}" y="{:.1}" text-anchor="end">{}</text>"##,
-            W - RIGHT,
-            LEFT - 4.0,
-            y + 4.0,
-            fmt_tick(t)
-        );
-    }
+    let mut s = open_svg("Prototype importance τ (eq. 10)");
+    y_grid(&mut s, ticks(0.0, max, 5), py);
     for (rank, &i) in order.iter().enumerate() {
         let x = LEFT + rank as f64 * bw;
         let y = py(tau[i] as f64);

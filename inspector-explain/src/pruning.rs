@@ -74,18 +74,8 @@ pub fn pruning_sweep(
     progress: &(dyn Fn(usize, usize) + Sync),
     cancel: &AtomicBool,
 ) -> Result<PruningSweep> {
-    let net = model.proto().ok_or_else(|| {
-        ExplainError::invalid(format!(
-            "{} is a {} model; pruning needs prototypes",
-            model.info.path.display(),
-            model.info.algo
-        ))
-    })?;
-    if episodes == 0 || episodes > MAX_EPISODES {
-        return Err(ExplainError::invalid(format!(
-            "episodes must be between 1 and {MAX_EPISODES}, got {episodes}"
-        )));
-    }
+    let net = model.require_proto("pruning")?;
+    crate::evaluate::check_episodes(episodes, MAX_EPISODES)?;
     let n = net.n;
     let mut ks: Vec<usize> = ks.map(|k| k.to_vec()).unwrap_or_else(|| (0..n).collect());
     ks.sort_unstable();

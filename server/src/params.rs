@@ -58,6 +58,11 @@ impl<'q> Params<'q> {
 pub fn parse_int(s: &str, name: &str, min: u64, max: u64) -> Result<u64, ApiError> {
     let v: u64 =
         s.trim().parse().map_err(|_| ApiError::bad(format!("`{name}` must be a whole number, got `{s}`")))?;
+    check_range(v, name, min, max)
+}
+
+/// `v` if it is in `min..=max`.
+pub fn check_range(v: u64, name: &str, min: u64, max: u64) -> Result<u64, ApiError> {
     if v < min || v > max {
         return Err(ApiError::bad(format!("`{name}` must be between {min} and {max}, got {v}")));
     }

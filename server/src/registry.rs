@@ -6,7 +6,7 @@
 
 use inspector_explain::breakdown_json::JsonExplainer;
 use inspector_explain::Model;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, RwLock};
 use std::time::SystemTime;
@@ -127,7 +127,7 @@ impl Registry {
         let mut models = BTreeMap::new();
         let mut failures = BTreeMap::new();
         let mut changed = Vec::new();
-        let mut seen: HashMap<String, ()> = HashMap::new();
+        let mut seen: HashSet<String> = HashSet::new();
         for (path, st) in scan(&self.dir) {
             let rel = path.strip_prefix(&self.dir).unwrap_or(&path).to_path_buf();
             let id = id_for(&rel);
@@ -139,7 +139,7 @@ impl Registry {
                 failures.insert(id.clone(), (LoadFailure { id, file, error, serving_previous: false }, st));
                 continue;
             }
-            if seen.insert(id.clone(), ()).is_some() {
+            if !seen.insert(id.clone()) {
                 continue;
             }
             let previous = old.models.get(&id);

@@ -256,25 +256,10 @@ pub struct Teacher {
 }
 
 impl Teacher {
-    /// Loads a `sac` checkpoint's actor (the same construction as [`crate::eval::SacPolicy`]).
+    /// Loads a `sac` checkpoint's actor through [`crate::eval::SacPolicy`].
     pub fn load(path: &Path, device: Device) -> Result<Self> {
-        let (config, tensors) = checkpoint::load(path)?;
-        checkpoint::expect_algo(path, &config, &["sac"])?;
-        let vs = nn::VarStore::new(device);
-        let mut actor = SacActor::new(
-            &vs.root(),
-            config.observation_space.dim() as i64,
-            config.action_space.dim() as i64,
-            &config.architecture.actor_net_arch,
-            config
-                .hyperparams
-                .use_sde
-                .then_some((config.hyperparams.log_std_init, config.hyperparams.full_std)),
-        );
-        actor.load_state_dict(&tensors).map_err(|e| match e {
-            CoreError::Invalid(m) => CoreError::checkpoint(path, m),
-            other => other,
-        })?;
+        let crate::eval::SacPolicy { config, _vs: vs, actor, device } =
+            crate::eval::SacPolicy::load(path, device)?;
         if actor.latent_pi.layers.is_empty() {
             return Err(CoreError::checkpoint(path, "the teacher's actor has no hidden layer to reuse"));
         }

@@ -138,6 +138,45 @@ fn row(models: &[ModelReport], env: &str, algo: &str) -> ComparisonRow {
     }
 }
 
+impl ComparisonRow {
+    /// The steps column: one value, or the range across the group.
+    pub fn steps_cell(&self) -> String {
+        let (lo, hi) = (self.steps.iter().min().unwrap_or(&0), self.steps.iter().max().unwrap_or(&0));
+        if lo == hi {
+            lo.to_string()
+        } else {
+            format!("{lo}–{hi}")
+        }
+    }
+
+    /// The numeric cells after env, algo, models and steps, in the table's column order
+    /// (HTML and Markdown show the same values).
+    pub fn value_cells(&self) -> Vec<String> {
+        use super::{fmt_across, fmt_ms, opt_ms};
+        let n = self.models.len();
+        let pair = |a: &Option<MeanStd>, b: &Option<MeanStd>| match (a, b) {
+            (Some(_), Some(_)) => {
+                format!("{} ({})", fmt_across(a.as_ref(), n, 4), fmt_across(b.as_ref(), n, 4))
+            }
+            _ => "—".into(),
+        };
+        vec![
+            fmt_across(Some(&self.return_across_seeds), n, 2),
+            fmt_ms(&self.return_episodes, 2),
+            opt_ms(&self.paper_return, 2),
+            fmt_across(self.fidelity_across_seeds.as_ref(), n, 4),
+            opt_ms(&self.fidelity_states, 4),
+            opt_ms(&self.paper_fidelity, 3),
+            pair(&self.deletion_auc, &self.deletion_auc_random),
+            pair(&self.insertion_auc, &self.insertion_auc_random),
+            fmt_across(self.gap_k1.as_ref(), n, 4),
+            fmt_across(self.smallest_kept_95.as_ref(), n, 1),
+            self.paper_prototypes_sufficient.map(|k| k.to_string()).unwrap_or_else(|| "—".into()),
+            self.randomization_passed.map(|k| format!("{k} of {n}")).unwrap_or_else(|| "—".into()),
+        ]
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,7 +1,7 @@
 //! report.html: one self-contained file (inline CSS, inline SVG figures, PNG source states as
 //! `data:` URIs, no scripts and no external resources), so it opens offline and can be mailed.
 
-use super::{fmt_across, fmt_f, fmt_ms, paper, ModelReport, ProtoSection, Report};
+use super::{fmt_f, fmt_ms, opt_ms, paper, ModelReport, ProtoSection, Report};
 use crate::fidelity::MeanStd;
 use std::fmt::Write;
 
@@ -32,10 +32,6 @@ pub fn base64(bytes: &[u8]) -> String {
 pub fn anchor(id: &str) -> String {
     let s: String = id.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).collect();
     format!("model-{s}")
-}
-
-fn opt_ms(m: &Option<MeanStd>, d: usize) -> String {
-    m.as_ref().map(|m| fmt_ms(m, d)).unwrap_or_else(|| "—".into())
 }
 
 fn vec_f(v: &[f32], d: usize) -> String {
@@ -122,33 +118,14 @@ fn comparison(h: &mut String, r: &Report) {
             .zip(&c.seeds)
             .map(|(m, s)| format!("<a href=\"#{}\">{}</a> ({s})", anchor(m), esc(m)))
             .collect();
-        let (lo, hi) = (c.steps.iter().min().unwrap_or(&0), c.steps.iter().max().unwrap_or(&0));
-        let steps = if lo == hi { lo.to_string() } else { format!("{lo}–{hi}") };
-        let n = c.models.len();
-        let pair = |a: &Option<MeanStd>, b: &Option<MeanStd>| match (a, b) {
-            (Some(_), Some(_)) => {
-                format!("{} ({})", fmt_across(a.as_ref(), n, 4), fmt_across(b.as_ref(), n, 4))
-            }
-            _ => "—".into(),
-        };
+        let values: String = c.value_cells().iter().map(|v| format!("<td>{v}</td>")).collect();
         let _ = write!(
             h,
-            "<tr><td class=\"l\">{}</td><td class=\"l\">{}</td><td class=\"l\">{}</td><td>{steps}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
+            "<tr><td class=\"l\">{}</td><td class=\"l\">{}</td><td class=\"l\">{}</td><td>{}</td>{values}</tr>",
             esc(&c.env),
             esc(&c.algo),
             models.join("<br>"),
-            fmt_across(Some(&c.return_across_seeds), n, 2),
-            fmt_ms(&c.return_episodes, 2),
-            opt_ms(&c.paper_return, 2),
-            fmt_across(c.fidelity_across_seeds.as_ref(), n, 4),
-            opt_ms(&c.fidelity_states, 4),
-            opt_ms(&c.paper_fidelity, 3),
-            pair(&c.deletion_auc, &c.deletion_auc_random),
-            pair(&c.insertion_auc, &c.insertion_auc_random),
-            fmt_across(c.gap_k1.as_ref(), n, 4),
-            fmt_across(c.smallest_kept_95.as_ref(), n, 1),
-            c.paper_prototypes_sufficient.map(|k| k.to_string()).unwrap_or_else(|| "—".into()),
-            c.randomization_passed.map(|k| format!("{k} of {}", c.models.len())).unwrap_or_else(|| "—".into()),
+            c.steps_cell(),
         );
     }
     h.push_str("</table></div><p class=\"note\">Across seeds: mean ± std (population) over the group's models of each model's mean. All episodes / all states: mean ± std pooled over every episode (return) or visited state (fidelity) of the group — for a single model exactly its own mean ± std, the form of the paper's Tables 2 and 3. AUCs: deletion/insertion curves over prototypes by per-state weight, random order in parentheses. Prototypes kept for 95%: the smallest number kept (least-τ removed first) whose return is ≥ R₀ − 0.05·|R₀|.</p>");

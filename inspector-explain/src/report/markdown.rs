@@ -1,13 +1,9 @@
 //! report.md: the same tables as the HTML in Markdown, with the figures as files under
 //! `assets/<model>/` (the HTML embeds them instead).
 
-use super::{fmt_across, fmt_f, fmt_ms, html::anchor, paper, ModelReport, Report};
+use super::{fmt_f, fmt_ms, html::anchor, opt_ms, paper, ModelReport, Report};
 use crate::fidelity::MeanStd;
 use std::fmt::Write;
-
-fn opt_ms(m: &Option<MeanStd>, d: usize) -> String {
-    m.as_ref().map(|m| fmt_ms(m, d)).unwrap_or_else(|| "—".into())
-}
 
 /// Table cells must not contain `|` or newlines.
 fn cell(s: &str) -> String {
@@ -74,35 +70,14 @@ pub fn render(r: &Report) -> String {
     for c in &r.comparison {
         let models: Vec<String> =
             c.models.iter().zip(&c.seeds).map(|(m, sd)| format!("{} ({sd})", cell(m))).collect();
-        let (lo, hi) = (c.steps.iter().min().unwrap_or(&0), c.steps.iter().max().unwrap_or(&0));
-        let steps = if lo == hi { lo.to_string() } else { format!("{lo}–{hi}") };
-        let n = c.models.len();
-        let pair = |a: &Option<MeanStd>, b: &Option<MeanStd>| match (a, b) {
-            (Some(_), Some(_)) => {
-                format!("{} ({})", fmt_across(a.as_ref(), n, 4), fmt_across(b.as_ref(), n, 4))
-            }
-            _ => "—".into(),
-        };
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {steps} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} |",
             cell(&c.env),
             cell(&c.algo),
             models.join(", "),
-            fmt_across(Some(&c.return_across_seeds), n, 2),
-            fmt_ms(&c.return_episodes, 2),
-            opt_ms(&c.paper_return, 2),
-            fmt_across(c.fidelity_across_seeds.as_ref(), n, 4),
-            opt_ms(&c.fidelity_states, 4),
-            opt_ms(&c.paper_fidelity, 3),
-            pair(&c.deletion_auc, &c.deletion_auc_random),
-            pair(&c.insertion_auc, &c.insertion_auc_random),
-            fmt_across(c.gap_k1.as_ref(), n, 4),
-            fmt_across(c.smallest_kept_95.as_ref(), n, 1),
-            c.paper_prototypes_sufficient.map(|k| k.to_string()).unwrap_or_else(|| "—".into()),
-            c.randomization_passed
-                .map(|k| format!("{k} of {}", c.models.len()))
-                .unwrap_or_else(|| "—".into()),
+            c.steps_cell(),
+            c.value_cells().join(" | "),
         );
     }
     s.push_str("\nAcross seeds: mean ± std (population) over the group's models of each model's mean. All episodes / all states: pooled over every episode or visited state of the group (for one model, its own mean ± std as in the paper's tables). Kept for 95%: smallest number of prototypes kept (least τ removed first) with return ≥ R₀ − 0.05·|R₀|.\n");

@@ -516,6 +516,11 @@ pub fn write(report: &Report, dir: &Path) -> Result<Written> {
 }
 
 /// `mean ± std` with `d` decimals ("—" for NaN).
+/// `fmt_ms`, or "—" when absent.
+pub fn opt_ms(m: &Option<MeanStd>, d: usize) -> String {
+    m.as_ref().map(|m| fmt_ms(m, d)).unwrap_or_else(|| "—".into())
+}
+
 pub fn fmt_ms(m: &MeanStd, d: usize) -> String {
     if m.mean.is_nan() {
         return "—".into();

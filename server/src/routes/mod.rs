@@ -10,6 +10,13 @@ use crate::registry::{plausible_id, Loaded};
 use crate::AppState;
 use std::sync::Arc;
 
+/// An SVG plot response (recomputed per model version, so never cached by the browser).
+pub fn svg(body: String) -> axum::response::Response {
+    use axum::http::header;
+    use axum::response::IntoResponse;
+    ([(header::CONTENT_TYPE, "image/svg+xml"), (header::CACHE_CONTROL, "no-cache")], body).into_response()
+}
+
 /// The model `id`, or 404 (400 for something that cannot be an id, e.g. `../x`).
 pub fn model(state: &AppState, id: &str) -> ApiResult<Arc<Loaded>> {
     if !plausible_id(id) {

@@ -1,6 +1,6 @@
 //! The models and their prototypes: listing, config, gallery, images and plots.
 
-use super::{model, proto_model};
+use super::{model, proto_model, svg};
 use crate::error::{ApiError, ApiResult};
 use crate::params::{parse_int, Params};
 use crate::registry::Loaded;
@@ -111,10 +111,6 @@ fn prototype_index(l: &Loaded, raw: &str) -> ApiResult<usize> {
         )));
     }
     Ok(i as usize)
-}
-
-fn svg(body: String) -> Response {
-    ([(header::CONTENT_TYPE, "image/svg+xml"), (header::CACHE_CONTROL, "no-cache")], body).into_response()
 }
 
 pub async fn state_png(

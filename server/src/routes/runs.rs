@@ -1,9 +1,10 @@
 //! Metrics that run episodes: fidelity (synchronous, cached) and pruning sweeps (jobs).
 
-use super::proto_model;
+use super::{proto_model, svg};
 use crate::error::{ApiError, ApiResult};
 use crate::jobs::{JobView, PruningParams, SubmitError};
-use crate::params::{parse_int, Params};
+use crate::params::{check_range, parse_int, Params};
+use crate::registry::Loaded;
 use crate::AppState;
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path, RawQuery, State};
@@ -14,7 +15,7 @@ use inspector_explain::fidelity::{
     fidelity as compute_fidelity, FidelityReport, MAX_EPISODES as MAX_FIDELITY_EPISODES,
 };
 use inspector_explain::plots;
-use inspector_explain::pruning::MAX_EPISODES as MAX_PRUNING_EPISODES;
+use inspector_explain::pruning::{PruningSweep, MAX_EPISODES as MAX_PRUNING_EPISODES};
 use serde::Deserialize;
 use std::sync::Arc;
 
@@ -67,8 +68,8 @@ pub async fn pruning_submit(
     let l = proto_model(&state, &id)?;
     let Json(req) = body?;
     let n = l.model.n_prototypes();
-    let episodes = parse_int(&req.episodes.to_string(), "episodes", 1, MAX_PRUNING_EPISODES as u64)? as usize;
-    let seed = parse_int(&req.seed.to_string(), "seed", 0, u32::MAX as u64)?;
+    let episodes = check_range(req.episodes, "episodes", 1, MAX_PRUNING_EPISODES as u64)? as usize;
+    let seed = check_range(req.seed, "seed", 0, u32::MAX as u64)?;
     let ks = match req.ks {
         None => None,
         Some(ks) => {
@@ -119,21 +120,27 @@ pub async fn job(
     Ok(Json(job.view()))
 }
 
+/// The latest finished sweep of the model's current version, or 404.
+fn latest_sweep(state: &AppState, l: &Loaded) -> ApiResult<Arc<PruningSweep>> {
+    state.jobs.latest(&l.id, l.version).ok_or_else(|| {
+        ApiError::NotFound(format!(
+            "no finished pruning sweep for `{id}` (version {}); POST /api/models/{id}/pruning first",
+            l.version,
+            id = l.id
+        ))
+    })
+}
+
 /// `GET /api/models/{id}/pruning`: the latest finished sweep of the model's current version
 /// (what a dashboard shows again after a reload).
 pub async fn pruning_latest(
     State(state): State<AppState>,
     Path(id): Path<String>,
     RawQuery(q): RawQuery,
-) -> ApiResult<Json<Arc<inspector_explain::pruning::PruningSweep>>> {
+) -> ApiResult<Json<Arc<PruningSweep>>> {
     Params::parse(q.as_deref(), &[])?;
     let l = proto_model(&state, &id)?;
-    let sweep = state.jobs.latest(&l.id, l.version).ok_or_else(|| {
-        ApiError::NotFound(format!(
-            "no finished pruning sweep for `{id}` (version {}); POST /api/models/{id}/pruning first",
-            l.version
-        ))
-    })?;
+    let sweep = latest_sweep(&state, &l)?;
     Ok(Json(sweep))
 }
 
@@ -145,15 +152,6 @@ pub async fn pruning_svg(
 ) -> ApiResult<Response> {
     Params::parse(q.as_deref(), &[])?;
     let l = proto_model(&state, &id)?;
-    let sweep = state.jobs.latest(&l.id, l.version).ok_or_else(|| {
-        ApiError::NotFound(format!(
-            "no finished pruning sweep for `{id}` (version {}); POST /api/models/{id}/pruning first",
-            l.version
-        ))
-    })?;
-    Ok((
-        [(header::CONTENT_TYPE, "image/svg+xml"), (header::CACHE_CONTROL, "no-cache")],
-        plots::pruning_svg(&sweep),
-    )
-        .into_response())
+    let sweep = latest_sweep(&state, &l)?;
+    Ok(svg(plots::pruning_svg(&sweep)))
 }
