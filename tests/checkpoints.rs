@@ -13,7 +13,7 @@ fn agent_and_config() -> (SacAgent, CheckpointConfig) {
     tch::manual_seed(7);
     let env = make_env("Pendulum-v1").unwrap();
     let hp = SacHyperparams { net_arch: vec![32, 32], ..SacHyperparams::for_env("Pendulum-v1") };
-    let agent = SacAgent::new(3, 1, &hp, Device::Cpu).unwrap();
+    let agent = SacAgent::new(3, 1, &hp, None, Device::Cpu).unwrap();
     let config = CheckpointConfig {
         format_version: FORMAT_VERSION,
         algo: "sac".into(),
@@ -29,6 +29,7 @@ fn agent_and_config() -> (SacAgent, CheckpointConfig) {
             action_encoder: None,
             n_prototypes: None,
             latent_dim: None,
+            image_encoder: None,
         },
         hyperparams: hp,
         step: 123,

@@ -37,7 +37,7 @@ fn small() -> (SacHyperparams, ProtoHyperparams) {
 fn interpretable_tensors_reproduce_the_trained_actor() {
     tch::manual_seed(0);
     let (hp, proto) = small();
-    let mut agent = ProtoSacAgent::new(3, 1, &hp, &proto, Device::Cpu).unwrap();
+    let mut agent = ProtoSacAgent::new(3, 1, &hp, &proto, None, Device::Cpu).unwrap();
     let mut rb = ReplayBuffer::new(1000, 3, 1);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let mut env = inspector_core::envs::make_env("Pendulum-v1").unwrap();
@@ -110,7 +110,7 @@ fn interpretable_tensors_reproduce_the_trained_actor() {
     assert_eq!((enc[0].activation.as_str(), enc[1].activation.as_str()), ("relu", "layernorm_tanh"));
 
     // Restoring a fresh agent from the file gives the same actions.
-    let mut other = ProtoSacAgent::new(3, 1, &hp, &proto, Device::Cpu).unwrap();
+    let mut other = ProtoSacAgent::new(3, 1, &hp, &proto, None, Device::Cpu).unwrap();
     other.load_state_dict(&t).unwrap();
     let again = Vec::<f32>::try_from(other.act(&x, true).flatten(0, -1)).unwrap();
     assert_eq!(again, want);

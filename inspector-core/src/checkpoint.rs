@@ -38,6 +38,11 @@ pub struct Architecture {
     pub n_prototypes: Option<i64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub latent_dim: Option<i64>,
+    /// Image observations: the CNN in front of the actor's MLP and each critic (SAC:
+    /// `actor.features_extractor.*`, `critic.features_extractor.*`) or of f_s (ProtoSAC:
+    /// `encoder.features_extractor.*`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub image_encoder: Option<crate::explain::cnn::ImageEncoderSpec>,
 }
 
 /// One linear layer y = act(x Wᵀ + b) of an encoder.

@@ -32,6 +32,7 @@ impl SacPolicy {
                 .hyperparams
                 .use_sde
                 .then_some((config.hyperparams.log_std_init, config.hyperparams.full_std)),
+            config.architecture.image_encoder.as_ref(),
         );
         actor.load_state_dict(&tensors).map_err(|e| match e {
             CoreError::Invalid(m) => CoreError::checkpoint(path, m),
@@ -93,6 +94,7 @@ impl ProtoPolicy {
             config.observation_space.dim() as i64,
             &hidden,
             layers[layers.len() - 1].output,
+            config.architecture.image_encoder.as_ref(),
         );
         encoder.load_state_dict(&t, "encoder").map_err(|e| match e {
             CoreError::Invalid(m) => CoreError::checkpoint(path, m),

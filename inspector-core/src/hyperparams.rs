@@ -134,6 +134,14 @@ impl SacHyperparams {
                 hp.n_timesteps = 1_000_000;
                 hp.learning_starts = 10_000;
             }
+            // Neither the paper's Table 4 nor rl-zoo3's sac.yml has CarRacing: SB3 defaults,
+            // except a 100k-transition buffer (frames are stored as bytes: 55 KB a transition,
+            // 5.5 GB full; SB3's 1M default would be 55 GB). Frames reach the CNN as the env
+            // gives them: no frame skip, stacking or resizing (see docs/gym-bridge.md).
+            "CarRacing-v3" => {
+                hp.n_timesteps = 1_000_000;
+                hp.buffer_size = 100_000;
+            }
             // rl-zoo3 sac.yml Humanoid-v4: mujoco-defaults with n_timesteps 2e6.
             "Humanoid-v5" => {
                 hp.n_timesteps = 2_000_000;
@@ -380,6 +388,10 @@ impl ProtoHyperparams {
         // exploration reached the goal; sharper initial τ let each prototype own a region.
         if env_id == "MountainCarContinuous-v0" {
             hp.tau_init = [5.0, 15.0];
+        }
+        // Replacement candidates go through the CNN: 512 frames (57 MB) rather than 4096.
+        if env_id.strip_prefix("gym:").unwrap_or(env_id) == "CarRacing-v3" {
+            hp.candidate_pool = 512;
         }
         hp
     }

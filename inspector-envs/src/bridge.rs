@@ -737,6 +737,9 @@ impl Env for GymEnv {
     fn observation_space(&self) -> &BoxSpace {
         &self.info.observation_space
     }
+    fn observation_shape(&self) -> Vec<usize> {
+        self.info.obs_shape.clone()
+    }
     fn action_space(&self) -> &BoxSpace {
         &self.info.action_space
     }

@@ -87,6 +87,11 @@ pub trait Env: Send {
     fn id(&self) -> &str;
     fn observation_space(&self) -> &BoxSpace;
     fn action_space(&self) -> &BoxSpace;
+    /// The observation's shape before flattening (CarRacing: `[96, 96, 3]`, H × W × C);
+    /// observations always travel flattened row-major.
+    fn observation_shape(&self) -> Vec<usize> {
+        vec![self.observation_space().dim()]
+    }
     /// Reseeds the env's generator when `seed` is given (Gymnasium: `reset(seed=...)`), then
     /// samples an initial state from the documented distribution.
     fn reset(&mut self, seed: Option<u64>) -> Vec<f32>;
@@ -149,6 +154,9 @@ impl<E: Env> Env for TimeLimit<E> {
     }
     fn observation_space(&self) -> &BoxSpace {
         self.inner.observation_space()
+    }
+    fn observation_shape(&self) -> Vec<usize> {
+        self.inner.observation_shape()
     }
     fn action_space(&self) -> &BoxSpace {
         self.inner.action_space()

@@ -87,7 +87,10 @@ pub fn state_png(model: &Model, i: usize) -> Result<Option<Vec<u8>>> {
     else {
         return Ok(None);
     };
-    let env = inspector_envs::make_env(&model.info.env_id)?;
-    let img = env.render_obs(&state)?;
+    // A frame is its own image; other states are rendered by their env.
+    let img = match model.image_encoder() {
+        Some(spec) => spec.frame_to_rgb(&state),
+        None => inspector_envs::make_env(&model.info.env_id)?.render_obs(&state)?,
+    };
     img.try_to_png().map(Some).map_err(|e| ExplainError::invalid(format!("encoding PNG: {e}")))
 }

@@ -4,6 +4,7 @@
 //! `inspector_core::explain`).
 //!
 //! - [`model_file`]: the safetensors reader and the format-version check;
+//! - [`cnn`]: the CNN encoder of image observations (spec and forward);
 //! - [`model`]: a pure-Rust forward over the checkpoint's interpretable tensors (eq. 8–11);
 //! - [`evaluate`]: batched deterministic evaluation;
 //! - [`breakdown`]: the explanation of one state ([`breakdown_json`]: the same as JSON, fast);
@@ -15,6 +16,7 @@
 
 pub mod breakdown;
 pub mod breakdown_json;
+pub mod cnn;
 pub mod error;
 pub mod evaluate;
 pub mod fidelity;

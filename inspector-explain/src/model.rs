@@ -7,6 +7,7 @@
 //! explanation server and the reports run on this; a test keeps it equal to the tch model to
 //! 1e-5.
 
+use crate::cnn::{Cnn, ImageEncoderSpec};
 use crate::error::{ExplainError, Result};
 use crate::evaluate::Policy;
 use crate::model_file::ModelFile;
@@ -58,6 +59,9 @@ struct ArchitectureView {
     actor_net_arch: Vec<usize>,
     #[serde(default)]
     encoder: Option<Vec<LayerView>>,
+    /// Image observations: the CNN before the actor's MLP (SAC) or before f_s (ProtoSAC).
+    #[serde(default)]
+    image_encoder: Option<ImageEncoderSpec>,
 }
 
 #[derive(Deserialize)]
@@ -189,9 +193,11 @@ impl Mlp {
     }
 }
 
-/// A SAC actor: latent_pi MLP, then the mean and (without gSDE) log-std heads.
+/// A SAC actor: (for image observations, the CNN `actor.features_extractor`,) the latent_pi
+/// MLP, then the mean and (without gSDE) log-std heads.
 #[derive(Clone, Debug)]
 pub struct SacNet {
+    pub features: Option<Cnn>,
     pub latent_pi: Mlp,
     pub mu: Dense,
     /// `None` with gSDE, whose std depends on the noise matrix rather than the state alone.
@@ -208,7 +214,10 @@ pub struct SacOutput {
 
 impl SacNet {
     pub fn forward(&self, obs: &[f32]) -> SacOutput {
-        let latent = self.latent_pi.forward(obs);
+        let latent = match &self.features {
+            Some(cnn) => self.latent_pi.forward(&cnn.forward(obs)),
+            None => self.latent_pi.forward(obs),
+        };
         let mut mean = vec![0f32; self.mu.n_out];
         self.mu.forward(&latent, &mut mean);
         let std = self.log_std.as_ref().map(|l| {
@@ -223,6 +232,8 @@ impl SacNet {
 /// A ProtoSAC policy from the interpretable tensors: f_s, then eq. 8–11.
 #[derive(Clone, Debug)]
 pub struct ProtoNet {
+    /// Image observations: the CNN (`encoder.features_extractor`) that f_s's MLP starts from.
+    pub cnn: Option<Cnn>,
     pub encoder: Mlp,
     pub n: usize,
     pub latent_dim: usize,
@@ -260,7 +271,10 @@ pub struct Mixture {
 
 impl ProtoNet {
     pub fn latent(&self, obs: &[f32]) -> Vec<f32> {
-        self.encoder.forward(obs)
+        match &self.cnn {
+            Some(cnn) => self.encoder.forward(&cnn.forward(obs)),
+            None => self.encoder.forward(obs),
+        }
     }
 
     pub fn prototype(&self, i: usize) -> &[f32] {
@@ -353,6 +367,7 @@ impl Model {
     pub fn load(path: &Path) -> Result<Self> {
         let needed = |name: &str| {
             name.starts_with("actor.latent_pi.")
+                || name.starts_with("actor.features_extractor.")
                 || name.starts_with("actor.mu")
                 || name.starts_with("actor.log_std.")
                 || name.starts_with("encoder.")
@@ -386,10 +401,26 @@ impl Model {
         if od == 0 || ad == 0 {
             return Err(bad("observation and action spaces must have at least one dimension".into()));
         }
+        let image = cfg.architecture.image_encoder.as_ref();
+        if let Some(spec) = image {
+            if spec.obs_dim() != od {
+                return Err(bad(format!(
+                    "architecture.image_encoder is {}×{}×{} = {} values, the observations have {od}",
+                    spec.height,
+                    spec.width,
+                    spec.channels,
+                    spec.obs_dim()
+                )));
+            }
+        }
+        // The MLPs start from the CNN's features for image observations.
+        let mlp_in = image.map(|s| s.features_dim).unwrap_or(od);
         let net = match cfg.algo.as_str() {
             "sac" => {
+                let features =
+                    image.map(|spec| Cnn::read(&mut file, "actor.features_extractor", spec)).transpose()?;
                 let mut layers = Vec::new();
-                let mut n_in = od;
+                let mut n_in = mlp_in;
                 for (k, &h) in cfg.architecture.actor_net_arch.iter().enumerate() {
                     layers.push(Dense::read(
                         &mut file,
@@ -407,7 +438,7 @@ impl Model {
                 } else {
                     Some(Dense::read(&mut file, "actor.log_std", n_in, ad, Activation::Identity)?)
                 };
-                Net::Sac(SacNet { latent_pi: Mlp { layers }, mu, log_std })
+                Net::Sac(SacNet { features, latent_pi: Mlp { layers }, mu, log_std })
             }
             "protosac" | "shared_pw_net" => {
                 let specs = cfg
@@ -416,8 +447,10 @@ impl Model {
                     .as_ref()
                     .ok_or_else(|| bad("config has no architecture.encoder".into()))?;
                 let sim_eps = cfg.sim_eps.ok_or_else(|| bad("config has no sim_eps".into()))? as f32;
+                let cnn =
+                    image.map(|spec| Cnn::read(&mut file, "encoder.features_extractor", spec)).transpose()?;
                 let mut layers = Vec::new();
-                let mut n_in = od;
+                let mut n_in = mlp_in;
                 for (k, l) in specs.iter().enumerate() {
                     let act = match l.activation.as_str() {
                         "relu" => Activation::Relu,
@@ -458,6 +491,7 @@ impl Model {
                     );
                 }
                 Net::Proto(ProtoNet {
+                    cnn,
                     encoder: Mlp { layers },
                     n,
                     latent_dim: h,
@@ -493,6 +527,14 @@ impl Model {
 
     pub fn act_dim(&self) -> usize {
         self.info.action_space.dim()
+    }
+
+    /// The CNN's description for image observations.
+    pub fn image_encoder(&self) -> Option<&ImageEncoderSpec> {
+        match &self.net {
+            Net::Sac(s) => s.features.as_ref().map(|c| &c.spec),
+            Net::Proto(p) => p.cnn.as_ref().map(|c| &c.spec),
+        }
     }
 
     pub fn proto(&self) -> Option<&ProtoNet> {

@@ -8,7 +8,8 @@
 
 use anyhow::{Context, Result};
 use inspector_core::device::parse_device;
-use inspector_core::envs::make_env;
+use inspector_core::envs::{make_env, Env};
+use inspector_core::policy::cnn::ImageEncoderSpec;
 use inspector_core::record::RecordSpec;
 use inspector_core::train::{
     train, Agent, MaintainContext, ProtoSacAgent, ReplayBuffer, SacAgent, TrainCallback, TrainOptions,
@@ -72,6 +73,9 @@ enum Which {
         /// EvalCallback keeps a best model), reporting the best and the final one.
         #[arg(long, default_value_t = 0)]
         checkpoint_every: usize,
+        /// Overrides as `train --hp` (e.g. learning_starts=1000 for a 5k-step run).
+        #[arg(long = "hp", value_name = "KEY=VALUE")]
+        overrides: Vec<String>,
     },
     /// Training throughput with recording on (MCAP + Rerun) vs off, runs interleaved.
     Recording {
@@ -101,9 +105,29 @@ pub fn run(a: BenchArgs) -> Result<()> {
         Which::Serve(a) => super::bench_serve::run(a),
         Which::Bridge(a) => bench_bridge::run(a),
         Which::Throughput { env, algo, steps, device } => throughput(&env, &algo, steps, &device),
-        Which::Learn { env, algo, seeds, steps, episodes, threshold, out, device, checkpoint_every } => {
-            learn(&env, &algo, &seeds, steps, episodes, threshold, &out, &device, checkpoint_every)
-        }
+        Which::Learn {
+            env,
+            algo,
+            seeds,
+            steps,
+            episodes,
+            threshold,
+            out,
+            device,
+            checkpoint_every,
+            overrides,
+        } => learn(
+            &env,
+            &algo,
+            &seeds,
+            steps,
+            episodes,
+            threshold,
+            &out,
+            &device,
+            checkpoint_every,
+            &overrides,
+        ),
         Which::Recording { env, algo, steps, record_every, repeats, overrides, device } => {
             recording(&env, &algo, steps, record_every, repeats, &overrides, &device)
         }
@@ -161,10 +185,15 @@ fn throughput_options(
     })
 }
 
-fn agent_for(opts: &TrainOptions, od: usize, ad: usize) -> Result<Box<dyn Agent>> {
+/// The agent `train` would build for `env` (a CNN encoder for frames).
+fn agent_for(opts: &TrainOptions, env: &dyn Env) -> Result<Box<dyn Agent>> {
+    let space = env.observation_space();
+    let (od, ad) = (space.dim() as i64, env.action_space().dim() as i64);
+    let image = ImageEncoderSpec::detect(&env.observation_shape(), space);
+    let (hp, image) = (&opts.hyperparams, image.as_ref());
     Ok(match opts.algo.as_str() {
-        "sac" => Box::new(SacAgent::new(od as i64, ad as i64, &opts.hyperparams, opts.device)?),
-        _ => Box::new(ProtoSacAgent::new(od as i64, ad as i64, &opts.hyperparams, &opts.proto, opts.device)?),
+        "sac" => Box::new(SacAgent::new(od, ad, hp, image, opts.device)?),
+        _ => Box::new(ProtoSacAgent::new(od, ad, hp, &opts.proto, image, opts.device)?),
     })
 }
 
@@ -187,7 +216,7 @@ fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Res
         let train_sps = (s1 - s0) as f64 / (t1 - t0).as_secs_f64();
 
         // The same update and action selection in isolation, on a synthetic buffer.
-        let mut agent = agent_for(&opts, od, ad)?;
+        let mut agent = agent_for(&opts, env.as_ref())?;
         let mut rb = ReplayBuffer::new(10_000, od, ad);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         for k in 0..10_000 {
@@ -207,7 +236,7 @@ fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Res
             agent.update(&rb.sample(256, &mut rng, device));
         }
         let update_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
-        let obs = tch::Tensor::from_slice(rb.observation(0)).view([1, od as i64]).to_device(device);
+        let obs = tch::Tensor::from_slice(&rb.observation(0)).view([1, od as i64]).to_device(device);
         let t = Instant::now();
         for _ in 0..2000 {
             let _ = Vec::<f32>::try_from(agent.act(&obs, false).flatten(0, -1));
@@ -239,9 +268,10 @@ fn learn(
     out: &std::path::Path,
     device: &str,
     checkpoint_every: usize,
+    overrides: &[String],
 ) -> Result<()> {
     let device = parse_device(device)?;
-    let (hp, proto) = super::train::hyperparams(env_id, algo, None, &[])?;
+    let (hp, proto) = super::train::hyperparams(env_id, algo, None, overrides)?;
     let steps = steps.unwrap_or(hp.n_timesteps);
     let mut rows = Vec::new();
     for &seed in seeds {

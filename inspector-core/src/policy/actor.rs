@@ -10,6 +10,7 @@
 //! (`clip_mean=2.0`, SB3's Hardtanh), and `actor.log_std` is the gSDE log std [H, A] over the
 //! last hidden layer's features.
 
+use super::cnn::{ImageEncoder, ImageEncoderSpec};
 use super::gsde::NoiseMatrix;
 use super::mlp::{Linear, Mlp};
 use super::squashed_gaussian::SquashedGaussian;
@@ -33,6 +34,8 @@ pub struct SacSde {
 
 #[derive(Debug)]
 pub struct SacActor {
+    /// Image observations: SB3 CnnPolicy's `actor.features_extractor` before `latent_pi`.
+    pub features: Option<ImageEncoder>,
     pub latent_pi: Mlp,
     /// Fused mean / log-std head: rows [0, A) are `mu`, rows [A, 2A) are `log_std`
     /// (the mean alone with gSDE).
@@ -49,8 +52,11 @@ impl SacActor {
         act_dim: i64,
         net_arch: &[i64],
         sde: Option<(f64, bool)>,
+        image: Option<&ImageEncoderSpec>,
     ) -> Self {
-        let latent_pi = Mlp::new(&(path / "latent_pi"), obs_dim, net_arch, true);
+        let features = image.map(|spec| ImageEncoder::new(&(path / "features_extractor"), spec));
+        let mlp_in = features.as_ref().map(|e| e.spec.features_dim as i64).unwrap_or(obs_dim);
+        let latent_pi = Mlp::new(&(path / "latent_pi"), mlp_in, net_arch, true);
         let hidden = latent_pi.output_dim();
         let head = Linear::new(path, "head", hidden, if sde.is_some() { act_dim } else { 2 * act_dim });
         let sde = sde.map(|(init, full_std)| SacSde {
@@ -62,12 +68,20 @@ impl SacActor {
             full_std,
             noise: NoiseMatrix::new(hidden, act_dim, path.device()),
         });
-        Self { latent_pi, head, act_dim, sde }
+        Self { features, latent_pi, head, act_dim, sde }
+    }
+
+    /// latent_pi(features(obs)): the last hidden layer's activations.
+    pub fn latent(&self, obs: &Tensor) -> Tensor {
+        match &self.features {
+            Some(cnn) => self.latent_pi.forward(&cnn.forward(obs)),
+            None => self.latent_pi.forward(obs),
+        }
     }
 
     /// The action distribution for a batch of observations [B, obs_dim] (without gSDE).
     pub fn dist(&self, obs: &Tensor) -> SquashedGaussian {
-        let out = self.head.forward(&self.latent_pi.forward(obs));
+        let out = self.head.forward(&self.latent(obs));
         let parts = out.split(self.act_dim, -1);
         let log_std = parts[1].clamp(LOG_STD_MIN, LOG_STD_MAX);
         SquashedGaussian::new(parts[0].shallow_clone(), log_std)
@@ -79,7 +93,7 @@ impl SacActor {
         match &self.sde {
             None => self.dist(obs).rsample_with_log_prob(),
             Some(sde) => {
-                let latent = self.latent_pi.forward(obs);
+                let latent = self.latent(obs);
                 let mean = self.head.forward(&latent).clamp(-SDE_CLIP_MEAN, SDE_CLIP_MEAN);
                 let std = sde.log_std.exp();
                 let std = if sde.full_std { std } else { std.expand([-1, self.act_dim], false) };
@@ -92,20 +106,16 @@ impl SacActor {
     pub fn mode(&self, obs: &Tensor) -> Tensor {
         match &self.sde {
             None => self.dist(obs).mode(),
-            Some(_) => {
-                self.head.forward(&self.latent_pi.forward(obs)).clamp(-SDE_CLIP_MEAN, SDE_CLIP_MEAN).tanh()
-            }
+            Some(_) => self.head.forward(&self.latent(obs)).clamp(-SDE_CLIP_MEAN, SDE_CLIP_MEAN).tanh(),
         }
     }
 
     /// Every trainable tensor, in a fixed order (for the optimiser).
     pub fn parameters(&self) -> Vec<Tensor> {
-        let mut v: Vec<Tensor> = self
-            .latent_pi
-            .layers
-            .iter()
-            .flat_map(|l| [l.weight.shallow_clone(), l.bias.shallow_clone()])
-            .collect();
+        let mut v: Vec<Tensor> = self.features.as_ref().map(|e| e.parameters()).unwrap_or_default();
+        v.extend(
+            self.latent_pi.layers.iter().flat_map(|l| [l.weight.shallow_clone(), l.bias.shallow_clone()]),
+        );
         v.push(self.head.weight.shallow_clone());
         v.push(self.head.bias.shallow_clone());
         if let Some(sde) = &self.sde {
@@ -123,7 +133,10 @@ impl SacActor {
 
     /// Tensors under SB3's state_dict names (prefix `actor.`).
     pub fn state_dict(&self) -> Vec<(String, Tensor)> {
-        let mut out = Vec::new();
+        let mut out = match &self.features {
+            Some(cnn) => cnn.state_dict("actor.features_extractor"),
+            None => Vec::new(),
+        };
         for (k, l) in self.latent_pi.layers.iter().enumerate() {
             out.push((format!("actor.latent_pi.{}.weight", 2 * k), l.weight.detach()));
             out.push((format!("actor.latent_pi.{}.bias", 2 * k), l.bias.detach()));
@@ -145,6 +158,9 @@ impl SacActor {
     /// Copies tensors saved by [`Self::state_dict`] into this actor.
     pub fn load_state_dict(&mut self, t: &TensorMap) -> Result<()> {
         tch::no_grad(|| -> Result<()> {
+            if let Some(cnn) = &mut self.features {
+                cnn.load_state_dict(t, "actor.features_extractor")?;
+            }
             for (k, l) in self.latent_pi.layers.iter_mut().enumerate() {
                 t.copy_into(&format!("actor.latent_pi.{}.weight", 2 * k), &mut l.weight)?;
                 t.copy_into(&format!("actor.latent_pi.{}.bias", 2 * k), &mut l.bias)?;

@@ -1,6 +1,7 @@
 //! ProtoSAC's encoders: the state encoder f_s (shared by the ProtoActor and the critics) and
 //! the action encoder f_a of the critic (paper Section 4, Figure 1).
 
+use super::cnn::{ImageEncoder, ImageEncoderSpec};
 use super::mlp::{Linear, Mlp};
 use crate::checkpoint::{copy_checked, LayerSpec, TensorMap};
 use crate::error::Result;
@@ -14,8 +15,12 @@ use tch::{nn, Tensor};
 /// (for d ≫ 1 it is ≈ 1/d for every prototype). A critic-trained linear output drifts to norms
 /// of ~30 (measured on Pendulum: distances 14–33, P nearly uniform); normalising and bounding z
 /// keeps ‖z‖ ≈ √H·0.6 and distances in the range where prototypes can tell states apart.
+///
+/// For image observations a CNN ([`ImageEncoder`], `{prefix}.features_extractor.*`) comes
+/// first and the MLP starts from its features.
 #[derive(Debug)]
 pub struct StateEncoder {
+    pub image: Option<ImageEncoder>,
     pub mlp: Mlp,
 }
 
@@ -29,14 +34,32 @@ pub fn layernorm_tanh(x: &Tensor) -> Tensor {
 }
 
 impl StateEncoder {
-    pub fn new(path: &nn::Path, obs_dim: i64, hidden: &[i64], latent_dim: i64) -> Self {
+    pub fn new(
+        path: &nn::Path,
+        obs_dim: i64,
+        hidden: &[i64],
+        latent_dim: i64,
+        image: Option<&ImageEncoderSpec>,
+    ) -> Self {
         let mut sizes = hidden.to_vec();
         sizes.push(latent_dim);
-        Self { mlp: Mlp::new(path, obs_dim, &sizes, false) }
+        let image = image.map(|spec| ImageEncoder::new(&(path / "features_extractor"), spec));
+        let mlp_in = image.as_ref().map(|e| e.spec.features_dim as i64).unwrap_or(obs_dim);
+        Self { image, mlp: Mlp::new(path, mlp_in, &sizes, false) }
     }
 
     pub fn forward(&self, obs: &Tensor) -> Tensor {
-        layernorm_tanh(&self.mlp.forward(obs))
+        match &self.image {
+            Some(cnn) => layernorm_tanh(&self.mlp.forward(&cnn.forward(obs))),
+            None => layernorm_tanh(&self.mlp.forward(obs)),
+        }
+    }
+
+    /// Every trainable tensor: the CNN's (if any), then the MLP's.
+    pub fn parameters(&self) -> Vec<Tensor> {
+        let mut v = self.image.as_ref().map(|e| e.parameters()).unwrap_or_default();
+        v.extend(self.mlp.layers.iter().flat_map(|l| [l.weight.shallow_clone(), l.bias.shallow_clone()]));
+        v
     }
 
     /// The config's description of each layer, in order.
@@ -56,7 +79,10 @@ impl StateEncoder {
 
     /// `{prefix}.{k}.weight` / `.bias`, k = 0, 1, … in order.
     pub fn state_dict(&self, prefix: &str) -> Vec<(String, Tensor)> {
-        let mut out = Vec::new();
+        let mut out = match &self.image {
+            Some(cnn) => cnn.state_dict(&format!("{prefix}.features_extractor")),
+            None => Vec::new(),
+        };
         for (k, l) in self.mlp.layers.iter().enumerate() {
             out.push((format!("{prefix}.{k}.weight"), l.weight.detach().copy()));
             out.push((format!("{prefix}.{k}.bias"), l.bias.detach().copy()));
@@ -65,6 +91,9 @@ impl StateEncoder {
     }
 
     pub fn load_state_dict(&mut self, t: &TensorMap, prefix: &str) -> Result<()> {
+        if let Some(cnn) = &mut self.image {
+            cnn.load_state_dict(t, &format!("{prefix}.features_extractor"))?;
+        }
         for (k, l) in self.mlp.layers.iter_mut().enumerate() {
             t.copy_into(&format!("{prefix}.{k}.weight"), &mut l.weight)?;
             t.copy_into(&format!("{prefix}.{k}.bias"), &mut l.bias)?;

@@ -4,10 +4,12 @@
 //! - [`actor`]: the SAC actor (MLP → mean, log std);
 //! - [`critic`]: twin Q-networks evaluated as one batched ensemble;
 //! - [`proto_actor`]: the ProtoActor of ProtoSAC (eq. 8–11, 13–15);
+//! - [`cnn`]: the CNN encoder of image observations (SB3's NatureCNN);
 //! - [`encoders`]: ProtoSAC's state encoder f_s and action encoder f_a;
 //! - [`gsde`]: generalised state-dependent exploration (SB3 semantics).
 
 pub mod actor;
+pub mod cnn;
 pub mod critic;
 pub mod encoders;
 pub mod gsde;

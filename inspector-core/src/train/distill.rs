@@ -1103,6 +1103,7 @@ fn export_config(
         observation_space: tc.observation_space.clone(),
         action_space: tc.action_space.clone(),
         architecture: Architecture {
+            image_encoder: None,
             actor_net_arch: vec![],
             critic_net_arch: vec![],
             n_critics: 0,

@@ -27,6 +27,7 @@ use crate::checkpoint::{Architecture, TensorMap};
 use crate::envs::BoxSpace;
 use crate::error::{CoreError, Result};
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
+use crate::policy::cnn::ImageEncoderSpec;
 use crate::policy::critic::TwinCritic;
 use crate::policy::encoders::{ActionEncoder, StateEncoder};
 use crate::policy::gsde::NoiseMatrix;
@@ -46,9 +47,22 @@ struct ProtoCritic {
 }
 
 impl ProtoCritic {
-    fn new(path: &nn::Path, obs_dim: i64, act_dim: i64, hp: &SacHyperparams, php: &ProtoHyperparams) -> Self {
+    fn new(
+        path: &nn::Path,
+        obs_dim: i64,
+        act_dim: i64,
+        hp: &SacHyperparams,
+        php: &ProtoHyperparams,
+        image: Option<&ImageEncoderSpec>,
+    ) -> Self {
         Self {
-            encoder: StateEncoder::new(&(path / "encoder"), obs_dim, &php.encoder_arch, php.latent_dim),
+            encoder: StateEncoder::new(
+                &(path / "encoder"),
+                obs_dim,
+                &php.encoder_arch,
+                php.latent_dim,
+                image,
+            ),
             action_encoder: ActionEncoder::new(&(path / "action_encoder"), act_dim, php.action_latent_dim),
             q: TwinCritic::new(&(path / "q"), php.latent_dim + php.action_latent_dim, &hp.net_arch, 2),
         }
@@ -59,15 +73,9 @@ impl ProtoCritic {
         self.q.forward(&Tensor::cat(&[z, &self.action_encoder.forward(actions)], 1))
     }
 
-    /// Every trainable tensor in a fixed order: f_s layers, f_a, the twin MLP.
+    /// Every trainable tensor in a fixed order: f_s (its CNN, then its layers), f_a, the twin MLP.
     fn parameters(&self) -> Vec<Tensor> {
-        let mut v: Vec<Tensor> = self
-            .encoder
-            .mlp
-            .layers
-            .iter()
-            .flat_map(|l| [l.weight.shallow_clone(), l.bias.shallow_clone()])
-            .collect();
+        let mut v = self.encoder.parameters();
         v.push(self.action_encoder.layer.weight.shallow_clone());
         v.push(self.action_encoder.layer.bias.shallow_clone());
         v.extend(self.q.parameters().map(|t| t.shallow_clone()));
@@ -120,6 +128,7 @@ impl ProtoSacAgent {
         act_dim: i64,
         hp: &SacHyperparams,
         php: &ProtoHyperparams,
+        image: Option<&ImageEncoderSpec>,
         device: Device,
     ) -> Result<Self> {
         hp.validate()?;
@@ -144,10 +153,10 @@ impl ProtoSacAgent {
         }
         let actor_opt = FlatAdam::new(FlatParams::new(actor_params), hp.learning_rate);
         let critic_vs = nn::VarStore::new(device);
-        let critic = ProtoCritic::new(&critic_vs.root(), obs_dim, act_dim, hp, php);
+        let critic = ProtoCritic::new(&critic_vs.root(), obs_dim, act_dim, hp, php, image);
         let critic_opt = FlatAdam::new(FlatParams::new(critic.parameters()), hp.learning_rate);
         let mut target_vs = nn::VarStore::new(device);
-        let critic_target = ProtoCritic::new(&target_vs.root(), obs_dim, act_dim, hp, php);
+        let critic_target = ProtoCritic::new(&target_vs.root(), obs_dim, act_dim, hp, php, image);
         target_vs.freeze();
         // Same struct, same order: the flat buffers line up parameter by parameter.
         let target_flat = FlatParams::new(critic_target.parameters());
@@ -444,6 +453,7 @@ impl Agent for ProtoSacAgent {
             action_encoder: Some(self.critic.action_encoder.spec()),
             n_prototypes: Some(self.php.n_prototypes),
             latent_dim: Some(self.php.latent_dim),
+            image_encoder: self.critic.encoder.image.as_ref().map(|e| e.spec.clone()),
         }
     }
 

@@ -1,5 +1,9 @@
 //! The replay buffer (SB3 `ReplayBuffer`, `optimize_memory_usage=False`): a ring of
-//! transitions stored as flat f32 rows, sampled uniformly with replacement.
+//! transitions stored as flat rows, sampled uniformly with replacement.
+//!
+//! Observations are f32, or bytes for image observations ([`ReplayBuffer::with_pixel_storage`]:
+//! SB3 likewise stores the observation space's uint8): a CarRacing transition is then 55 KB
+//! instead of 221 KB.
 //!
 //! `dones` holds `terminated` only: a truncated (time-limit) transition bootstraps from its
 //! next observation, as SB3's `handle_timeout_termination=True` arranges.
@@ -16,12 +20,44 @@ pub struct Batch {
     pub dones: Tensor,
 }
 
+/// Observation rows: f32, or pixels 0–255 as bytes.
+enum ObsStore {
+    F32(Vec<f32>),
+    U8(Vec<u8>),
+}
+
+impl ObsStore {
+    fn push(&mut self, row: &[f32]) {
+        match self {
+            ObsStore::F32(v) => v.extend_from_slice(row),
+            ObsStore::U8(v) => v.extend(row.iter().map(|&x| pixel(x))),
+        }
+    }
+    fn set(&mut self, at: usize, row: &[f32]) {
+        match self {
+            ObsStore::F32(v) => v[at..at + row.len()].copy_from_slice(row),
+            ObsStore::U8(v) => v[at..at + row.len()].iter_mut().zip(row).for_each(|(d, &x)| *d = pixel(x)),
+        }
+    }
+    fn extend_into(&self, at: usize, len: usize, out: &mut Vec<f32>) {
+        match self {
+            ObsStore::F32(v) => out.extend_from_slice(&v[at..at + len]),
+            ObsStore::U8(v) => out.extend(v[at..at + len].iter().map(|&b| b as f32)),
+        }
+    }
+}
+
+/// A pixel value as a byte (frames hold whole numbers in [0, 255]).
+fn pixel(x: f32) -> u8 {
+    x.round().clamp(0.0, 255.0) as u8
+}
+
 pub struct ReplayBuffer {
     capacity: usize,
     obs_dim: usize,
     act_dim: usize,
-    obs: Vec<f32>,
-    next_obs: Vec<f32>,
+    obs: ObsStore,
+    next_obs: ObsStore,
     actions: Vec<f32>,
     rewards: Vec<f32>,
     dones: Vec<f32>,
@@ -39,8 +75,8 @@ impl ReplayBuffer {
             capacity,
             obs_dim,
             act_dim,
-            obs: Vec::new(),
-            next_obs: Vec::new(),
+            obs: ObsStore::F32(Vec::new()),
+            next_obs: ObsStore::F32(Vec::new()),
             actions: Vec::new(),
             rewards: Vec::new(),
             dones: Vec::new(),
@@ -48,6 +84,15 @@ impl ReplayBuffer {
             pos: 0,
             len: 0,
         }
+    }
+
+    /// Stores observations as bytes: for frames whose values are whole numbers in [0, 255]
+    /// (others would be rounded and clamped). Call before adding anything.
+    pub fn with_pixel_storage(mut self) -> Self {
+        debug_assert!(self.is_empty());
+        self.obs = ObsStore::U8(Vec::new());
+        self.next_obs = ObsStore::U8(Vec::new());
+        self
     }
 
     pub fn len(&self) -> usize {
@@ -71,8 +116,8 @@ impl ReplayBuffer {
         debug_assert_eq!(action.len(), self.act_dim);
         let done = if terminated { 1.0 } else { 0.0 };
         if self.len < self.capacity {
-            self.obs.extend_from_slice(obs);
-            self.next_obs.extend_from_slice(next_obs);
+            self.obs.push(obs);
+            self.next_obs.push(next_obs);
             self.actions.extend_from_slice(action);
             self.rewards.push(reward as f32);
             self.dones.push(done);
@@ -80,8 +125,8 @@ impl ReplayBuffer {
             self.len += 1;
         } else {
             let (o, a) = (self.pos * self.obs_dim, self.pos * self.act_dim);
-            self.obs[o..o + self.obs_dim].copy_from_slice(obs);
-            self.next_obs[o..o + self.obs_dim].copy_from_slice(next_obs);
+            self.obs.set(o, obs);
+            self.next_obs.set(o, next_obs);
             self.actions[a..a + self.act_dim].copy_from_slice(action);
             self.rewards[self.pos] = reward as f32;
             self.dones[self.pos] = done;
@@ -91,8 +136,10 @@ impl ReplayBuffer {
     }
 
     /// Observation row `i` (in storage order).
-    pub fn observation(&self, i: usize) -> &[f32] {
-        &self.obs[i * self.obs_dim..(i + 1) * self.obs_dim]
+    pub fn observation(&self, i: usize) -> Vec<f32> {
+        let mut out = Vec::with_capacity(self.obs_dim);
+        self.obs.extend_into(i * self.obs_dim, self.obs_dim, &mut out);
+        out
     }
 
     /// The env step at which row `i`'s observation was seen.
@@ -117,7 +164,10 @@ impl ReplayBuffer {
 
     /// Observations of rows `idx` as a [len, obs_dim] tensor.
     pub fn observations(&self, idx: &[usize], device: Device) -> Tensor {
-        let flat: Vec<f32> = idx.iter().flat_map(|&i| self.observation(i).iter().copied()).collect();
+        let mut flat = Vec::with_capacity(idx.len() * self.obs_dim);
+        for &i in idx {
+            self.obs.extend_into(i * self.obs_dim, self.obs_dim, &mut flat);
+        }
         Tensor::from_slice(&flat).view([idx.len() as i64, self.obs_dim as i64]).to_device(device)
     }
 
@@ -132,8 +182,8 @@ impl ReplayBuffer {
         let mut dones = Vec::with_capacity(batch_size);
         for _ in 0..batch_size {
             let i = rng.gen_range(0..self.len);
-            obs.extend_from_slice(&self.obs[i * od..(i + 1) * od]);
-            next_obs.extend_from_slice(&self.next_obs[i * od..(i + 1) * od]);
+            self.obs.extend_into(i * od, od, &mut obs);
+            self.next_obs.extend_into(i * od, od, &mut next_obs);
             actions.extend_from_slice(&self.actions[i * ad..(i + 1) * ad]);
             rewards.push(self.rewards[i]);
             dones.push(self.dones[i]);
@@ -165,6 +215,13 @@ mod tests {
         assert_eq!(rb.len(), 3);
         // Rows 0 and 1 were overwritten by transitions 3 and 4.
         let stored: Vec<f32> = (0..3).map(|i| rb.observation(i)[0]).collect();
+        // Pixel storage gives back the same whole numbers.
+        let mut px = ReplayBuffer::new(2, 2, 1).with_pixel_storage();
+        px.add(&[0.0, 255.0], &[17.0, 3.0], &[0.5], 1.0, false, 0);
+        assert_eq!(
+            (px.observation(0), px.sample(1, &mut rand::thread_rng(), Device::Cpu).next_obs.size()),
+            (vec![0.0, 255.0], vec![1, 2])
+        );
         assert_eq!(stored, vec![3.0, 4.0, 2.0]);
         assert_eq!((rb.step_of(0), rb.step_of(2)), (3, 2));
         // Most recent last: transitions 3 and 4, then all three.

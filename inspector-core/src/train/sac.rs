@@ -11,6 +11,11 @@
 //! ensemble; in step 5 the critic weights stop tracking gradients, so backward computes only
 //! ∂Q/∂a instead of also the (discarded) critic weight gradients; log α has a closed-form
 //! gradient and a scalar Adam instead of an autograd graph.
+//!
+//! Image observations (SB3 `CnnPolicy`, `share_features_extractor=False`): the actor has its
+//! own CNN; the critics share one (`critic.features_extractor`, trained by the critic loss,
+//! Polyak-averaged into `critic_target.features_extractor`). In step 5 the critic's features
+//! are computed without gradients: they do not depend on the actor.
 
 use super::agent::Agent;
 use super::bellman::{critic_loss, soft_target};
@@ -21,6 +26,7 @@ use crate::checkpoint::{Architecture, TensorMap};
 use crate::error::Result;
 use crate::hyperparams::SacHyperparams;
 use crate::policy::actor::SacActor;
+use crate::policy::cnn::{features, ImageEncoder, ImageEncoderSpec};
 use crate::policy::critic::TwinCritic;
 use tch::nn;
 use tch::{Device, Kind, Tensor};
@@ -50,6 +56,9 @@ pub struct SacAgent {
     actor_opt: FlatAdam,
     _critic_vs: nn::VarStore,
     pub critic: TwinCritic,
+    /// Image observations: the critics' CNN and its target copy.
+    pub critic_features: Option<ImageEncoder>,
+    pub target_features: Option<ImageEncoder>,
     critic_opt: FlatAdam,
     pub critic_target: TwinCritic,
     /// The target critic's parameters as one buffer (one-op Polyak update).
@@ -59,20 +68,35 @@ pub struct SacAgent {
 }
 
 impl SacAgent {
-    pub fn new(obs_dim: i64, act_dim: i64, hp: &SacHyperparams, device: Device) -> Result<Self> {
+    /// `image`: the CNN for image observations (see the module doc), `None` for vectors.
+    pub fn new(
+        obs_dim: i64,
+        act_dim: i64,
+        hp: &SacHyperparams,
+        image: Option<&ImageEncoderSpec>,
+        device: Device,
+    ) -> Result<Self> {
         hp.validate()?;
         let actor_vs = nn::VarStore::new(device);
         let sde = hp.use_sde.then_some((hp.log_std_init, hp.full_std));
-        let actor = SacActor::new(&actor_vs.root(), obs_dim, act_dim, &hp.net_arch, sde);
+        let actor = SacActor::new(&actor_vs.root(), obs_dim, act_dim, &hp.net_arch, sde, image);
         let actor_opt = FlatAdam::new(FlatParams::new(actor.parameters()), hp.learning_rate);
         let critic_vs = nn::VarStore::new(device);
-        let critic = TwinCritic::new(&critic_vs.root(), obs_dim + act_dim, &hp.net_arch, 2);
-        let critic_opt = FlatAdam::new(
-            FlatParams::new(critic.parameters().map(|t| t.shallow_clone()).collect()),
-            hp.learning_rate,
-        );
+        let critic_features =
+            image.map(|spec| ImageEncoder::new(&(critic_vs.root() / "features_extractor"), spec));
+        let critic_in = image.map(|s| s.features_dim as i64).unwrap_or(obs_dim);
+        let critic = TwinCritic::new(&critic_vs.root(), critic_in + act_dim, &hp.net_arch, 2);
+        let target_features = critic_features.as_ref().map(|e| e.detached_copy());
+        // The same order in the critic's and the target's flat buffers (Polyak update).
+        let with_features = |c: &TwinCritic, f: &Option<ImageEncoder>| -> Vec<Tensor> {
+            let mut v: Vec<Tensor> = c.parameters().map(|t| t.shallow_clone()).collect();
+            v.extend(f.as_ref().map(|e| e.parameters()).unwrap_or_default());
+            v
+        };
+        let critic_opt =
+            FlatAdam::new(FlatParams::new(with_features(&critic, &critic_features)), hp.learning_rate);
         let critic_target = critic.detached_copy();
-        let target_flat = FlatParams::new(critic_target.parameters().map(|t| t.shallow_clone()).collect());
+        let target_flat = FlatParams::new(with_features(&critic_target, &target_features));
         let entropy = EntropyCoef::new(hp, act_dim);
         Ok(Self {
             device,
@@ -84,6 +108,8 @@ impl SacAgent {
             actor_opt,
             _critic_vs: critic_vs,
             critic,
+            critic_features,
+            target_features,
             critic_opt,
             critic_target,
             target_flat,
@@ -122,18 +148,24 @@ impl SacAgent {
         // 3. Soft Bellman target (eq. 4).
         let target_q: Tensor = tch::no_grad(|| {
             let (next_actions, next_log_prob) = self.actor.sample_with_log_prob(&batch.next_obs);
-            let next_q = self.critic_target.min_q(&Tensor::cat(&[&batch.next_obs, &next_actions], 1));
+            let next_s = features(self.target_features.as_ref(), &batch.next_obs);
+            let next_q = self.critic_target.min_q(&Tensor::cat(&[&next_s, &next_actions], 1));
             soft_target(&batch.rewards, &batch.dones, self.hp.gamma, &next_q, &next_log_prob, ent_coef)
         });
 
         // 4. Critic loss (eq. 5).
-        let q = self.critic.forward(&Tensor::cat(&[&batch.obs, &batch.actions], 1));
+        let s = features(self.critic_features.as_ref(), &batch.obs);
+        let q = self.critic.forward(&Tensor::cat(&[&s, &batch.actions], 1));
         let critic_loss = critic_loss(&q, &target_q);
         self.critic_opt.backward_step(&critic_loss);
 
         // 5. Actor loss (eq. 6) through the updated critics. Gradients go to the actor's
         // parameters only: autograd computes ∂Q/∂a but no critic weight gradients.
-        let min_q_pi = self.critic.min_q(&Tensor::cat(&[&batch.obs, &actions_pi], 1));
+        let s = match &self.critic_features {
+            Some(cnn) => tch::no_grad(|| cnn.forward(&batch.obs)),
+            None => batch.obs.shallow_clone(),
+        };
+        let min_q_pi = self.critic.min_q(&Tensor::cat(&[&s, &actions_pi], 1));
         let actor_loss = (log_prob * ent_coef - min_q_pi).mean(Kind::Float);
         self.actor_opt.backward_step(&actor_loss);
 
@@ -163,6 +195,7 @@ impl SacAgent {
             action_encoder: None,
             n_prototypes: None,
             latent_dim: None,
+            image_encoder: self.actor.features.as_ref().map(|e| e.spec.clone()),
         }
     }
 
@@ -171,6 +204,10 @@ impl SacAgent {
         let mut out = self.actor.state_dict();
         out.extend(self.critic.state_dict("critic"));
         out.extend(self.critic_target.state_dict("critic_target"));
+        if let (Some(c), Some(t)) = (&self.critic_features, &self.target_features) {
+            out.extend(c.state_dict("critic.features_extractor"));
+            out.extend(t.state_dict("critic_target.features_extractor"));
+        }
         out.push(("log_ent_coef".into(), Tensor::from_slice(&[self.ent_coef().ln() as f32])));
         out.extend(self.actor_opt.state_dict("optimizer.actor"));
         out.extend(self.critic_opt.state_dict("optimizer.critic"));
@@ -182,6 +219,10 @@ impl SacAgent {
         self.actor.load_state_dict(t)?;
         self.critic.load_state_dict(t, "critic")?;
         self.critic_target.load_state_dict(t, "critic_target")?;
+        if let (Some(c), Some(tf)) = (&mut self.critic_features, &mut self.target_features) {
+            c.load_state_dict(t, "critic.features_extractor")?;
+            tf.load_state_dict(t, "critic_target.features_extractor")?;
+        }
         self.actor_opt.load_state_dict(t, "optimizer.actor")?;
         self.critic_opt.load_state_dict(t, "optimizer.critic")?;
         self.entropy.set_log_alpha(t.get("log_ent_coef")?.double_value(&[0]));

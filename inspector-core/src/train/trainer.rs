@@ -23,6 +23,7 @@ use crate::envs::{make_env, BoxSpace};
 use crate::error::{CoreError, Result};
 use crate::eval::{evaluate, load_policy, EvalResult};
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
+use crate::policy::cnn::ImageEncoderSpec;
 use crate::record::{self, EpisodeRecord, EvalRecord, FanOut, RecordSpec, Recorder, RunInfo, UpdateRecord};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -99,11 +100,15 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let obs_space = env.observation_space().clone();
     let act_space = env.action_space().clone();
     let (od, ad) = (obs_space.dim(), act_space.dim());
+    // Frames (H × W × C in [0, 255], e.g. CarRacing-v3) get a CNN encoder (policy/cnn.rs).
+    let image = ImageEncoderSpec::detect(&env.observation_shape(), &obs_space);
 
     tch::manual_seed(opts.seed as i64);
     let mut agent: Box<dyn Agent> = match opts.algo.as_str() {
-        "sac" => Box::new(SacAgent::new(od as i64, ad as i64, hp, opts.device)?),
-        "protosac" => Box::new(ProtoSacAgent::new(od as i64, ad as i64, hp, &opts.proto, opts.device)?),
+        "sac" => Box::new(SacAgent::new(od as i64, ad as i64, hp, image.as_ref(), opts.device)?),
+        "protosac" => {
+            Box::new(ProtoSacAgent::new(od as i64, ad as i64, hp, &opts.proto, image.as_ref(), opts.device)?)
+        }
         other => {
             return Err(CoreError::Invalid(format!("unknown algo `{other}` (available: sac, protosac)")))
         }
@@ -163,6 +168,10 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     };
 
     let mut buffer = ReplayBuffer::new(hp.buffer_size, od, ad);
+    if image.is_some() {
+        // Frames are bytes: a quarter of the memory, as SB3 keeps the space's uint8.
+        buffer = buffer.with_pixel_storage();
+    }
     let mut obs = env.reset(Some(opts.seed));
     let (mut ep_return, mut ep_len) = (0.0f64, 0usize);
     let mut progress = TrainProgress {

@@ -70,7 +70,10 @@ pub async fn limit_uri(req: Request, next: Next) -> Response {
     if len > MAX_URI_BYTES {
         return ApiError::Status(
             StatusCode::URI_TOO_LONG,
-            format!("the request URI is {len} bytes; the limit is {MAX_URI_BYTES}"),
+            format!(
+                "the request URI is {len} bytes; the limit is {MAX_URI_BYTES} (send large states, \
+                 e.g. image observations, as JSON: POST /api/models/{{id}}/explain {{\"states\": [[...]]}})"
+            ),
         )
         .into_response();
     }

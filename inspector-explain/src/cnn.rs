@@ -1,0 +1,291 @@
+//! Image observations: the CNN encoder's description (shared with inspector-core, which trains
+//! it in tch) and its forward pass without libtorch.
+//!
+//! The network is Stable-Baselines3's `NatureCNN` (Mnih et al. 2015): three unpadded
+//! convolutions with ReLU, flattened in PyTorch's C·H·W order, then a linear layer with ReLU
+//! to `features_dim`. What it is given is the observation exactly as the env returns it — an
+//! H × W × C frame of 0–255 values, flattened row-major — transposed to C × H × W and scaled by
+//! `scale` (SB3's `normalize_images`: 1/255) inside the network, so replay buffers, prototype
+//! source states and the explanation API all carry raw frames and a source state *is* its
+//! image.
+//!
+//! Tensor names follow SB3's `features_extractor`: `{prefix}.cnn.{0,2,4}.weight`
+//! `[out, in, k, k]` and `.bias` `[out]`, `{prefix}.linear.0.weight` `[features_dim, flat]` and
+//! `.bias`.
+
+use crate::error::{ExplainError, Result};
+use crate::model::{dot, Activation, Dense};
+use crate::model_file::ModelFile;
+use inspector_envs::{BoxSpace, RgbImage};
+use serde::{Deserialize, Serialize};
+
+/// One unpadded convolution, followed by ReLU.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ConvSpec {
+    pub out_channels: usize,
+    pub kernel: usize,
+    pub stride: usize,
+}
+
+/// The CNN encoder of image observations (`architecture.image_encoder` in checkpoint configs).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ImageEncoderSpec {
+    /// The observation's layout: `height × width × channels`, flattened row-major (HWC).
+    pub height: usize,
+    pub width: usize,
+    pub channels: usize,
+    /// Pixels are multiplied by this before the first convolution (1/255).
+    pub scale: f32,
+    pub conv: Vec<ConvSpec>,
+    /// Width of the linear layer (ReLU) after the flattened convolutions.
+    pub features_dim: usize,
+}
+
+impl ImageEncoderSpec {
+    /// SB3's NatureCNN for `height × width × channels` frames: 32 8×8/4, 64 4×4/2, 64 3×3/1,
+    /// then 512 features.
+    pub fn nature_cnn(height: usize, width: usize, channels: usize) -> Self {
+        Self {
+            height,
+            width,
+            channels,
+            scale: 1.0 / 255.0,
+            conv: vec![
+                ConvSpec { out_channels: 32, kernel: 8, stride: 4 },
+                ConvSpec { out_channels: 64, kernel: 4, stride: 2 },
+                ConvSpec { out_channels: 64, kernel: 3, stride: 1 },
+            ],
+            features_dim: 512,
+        }
+    }
+
+    /// An image observation space, as SB3's `is_image_space` decides it: three dimensions
+    /// (H, W, C) with 1–4 channels and bounds exactly [0, 255]. Then NatureCNN, when the frame
+    /// is big enough for it (36 × 36).
+    pub fn detect(shape: &[usize], space: &BoxSpace) -> Option<Self> {
+        let [h, w, c] = *shape else { return None };
+        let pixel_bounds = space.low.iter().all(|&l| l == 0.0) && space.high.iter().all(|&u| u == 255.0);
+        if !(1..=4).contains(&c) || !pixel_bounds || h * w * c != space.dim() {
+            return None;
+        }
+        let spec = Self::nature_cnn(h, w, c);
+        spec.validate().ok().map(|_| spec)
+    }
+
+    /// A frame (H × W × C values 0–255) as an RGB image: grayscale channels replicated, a
+    /// fourth (alpha) channel dropped.
+    pub fn frame_to_rgb(&self, obs: &[f32]) -> RgbImage {
+        let px = |v: f32| v.round().clamp(0.0, 255.0) as u8;
+        let data = obs
+            .chunks_exact(self.channels)
+            .flat_map(|p| if p.len() >= 3 { [px(p[0]), px(p[1]), px(p[2])] } else { [px(p[0]); 3] })
+            .collect();
+        RgbImage { width: self.width as u32, height: self.height as u32, data }
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.height * self.width * self.channels
+    }
+
+    /// (channels, height, width) after each convolution.
+    pub fn conv_shapes(&self) -> Vec<(usize, usize, usize)> {
+        let (mut h, mut w) = (self.height, self.width);
+        self.conv
+            .iter()
+            .map(|c| {
+                h = (h.saturating_sub(c.kernel)) / c.stride.max(1) + 1;
+                w = (w.saturating_sub(c.kernel)) / c.stride.max(1) + 1;
+                (c.out_channels, h, w)
+            })
+            .collect()
+    }
+
+    /// Inputs of the linear layer: the last convolution's outputs, flattened.
+    pub fn flat_dim(&self) -> usize {
+        self.conv_shapes().last().map(|&(c, h, w)| c * h * w).unwrap_or(self.obs_dim())
+    }
+
+    /// Every layer must fit in what the previous one gives.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        if self.height == 0 || self.width == 0 || self.channels == 0 || self.features_dim == 0 {
+            return Err("image_encoder: height, width, channels and features_dim must be positive".into());
+        }
+        if !(self.scale.is_finite() && self.scale > 0.0) {
+            return Err("image_encoder: scale must be finite and positive".into());
+        }
+        let (mut h, mut w) = (self.height, self.width);
+        for (k, c) in self.conv.iter().enumerate() {
+            if c.out_channels == 0 || c.kernel == 0 || c.stride == 0 {
+                return Err(format!("image_encoder: convolution {k} has a zero size"));
+            }
+            if c.kernel > h || c.kernel > w {
+                return Err(format!(
+                    "image_encoder: convolution {k}'s {0}×{0} kernel exceeds its {h}×{w} input",
+                    c.kernel
+                ));
+            }
+            h = (h - c.kernel) / c.stride + 1;
+            w = (w - c.kernel) / c.stride + 1;
+        }
+        Ok(())
+    }
+}
+
+/// One convolution's weights, kept as `[out, in·k·k]` rows (PyTorch's layout flattened).
+#[derive(Clone, Debug)]
+struct Conv {
+    spec: ConvSpec,
+    in_channels: usize,
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+}
+
+/// A loaded CNN encoder.
+#[derive(Clone, Debug)]
+pub struct Cnn {
+    pub spec: ImageEncoderSpec,
+    convs: Vec<Conv>,
+    linear: Dense,
+}
+
+impl Cnn {
+    /// Reads `{prefix}.cnn.*` and `{prefix}.linear.0.*` for `spec`.
+    pub fn read(file: &mut ModelFile, prefix: &str, spec: &ImageEncoderSpec) -> Result<Self> {
+        spec.validate().map_err(|m| ExplainError::checkpoint(&file.path, m))?;
+        let mut convs = Vec::new();
+        let mut in_channels = spec.channels;
+        for (k, c) in spec.conv.iter().enumerate() {
+            let name = format!("{prefix}.cnn.{}", 2 * k);
+            let weight =
+                file.take(&format!("{name}.weight"), &[c.out_channels, in_channels, c.kernel, c.kernel])?;
+            let bias = file.take(&format!("{name}.bias"), &[c.out_channels])?;
+            convs.push(Conv { spec: c.clone(), in_channels, weight, bias });
+            in_channels = c.out_channels;
+        }
+        let flat = spec.flat_dim();
+        let linear = Dense {
+            n_in: flat,
+            n_out: spec.features_dim,
+            weight: file.take(&format!("{prefix}.linear.0.weight"), &[spec.features_dim, flat])?,
+            bias: file.take(&format!("{prefix}.linear.0.bias"), &[spec.features_dim])?,
+            activation: Activation::Relu,
+        };
+        Ok(Self { spec: spec.clone(), convs, linear })
+    }
+
+    /// The features of one H × W × C frame (0–255 values, row-major).
+    pub fn forward(&self, obs: &[f32]) -> Vec<f32> {
+        let s = &self.spec;
+        debug_assert_eq!(obs.len(), s.obs_dim());
+        // HWC → CHW, scaled.
+        let (mut h, mut w) = (s.height, s.width);
+        let mut x = vec![0f32; obs.len()];
+        for (p, px) in obs.chunks_exact(s.channels).enumerate() {
+            for (c, v) in px.iter().enumerate() {
+                x[c * h * w + p] = v * s.scale;
+            }
+        }
+        let mut patch = Vec::new();
+        for conv in &self.convs {
+            let (k, st, cin) = (conv.spec.kernel, conv.spec.stride, conv.in_channels);
+            let (oh, ow) = ((h - k) / st + 1, (w - k) / st + 1);
+            let mut y = vec![0f32; conv.spec.out_channels * oh * ow];
+            let row = cin * k * k;
+            patch.resize(row, 0.0);
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    // The receptive field in the weights' (in, ky, kx) order.
+                    let mut j = 0;
+                    for c in 0..cin {
+                        for ky in 0..k {
+                            let start = c * h * w + (oy * st + ky) * w + ox * st;
+                            patch[j..j + k].copy_from_slice(&x[start..start + k]);
+                            j += k;
+                        }
+                    }
+                    let p = oy * ow + ox;
+                    for (o, (wr, b)) in conv.weight.chunks_exact(row).zip(&conv.bias).enumerate() {
+                        y[o * oh * ow + p] = (b + dot(wr, &patch)).max(0.0);
+                    }
+                }
+            }
+            x = y;
+            (h, w) = (oh, ow);
+        }
+        let mut out = vec![0f32; self.linear.n_out];
+        self.linear.forward(&x, &mut out);
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn detects_carracing_frames_and_not_vectors() {
+        let px = |n: usize| BoxSpace::new(vec![0.0; n], vec![255.0; n]);
+        let spec = ImageEncoderSpec::detect(&[96, 96, 3], &px(96 * 96 * 3)).expect("an image");
+        // SB3's NatureCNN on 96 × 96: 23 × 23 × 32, 10 × 10 × 64, 8 × 8 × 64.
+        assert_eq!(spec.conv_shapes(), vec![(32, 23, 23), (64, 10, 10), (64, 8, 8)]);
+        assert_eq!(spec.flat_dim(), 4096);
+        assert!(ImageEncoderSpec::detect(&[3], &px(3)).is_none());
+        assert!(ImageEncoderSpec::detect(&[96, 96, 3], &BoxSpace::new(vec![-1.0; 27648], vec![1.0; 27648]))
+            .is_none());
+        // Too small for NatureCNN's kernels.
+        assert!(ImageEncoderSpec::detect(&[16, 16, 1], &px(256)).is_none());
+    }
+
+    #[test]
+    fn convolution_matches_a_direct_sum() {
+        // 1 channel 5 × 5 → 2 channels 3 × 3 (k 3, stride 1) → linear 18 → 2.
+        let spec = ImageEncoderSpec {
+            height: 5,
+            width: 5,
+            channels: 1,
+            scale: 0.5,
+            conv: vec![ConvSpec { out_channels: 2, kernel: 3, stride: 1 }],
+            features_dim: 2,
+        };
+        let weight: Vec<f32> = (0..18).map(|i| (i as f32 - 9.0) * 0.1).collect();
+        let obs: Vec<f32> = (0..25).map(|i| ((i * 7) % 11) as f32).collect();
+        let lin_w: Vec<f32> = (0..36).map(|i| ((i % 5) as f32 - 2.0) * 0.05).collect();
+        let cnn = Cnn {
+            spec: spec.clone(),
+            convs: vec![Conv {
+                spec: spec.conv[0].clone(),
+                in_channels: 1,
+                weight: weight.clone(),
+                bias: vec![0.1, -0.2],
+            }],
+            linear: Dense {
+                n_in: 18,
+                n_out: 2,
+                weight: lin_w.clone(),
+                bias: vec![0.0, 0.3],
+                activation: Activation::Relu,
+            },
+        };
+        let mut conv = vec![0f32; 18];
+        for o in 0..2 {
+            for y in 0..3 {
+                for x in 0..3 {
+                    let mut s = [0.1, -0.2][o];
+                    for ky in 0..3 {
+                        for kx in 0..3 {
+                            s += weight[o * 9 + ky * 3 + kx] * obs[(y + ky) * 5 + x + kx] * 0.5;
+                        }
+                    }
+                    conv[o * 9 + y * 3 + x] = s.max(0.0);
+                }
+            }
+        }
+        let want: Vec<f32> = (0..2)
+            .map(|o| ([0.0, 0.3][o] + (0..18).map(|i| lin_w[o * 18 + i] * conv[i]).sum::<f32>()).max(0.0))
+            .collect();
+        let got = cnn.forward(&obs);
+        for (g, w) in got.iter().zip(&want) {
+            assert!((g - w).abs() < 1e-5, "{got:?} vs {want:?}");
+        }
+    }
+}
