@@ -187,4 +187,33 @@ fn carracing_cnn_models_train_explain_and_serve() {
     assert_eq!((img.width, img.height), (96, 96));
     let want: Vec<u8> = src[..OBS].iter().map(|&v| v as u8).collect();
     assert!(img.data == want, "state.png differs from the source frame");
+
+    // The dashboard in chromium: a canvas instead of 27,648 sliders, frames explained over POST.
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    assert!(
+        root.join("tests/browser/node_modules/playwright-core/package.json").exists(),
+        "tests/browser/node_modules/playwright-core is missing: run `make setup-test`"
+    );
+    let mut node = Kill(
+        Command::new("node")
+            .args(["tests/browser/image_model.mjs", &base, "proto:agent"])
+            .current_dir(&root)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("node (run `make setup-test`)"),
+    );
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let status = loop {
+        if let Some(st) = node.0.try_wait().unwrap() {
+            break st;
+        }
+        assert!(Instant::now() < deadline, "the browser check did not finish in 120 s");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let mut text = String::new();
+    use std::io::Read;
+    node.0.stdout.take().unwrap().read_to_string(&mut text).unwrap();
+    node.0.stderr.take().unwrap().read_to_string(&mut text).unwrap();
+    assert!(status.success() && text.contains("PASS: image model dashboard"), "{text}");
 }
