@@ -23,9 +23,28 @@ def read(path):
     return json.loads(meta["config"]), tensors
 
 
+def cnn(obs, t, spec, prefix):
+    """The image encoder (architecture.image_encoder): HWC frame -> CHW * scale -> unpadded
+    convolutions with ReLU -> flatten (C, H, W) -> linear + ReLU."""
+    x = np.asarray(obs, dtype=np.float32).reshape(spec["height"], spec["width"], spec["channels"])
+    x = x.transpose(2, 0, 1) * np.float32(spec["scale"])
+    for k, c in enumerate(spec["conv"]):
+        w, b = t[f"{prefix}.cnn.{2 * k}.weight"], t[f"{prefix}.cnn.{2 * k}.bias"]
+        s, kk = c["stride"], c["kernel"]
+        oh, ow = (x.shape[1] - kk) // s + 1, (x.shape[2] - kk) // s + 1
+        patches = np.stack([x[:, i * s : i * s + kk, j * s : j * s + kk].ravel() for i in range(oh) for j in range(ow)])
+        x = np.maximum(patches @ w.reshape(w.shape[0], -1).T + b, 0).T.reshape(-1, oh, ow)
+    return np.maximum(x.ravel() @ t[f"{prefix}.linear.0.weight"].T + t[f"{prefix}.linear.0.bias"], 0)
+
+
+def features(config, t, obs, prefix):
+    spec = config["architecture"].get("image_encoder")
+    return cnn(obs, t, spec, prefix) if spec else np.asarray(obs, dtype=np.float32)
+
+
 def protosac_action(config, t, obs):
     """Eq. 8-11 from the interpretable tensors, then tanh and the rescale to env units."""
-    z = np.asarray(obs, dtype=np.float32)
+    z = features(config, t, obs, "encoder.features_extractor")
     for k, layer in enumerate(config["architecture"]["encoder"]):
         z = z @ t[f"encoder.{k}.weight"].T + t[f"encoder.{k}.bias"]
         if layer["activation"] == "relu":
@@ -47,7 +66,7 @@ def protosac_action(config, t, obs):
 def deterministic_action(config, t, obs):
     if config["algo"] == "protosac":
         return protosac_action(config, t, obs)
-    h = np.asarray(obs, dtype=np.float32)
+    h = features(config, t, obs, "actor.features_extractor")
     for k in range(len(config["architecture"]["actor_net_arch"])):
         h = np.maximum(h @ t[f"actor.latent_pi.{2 * k}.weight"].T + t[f"actor.latent_pi.{2 * k}.bias"], 0)
     mean = h @ t["actor.mu.weight"].T + t["actor.mu.bias"]

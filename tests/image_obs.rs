@@ -103,6 +103,33 @@ fn carracing_cnn_models_train_explain_and_serve() {
     let tch_sac = load_policy(&sac_path, Device::Cpu).unwrap();
     close(&sac.deterministic_actions(&obs, n), &tch_sac.deterministic_actions(&obs, n), 1e-4, "sac action");
 
+    // docs/checkpoint-format.md's NumPy recipe (scripts/numpy_policy.py) on both checkpoints.
+    let venv = std::env::var_os("PROTOSAC_VENV").map(PathBuf::from).unwrap_or_else(|| {
+        PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/protosac/torch-2.13.0")
+    });
+    let obs_file = dir.path().join("frames.json");
+    let two: Vec<&[f32]> = obs.chunks(OBS).take(2).collect();
+    std::fs::write(&obs_file, serde_json::to_string(&two).unwrap()).unwrap();
+    for (path, model) in [(&proto_path, &proto), (&sac_path, &sac)] {
+        let out = Command::new(venv.join("bin/python"))
+            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/numpy_policy.py"))
+            .args([path.to_str().unwrap(), obs_file.to_str().unwrap()])
+            .output()
+            .expect("the venv's python (make setup creates it)");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let numpy: Vec<Vec<f32>> = serde_json::from_slice(&out.stdout).unwrap();
+        let space = &model.info.action_space;
+        for (k, a) in numpy.iter().enumerate() {
+            let ours: Vec<f32> = model
+                .deterministic_actions(two[k], 1)
+                .iter()
+                .enumerate()
+                .map(|(j, a)| space.low[j] + (a + 1.0) * 0.5 * (space.high[j] - space.low[j]))
+                .collect();
+            close(a, &ours, 1e-4, "numpy action");
+        }
+    }
+
     // `protosac explain --state-file frame.png` explains the frame the PNG holds.
     let frame = &obs[..OBS];
     let img = RgbImage { width: 96, height: 96, data: frame.iter().map(|&v| v as u8).collect() };

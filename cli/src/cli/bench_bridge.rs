@@ -26,7 +26,7 @@ pub struct BridgeBenchArgs {
     #[arg(
         long,
         value_delimiter = ',',
-        default_value = "InvertedPendulum-v5,Hopper-v5,HalfCheetah-v5,Humanoid-v5,LunarLanderContinuous-v3"
+        default_value = "InvertedPendulum-v5,Hopper-v5,HalfCheetah-v5,Humanoid-v5,LunarLanderContinuous-v3,CarRacing-v3"
     )]
     envs: Vec<String>,
     #[arg(long, default_value_t = 5.0)]
