@@ -266,7 +266,7 @@ mod tests {
                 activation: Activation::Relu,
             },
         };
-        let mut conv = vec![0f32; 18];
+        let mut conv = [0f32; 18];
         for o in 0..2 {
             for y in 0..3 {
                 for x in 0..3 {
