@@ -118,14 +118,8 @@ fn carracing_cnn_models_train_explain_and_serve() {
             .expect("the venv's python (make setup creates it)");
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let numpy: Vec<Vec<f32>> = serde_json::from_slice(&out.stdout).unwrap();
-        let space = &model.info.action_space;
         for (k, a) in numpy.iter().enumerate() {
-            let ours: Vec<f32> = model
-                .deterministic_actions(two[k], 1)
-                .iter()
-                .enumerate()
-                .map(|(j, a)| space.low[j] + (a + 1.0) * 0.5 * (space.high[j] - space.low[j]))
-                .collect();
+            let ours = model.info.action_space.unscale(&model.deterministic_actions(two[k], 1));
             close(a, &ours, 1e-4, "numpy action");
         }
     }
@@ -144,13 +138,7 @@ fn carracing_cnn_models_train_explain_and_serve() {
     let action: Vec<f32> =
         e["action"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect();
     // `action` is in env units: CarRacing's gas and brake live in [0, 1].
-    let space = &proto.info.action_space;
-    let want: Vec<f32> = proto
-        .deterministic_actions(frame, 1)
-        .iter()
-        .enumerate()
-        .map(|(j, a)| space.low[j] + (a + 1.0) * 0.5 * (space.high[j] - space.low[j]))
-        .collect();
+    let want = proto.info.action_space.unscale(&proto.deterministic_actions(frame, 1));
     close(&action, &want, 1e-5, "explain --state-file action");
     let bad = dir.path().join("small.png");
     std::fs::write(&bad, RgbImage { width: 4, height: 4, data: vec![0; 48] }.to_png()).unwrap();
