@@ -4,7 +4,8 @@
 //
 // The explorer shows the frame on a canvas (not one slider per pixel value), starts on the
 // heaviest prototype's source frame, explains it over POST /api/models/{id}/explain (a frame
-// does not fit in a GET URL), and a click on another card explains that card's frame. The
+// does not fit in a GET URL), does not start minutes-long fidelity episodes by itself, and a
+// click on another card explains that card's frame. The
 // canvas pixels, the explained state and the action shown are checked against the JSON API;
 // the console must stay clean. Run by tests/image_obs.rs; needs what dashboard.mjs needs.
 
@@ -80,6 +81,9 @@ async function main() {
     const shown = await page.$eval('[data-testid="action"]', (el) => Number(el.dataset.value));
     check(Math.abs(shown - want[0].action[0]) <= 1e-3, `action shown ${shown}, the API says ${want[0].action[0]}`);
     console.log("  ok 3 the action shown is the API's");
+
+    const fid = await page.$eval("#fidelity-status", (el) => el.textContent);
+    check(/press start/.test(fid), `fidelity should wait for the button on an image model; status: "${fid}"`);
 
     await page.click(`#proto-card-${cards[1].index}`);
     await waitForExplained(page, cards[1].source_state, `clicking card #${cards[1].index} did not explain its frame`);
