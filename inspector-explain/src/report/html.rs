@@ -288,7 +288,7 @@ fn proto(h: &mut String, m: &ModelReport, p: &ProtoSection) {
             vec_f(&c.action_mode, 3),
             c.drift.map(|d| format!("{d:.4}")).unwrap_or_else(|| "—".into()),
             c.source_step.map(|s| s.to_string()).unwrap_or_else(|| "—".into()),
-            c.source_state.as_ref().map(|s| vec_f(s, 3)).unwrap_or_else(|| "—".into()),
+            c.source_state.as_ref().map(|s| state_text(s)).unwrap_or_else(|| "—".into()),
             fig.gaussian_svg
         );
     }
@@ -356,5 +356,15 @@ mod tests {
     fn anchors_and_escaping() {
         assert_eq!(anchor("a:agent#2"), "model-a_agent_2");
         assert_eq!(esc("<a href=\"x\">&"), "&lt;a href=&quot;x&quot;&gt;&amp;");
+    }
+}
+
+/// A state as numbers, or for an image observation (thousands of pixel values) what it is: the
+/// frame is the picture beside it.
+fn state_text(s: &[f32]) -> String {
+    if s.len() > 64 {
+        format!("{} values (the frame shown)", s.len())
+    } else {
+        vec_f(s, 3)
     }
 }
