@@ -263,6 +263,13 @@ impl Teacher {
         if actor.latent_pi.layers.is_empty() {
             return Err(CoreError::checkpoint(path, "the teacher's actor has no hidden layer to reuse"));
         }
+        // The student reuses `latent_pi` on raw observations; a CNN in front is not carried over.
+        if actor.features.is_some() {
+            return Err(CoreError::checkpoint(
+                path,
+                "the teacher takes image observations (a CNN encoder); distilling those is not supported",
+            ));
+        }
         Ok(Self { path: path.to_path_buf(), config, _vs: vs, actor, device })
     }
 
