@@ -333,6 +333,16 @@ fn proto(h: &mut String, m: &ModelReport, p: &ProtoSection) {
     h.push_str("</table></details>");
 }
 
+/// A state as numbers, or for an image observation (thousands of pixel values) what it is: the
+/// frame is the picture beside it.
+fn state_text(s: &[f32]) -> String {
+    if s.len() > 64 {
+        format!("{} values (the frame shown)", s.len())
+    } else {
+        vec_f(s, 3)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -356,15 +366,5 @@ mod tests {
     fn anchors_and_escaping() {
         assert_eq!(anchor("a:agent#2"), "model-a_agent_2");
         assert_eq!(esc("<a href=\"x\">&"), "&lt;a href=&quot;x&quot;&gt;&amp;");
-    }
-}
-
-/// A state as numbers, or for an image observation (thousands of pixel values) what it is: the
-/// frame is the picture beside it.
-fn state_text(s: &[f32]) -> String {
-    if s.len() > 64 {
-        format!("{} values (the frame shown)", s.len())
-    } else {
-        vec_f(s, 3)
     }
 }
