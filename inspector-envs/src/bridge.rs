@@ -579,9 +579,8 @@ impl GymBridge {
             return Err(EnvError::ObsDim { env: self.info.id.clone(), got: obs.len(), expected: od });
         }
         if self.info.is_image() {
-            let (h, w) = (self.info.obs_shape[0] as u32, self.info.obs_shape[1] as u32);
-            let data = obs.iter().map(|&v| v.clamp(0.0, 255.0).round() as u8).collect();
-            return Ok(RgbImage { width: w, height: h, data });
+            let s = &self.info.obs_shape;
+            return Ok(RgbImage::from_frame(s[0], s[1], s[2], obs));
         }
         let state = self.state_from_obs(obs)?;
         self.render_state(&state)

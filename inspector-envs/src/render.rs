@@ -94,6 +94,17 @@ impl RgbImage {
         }
     }
 
+    /// A frame observation (H × W × C values 0–255, row-major) as an image: grayscale
+    /// channels replicated, a fourth (alpha) channel dropped.
+    pub fn from_frame(height: usize, width: usize, channels: usize, obs: &[f32]) -> Self {
+        let px = |v: f32| v.round().clamp(0.0, 255.0) as u8;
+        let data = obs
+            .chunks_exact(channels.max(1))
+            .flat_map(|p| if p.len() >= 3 { [px(p[0]), px(p[1]), px(p[2])] } else { [px(p[0]); 3] })
+            .collect();
+        Self { width: width as u32, height: height as u32, data }
+    }
+
     /// Mirrors the image top to bottom (Gymnasium flips its y-up drawing before returning it).
     pub fn flip_vertical(&mut self) {
         let row = self.width as usize * 3;

@@ -16,7 +16,7 @@
 use crate::error::{ExplainError, Result};
 use crate::model::{dot, Activation, Dense};
 use crate::model_file::ModelFile;
-use inspector_envs::{BoxSpace, RgbImage};
+use inspector_envs::{BoxSpace, Env, RgbImage};
 use serde::{Deserialize, Serialize};
 
 /// One unpadded convolution, followed by ReLU.
@@ -72,15 +72,14 @@ impl ImageEncoderSpec {
         spec.validate().ok().map(|_| spec)
     }
 
-    /// A frame (H × W × C values 0–255) as an RGB image: grayscale channels replicated, a
-    /// fourth (alpha) channel dropped.
+    /// The CNN an env's observations get, if they are frames (see [`Self::detect`]).
+    pub fn of_env(env: &dyn Env) -> Option<Self> {
+        Self::detect(&env.observation_shape(), env.observation_space())
+    }
+
+    /// A frame of this shape as an RGB image.
     pub fn frame_to_rgb(&self, obs: &[f32]) -> RgbImage {
-        let px = |v: f32| v.round().clamp(0.0, 255.0) as u8;
-        let data = obs
-            .chunks_exact(self.channels)
-            .flat_map(|p| if p.len() >= 3 { [px(p[0]), px(p[1]), px(p[2])] } else { [px(p[0]); 3] })
-            .collect();
-        RgbImage { width: self.width as u32, height: self.height as u32, data }
+        RgbImage::from_frame(self.height, self.width, self.channels, obs)
     }
 
     pub fn obs_dim(&self) -> usize {
@@ -138,6 +137,14 @@ struct Conv {
     in_channels: usize,
     weight: Vec<f32>,
     bias: Vec<f32>,
+}
+
+/// `cnn(obs)` for image observations, the observation itself otherwise.
+pub fn features<'a>(cnn: Option<&Cnn>, obs: &'a [f32]) -> std::borrow::Cow<'a, [f32]> {
+    match cnn {
+        Some(c) => std::borrow::Cow::Owned(c.forward(obs)),
+        None => std::borrow::Cow::Borrowed(obs),
+    }
 }
 
 /// A loaded CNN encoder.

@@ -7,7 +7,7 @@
 //! explanation server and the reports run on this; a test keeps it equal to the tch model to
 //! 1e-5.
 
-use crate::cnn::{Cnn, ImageEncoderSpec};
+use crate::cnn::{features, Cnn, ImageEncoderSpec};
 use crate::error::{ExplainError, Result};
 use crate::evaluate::Policy;
 use crate::model_file::ModelFile;
@@ -214,10 +214,7 @@ pub struct SacOutput {
 
 impl SacNet {
     pub fn forward(&self, obs: &[f32]) -> SacOutput {
-        let latent = match &self.features {
-            Some(cnn) => self.latent_pi.forward(&cnn.forward(obs)),
-            None => self.latent_pi.forward(obs),
-        };
+        let latent = self.latent_pi.forward(&features(self.features.as_ref(), obs));
         let mut mean = vec![0f32; self.mu.n_out];
         self.mu.forward(&latent, &mut mean);
         let std = self.log_std.as_ref().map(|l| {
@@ -271,10 +268,7 @@ pub struct Mixture {
 
 impl ProtoNet {
     pub fn latent(&self, obs: &[f32]) -> Vec<f32> {
-        match &self.cnn {
-            Some(cnn) => self.encoder.forward(&cnn.forward(obs)),
-            None => self.encoder.forward(obs),
-        }
+        self.encoder.forward(&features(self.cnn.as_ref(), obs))
     }
 
     pub fn prototype(&self, i: usize) -> &[f32] {

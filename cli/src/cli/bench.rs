@@ -8,12 +8,10 @@
 
 use anyhow::{Context, Result};
 use inspector_core::device::parse_device;
-use inspector_core::envs::{make_env, Env};
-use inspector_core::policy::cnn::ImageEncoderSpec;
+use inspector_core::envs::make_env;
 use inspector_core::record::RecordSpec;
 use inspector_core::train::{
-    train, Agent, MaintainContext, ProtoSacAgent, ReplayBuffer, SacAgent, TrainCallback, TrainOptions,
-    TrainProgress,
+    make_agent, train, MaintainContext, ReplayBuffer, TrainCallback, TrainOptions, TrainProgress,
 };
 use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
@@ -185,18 +183,6 @@ fn throughput_options(
     })
 }
 
-/// The agent `train` would build for `env` (a CNN encoder for frames).
-fn agent_for(opts: &TrainOptions, env: &dyn Env) -> Result<Box<dyn Agent>> {
-    let space = env.observation_space();
-    let (od, ad) = (space.dim() as i64, env.action_space().dim() as i64);
-    let image = ImageEncoderSpec::detect(&env.observation_shape(), space);
-    let (hp, image) = (&opts.hyperparams, image.as_ref());
-    Ok(match opts.algo.as_str() {
-        "sac" => Box::new(SacAgent::new(od, ad, hp, image, opts.device)?),
-        _ => Box::new(ProtoSacAgent::new(od, ad, hp, &opts.proto, image, opts.device)?),
-    })
-}
-
 fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Result<()> {
     let device = parse_device(device)?;
     let env = make_env(env_id)?;
@@ -216,7 +202,7 @@ fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Res
         let train_sps = (s1 - s0) as f64 / (t1 - t0).as_secs_f64();
 
         // The same update and action selection in isolation, on a synthetic buffer.
-        let mut agent = agent_for(&opts, env.as_ref())?;
+        let mut agent = make_agent(&opts, env.as_ref())?;
         let mut rb = ReplayBuffer::new(10_000, od, ad);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
         for k in 0..10_000 {

@@ -103,7 +103,7 @@ pub fn run(a: BridgeBenchArgs) -> Result<()> {
         let dir = super::tempdir()?;
         let opts = super::throughput_options("Pendulum-v1", algo, 0, device, dir.clone())?;
         let _ = std::fs::remove_dir_all(&dir);
-        let mut agent = super::agent_for(&opts, native.as_ref())?;
+        let mut agent = inspector_core::train::make_agent(&opts, native.as_ref())?;
         let mut rb = ReplayBuffer::new(10_000, od, ad);
         for i in 0..10_000 {
             let o: Vec<f32> = (0..od).map(|_| rng.gen_range(-1.0..1.0)).collect();

@@ -10,7 +10,7 @@
 //! (`clip_mean=2.0`, SB3's Hardtanh), and `actor.log_std` is the gSDE log std [H, A] over the
 //! last hidden layer's features.
 
-use super::cnn::{ImageEncoder, ImageEncoderSpec};
+use super::cnn::{features, ImageEncoder, ImageEncoderSpec};
 use super::gsde::NoiseMatrix;
 use super::mlp::{Linear, Mlp};
 use super::squashed_gaussian::SquashedGaussian;
@@ -73,10 +73,7 @@ impl SacActor {
 
     /// latent_pi(features(obs)): the last hidden layer's activations.
     pub fn latent(&self, obs: &Tensor) -> Tensor {
-        match &self.features {
-            Some(cnn) => self.latent_pi.forward(&cnn.forward(obs)),
-            None => self.latent_pi.forward(obs),
-        }
+        self.latent_pi.forward(&features(self.features.as_ref(), obs))
     }
 
     /// The action distribution for a batch of observations [B, obs_dim] (without gSDE).

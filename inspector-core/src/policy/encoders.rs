@@ -1,7 +1,7 @@
 //! ProtoSAC's encoders: the state encoder f_s (shared by the ProtoActor and the critics) and
 //! the action encoder f_a of the critic (paper Section 4, Figure 1).
 
-use super::cnn::{ImageEncoder, ImageEncoderSpec};
+use super::cnn::{features, ImageEncoder, ImageEncoderSpec};
 use super::mlp::{Linear, Mlp};
 use crate::checkpoint::{copy_checked, LayerSpec, TensorMap};
 use crate::error::Result;
@@ -49,10 +49,7 @@ impl StateEncoder {
     }
 
     pub fn forward(&self, obs: &Tensor) -> Tensor {
-        match &self.image {
-            Some(cnn) => layernorm_tanh(&self.mlp.forward(&cnn.forward(obs))),
-            None => layernorm_tanh(&self.mlp.forward(obs)),
-        }
+        layernorm_tanh(&self.mlp.forward(&features(self.image.as_ref(), obs)))
     }
 
     /// Every trainable tensor: the CNN's (if any), then the MLP's.

@@ -18,4 +18,6 @@ pub use distill::{distill, DistillHyperparams, DistillOptions, DistillSummary};
 pub use protosac::ProtoSacAgent;
 pub use replay_buffer::{Batch, ReplayBuffer};
 pub use sac::{SacAgent, UpdateStats};
-pub use trainer::{checkpoint_config, train, TrainCallback, TrainOptions, TrainProgress, TrainSummary};
+pub use trainer::{
+    checkpoint_config, make_agent, train, TrainCallback, TrainOptions, TrainProgress, TrainSummary,
+};

@@ -161,10 +161,7 @@ impl SacAgent {
 
         // 5. Actor loss (eq. 6) through the updated critics. Gradients go to the actor's
         // parameters only: autograd computes ∂Q/∂a but no critic weight gradients.
-        let s = match &self.critic_features {
-            Some(cnn) => tch::no_grad(|| cnn.forward(&batch.obs)),
-            None => batch.obs.shallow_clone(),
-        };
+        let s = tch::no_grad(|| features(self.critic_features.as_ref(), &batch.obs));
         let min_q_pi = self.critic.min_q(&Tensor::cat(&[&s, &actions_pi], 1));
         let actor_loss = (log_prob * ent_coef - min_q_pi).mean(Kind::Float);
         self.actor_opt.backward_step(&actor_loss);

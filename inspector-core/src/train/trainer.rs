@@ -19,7 +19,7 @@ use super::protosac::ProtoSacAgent;
 use super::replay_buffer::ReplayBuffer;
 use super::sac::{SacAgent, UpdateStats};
 use crate::checkpoint::{self, CheckpointConfig, FORMAT_VERSION};
-use crate::envs::{make_env, BoxSpace};
+use crate::envs::{make_env, BoxSpace, Env};
 use crate::error::{CoreError, Result};
 use crate::eval::{evaluate, load_policy, EvalResult};
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
@@ -93,6 +93,21 @@ pub struct TrainSummary {
     pub recordings: Vec<String>,
 }
 
+/// The agent `opts` asks for on `env`'s spaces; frames (H × W × C in [0, 255], e.g.
+/// CarRacing-v3) get a CNN encoder (policy/cnn.rs).
+pub fn make_agent(opts: &TrainOptions, env: &dyn Env) -> Result<Box<dyn Agent>> {
+    let (od, ad) = (env.observation_space().dim() as i64, env.action_space().dim() as i64);
+    let image = ImageEncoderSpec::of_env(env);
+    let (hp, image) = (&opts.hyperparams, image.as_ref());
+    Ok(match opts.algo.as_str() {
+        "sac" => Box::new(SacAgent::new(od, ad, hp, image, opts.device)?),
+        "protosac" => Box::new(ProtoSacAgent::new(od, ad, hp, &opts.proto, image, opts.device)?),
+        other => {
+            return Err(CoreError::Invalid(format!("unknown algo `{other}` (available: sac, protosac)")))
+        }
+    })
+}
+
 pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSummary> {
     let hp = &opts.hyperparams;
     hp.validate()?;
@@ -100,19 +115,9 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let obs_space = env.observation_space().clone();
     let act_space = env.action_space().clone();
     let (od, ad) = (obs_space.dim(), act_space.dim());
-    // Frames (H × W × C in [0, 255], e.g. CarRacing-v3) get a CNN encoder (policy/cnn.rs).
-    let image = ImageEncoderSpec::detect(&env.observation_shape(), &obs_space);
 
     tch::manual_seed(opts.seed as i64);
-    let mut agent: Box<dyn Agent> = match opts.algo.as_str() {
-        "sac" => Box::new(SacAgent::new(od as i64, ad as i64, hp, image.as_ref(), opts.device)?),
-        "protosac" => {
-            Box::new(ProtoSacAgent::new(od as i64, ad as i64, hp, &opts.proto, image.as_ref(), opts.device)?)
-        }
-        other => {
-            return Err(CoreError::Invalid(format!("unknown algo `{other}` (available: sac, protosac)")))
-        }
-    };
+    let mut agent = make_agent(opts, env.as_ref())?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5ac0_5ac0);
     let (mut num_timesteps, mut episodes) = (0u64, 0u64);
     // A resumed run has no replay buffer: learn only once it holds a batch again.
@@ -168,7 +173,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     };
 
     let mut buffer = ReplayBuffer::new(hp.buffer_size, od, ad);
-    if image.is_some() {
+    if agent.architecture().image_encoder.is_some() {
         // Frames are bytes: a quarter of the memory, as SB3 keeps the space's uint8.
         buffer = buffer.with_pixel_storage();
     }
