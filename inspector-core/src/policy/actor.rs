@@ -11,6 +11,7 @@
 //! last hidden layer's features.
 
 use super::cnn::{features, ImageEncoder, ImageEncoderSpec};
+use super::dense_stack::DenseStack;
 use super::gsde::NoiseMatrix;
 use super::mlp::{Linear, Mlp};
 use super::squashed_gaussian::SquashedGaussian;
@@ -78,10 +79,32 @@ impl SacActor {
 
     /// The action distribution for a batch of observations [B, obs_dim] (without gSDE).
     pub fn dist(&self, obs: &Tensor) -> SquashedGaussian {
-        let out = self.head.forward(&self.latent(obs));
-        let parts = out.split(self.act_dim, -1);
+        Self::dist_of_head(&self.head.forward(&self.latent(obs)), self.act_dim)
+    }
+
+    /// The distribution given the fused head's output [B, 2A]: mean, and log std clamped.
+    pub fn dist_of_head(out: &Tensor, act_dim: i64) -> SquashedGaussian {
+        let parts = out.split(act_dim, -1);
         let log_std = parts[1].clamp(LOG_STD_MIN, LOG_STD_MAX);
         SquashedGaussian::new(parts[0].shallow_clone(), log_std)
+    }
+
+    /// ∂L/∂(head output) from ∂L/∂mean and ∂L/∂log std, the backward of
+    /// [`Self::dist_of_head`]: torch's clamp passes the gradient where the unclamped log std
+    /// lies in [LOG_STD_MIN, LOG_STD_MAX].
+    pub fn dist_of_head_backward(out: &Tensor, act_dim: i64, g_mean: &Tensor, g_log_std: &Tensor) -> Tensor {
+        let raw = out.narrow(-1, act_dim, act_dim);
+        let inside = raw.ge(LOG_STD_MIN).logical_and(&raw.le(LOG_STD_MAX));
+        Tensor::cat(&[g_mean, &(g_log_std * inside)], -1)
+    }
+
+    /// latent_pi and the fused head as a [`DenseStack`] over the same parameters, for the
+    /// hand-differentiated update; `None` with a CNN or gSDE, which that update does not cover.
+    pub fn dense_stack(&self) -> Option<DenseStack> {
+        if self.features.is_some() || self.sde.is_some() {
+            return None;
+        }
+        Some(DenseStack::from_linear_params(&self.parameters()))
     }
 
     /// A sampled action in [-1, 1] with log π: reparameterised Gaussian noise, or gSDE's

@@ -5,6 +5,7 @@
 //! MLPs, same math. Checkpoints store them unstacked under SB3's names `critic.qf{i}.{k}.*`
 //! with PyTorch's `[out, in]` weight layout.
 
+use super::dense_stack::{Dense, DenseStack};
 use crate::checkpoint::TensorMap;
 use crate::error::Result;
 use tch::nn::{self, Init};
@@ -53,6 +54,24 @@ impl TwinCritic {
     /// min_i Q_i(x): [B, 1].
     pub fn min_q(&self, x: &Tensor) -> Tensor {
         self.forward(x).amin(0, false)
+    }
+
+    /// Critic `i` as a [`DenseStack`] over views of the stacked parameters (hand-differentiated
+    /// update).
+    pub fn member(&self, i: i64) -> DenseStack {
+        Self::member_of(&self.weights, &self.biases, i)
+    }
+
+    /// Member `i` of stacked weights [n, in, out] and biases [n, 1, out]: the parameters, or
+    /// gradient views laid out as [`Self::parameters`] (weights, then biases).
+    pub fn member_of(weights: &[Tensor], biases: &[Tensor], i: i64) -> DenseStack {
+        DenseStack {
+            layers: weights
+                .iter()
+                .zip(biases)
+                .map(|(w, b)| Dense { w: w.detach().get(i), b: b.detach().get(i) })
+                .collect(),
+        }
     }
 
     pub fn parameters(&self) -> impl Iterator<Item = &Tensor> {

@@ -3,6 +3,8 @@
 //! - [`mlp`]: PyTorch-initialised linear layers and MLP stacks;
 //! - [`actor`]: the SAC actor (MLP → mean, log std);
 //! - [`critic`]: twin Q-networks evaluated as one batched ensemble;
+//! - [`dense_stack`]: an MLP without autograd and its backward written out (the two-thread
+//!   SAC update);
 //! - [`proto_actor`]: the ProtoActor of ProtoSAC (eq. 8–11, 13–15);
 //! - [`cnn`]: the CNN encoder of image observations (SB3's NatureCNN);
 //! - [`encoders`]: ProtoSAC's state encoder f_s and action encoder f_a;
@@ -11,6 +13,7 @@
 pub mod actor;
 pub mod cnn;
 pub mod critic;
+pub mod dense_stack;
 pub mod encoders;
 pub mod gsde;
 pub mod mlp;

@@ -46,6 +46,29 @@ impl SquashedGaussian {
         (action.shallow_clone(), gaussian - tanh_log_det(&action))
     }
 
+    /// The gradients through [`Self::squash_with_log_prob`], written out for the
+    /// hand-differentiated SAC update: given the sample's `noise` ξ and `action` a, and
+    /// ∂L/∂a [B, A] and ∂L/∂log π [B], returns (∂L/∂mean, ∂L/∂log std), both [B, A].
+    ///
+    /// With σ = exp(log std), u = mean + σξ, a = tanh u and
+    /// log π = Σ(−ξ²/2 − log σ − ½ log 2π) − Σ log(1 − a² + ε):
+    /// ∂L/∂u = (∂L/∂a + ∂L/∂log π · 2a / (1 − a² + ε)) ⊙ (1 − a²),
+    /// ∂L/∂mean = ∂L/∂u and ∂L/∂log σ = ∂L/∂u ⊙ σξ − ∂L/∂log π.
+    pub fn squash_backward(
+        &self,
+        noise: &Tensor,
+        action: &Tensor,
+        g_action: &Tensor,
+        g_log_prob: &Tensor,
+    ) -> (Tensor, Tensor) {
+        let g_log_prob = g_log_prob.unsqueeze(-1);
+        let one_minus_a2 = action.square().neg() + 1.0;
+        let g_a = g_action + &g_log_prob * (action * 2.0) / (&one_minus_a2 + TANH_EPS);
+        let g_u = g_a * one_minus_a2;
+        let g_log_std = &g_u * self.log_std.exp() * noise - g_log_prob;
+        (g_u, g_log_std)
+    }
+
     /// a = tanh(mean + offset) for a given perturbation of u (gSDE's φ(s)·E), with log π(a).
     pub fn squash_offset_with_log_prob(&self, offset: &Tensor) -> (Tensor, Tensor) {
         let u = &self.mean + offset;
@@ -117,5 +140,23 @@ mod tests {
         let a0 = a.double_value(&[0, 0]);
         assert!((a0 - u[0].tanh()).abs() < 1e-6);
         assert!((dist.mode().double_value(&[0, 1]) - m[1].tanh()).abs() < 1e-6);
+    }
+
+    /// The hand-written gradients equal autograd's through `squash_with_log_prob`.
+    #[test]
+    fn squash_backward_matches_autograd() {
+        tch::manual_seed(5);
+        let opts = (tch::Kind::Float, tch::Device::Cpu);
+        let mean = Tensor::randn([9, 3], opts).set_requires_grad(true);
+        let log_std = (Tensor::randn([9, 3], opts) * 0.5).set_requires_grad(true);
+        let noise = Tensor::randn([9, 3], opts);
+        let (g_a, g_logp) = (Tensor::randn([9, 3], opts), Tensor::randn([9], opts));
+        let dist = SquashedGaussian::new(mean.shallow_clone(), log_std.shallow_clone());
+        let (a, logp) = dist.squash_with_log_prob(&noise);
+        let loss = (&a * &g_a).sum(tch::Kind::Float) + (&logp * &g_logp).sum(tch::Kind::Float);
+        let reference = Tensor::run_backward(&[loss], &[&mean, &log_std], false, false);
+        let (g_mean, g_log_std) = tch::no_grad(|| dist.squash_backward(&noise, &a.detach(), &g_a, &g_logp));
+        assert!(g_mean.allclose(&reference[0], 1e-4, 1e-5, false));
+        assert!(g_log_std.allclose(&reference[1], 1e-4, 1e-5, false));
     }
 }

@@ -21,3 +21,11 @@ pub fn critic_loss(q: &Tensor, target: &Tensor) -> Tensor {
     let n = q.size()[0] as f64;
     (q - target).square().mean(Kind::Float) * (0.5 * n)
 }
+
+/// Critic i's share of L_Q, ½ mean_B (Q_i − y)², and its gradient ∂L_Q/∂Q_i = (Q_i − y)/B, for
+/// the hand-differentiated update; `q` [B, 1]. Summed over i this is [`critic_loss`].
+pub fn critic_member_loss_and_grad(q: &Tensor, target: &Tensor) -> (f64, Tensor) {
+    let diff = q - target;
+    let loss = diff.square().mean(Kind::Float).double_value(&[]) * 0.5;
+    (loss, diff / q.size()[0] as f64)
+}

@@ -46,6 +46,32 @@ impl FlatParams {
         self.flat.size()[0]
     }
 
+    /// A zeroed buffer laid out as this group (a view per parameter, same shapes): where the
+    /// hand-differentiated update writes gradients.
+    pub fn zeros_like(&self) -> FlatParams {
+        let flat = self.flat.detach().zeros_like();
+        let mut offset = 0;
+        let params = self
+            .params
+            .iter()
+            .map(|p| {
+                let n = p.numel() as i64;
+                let view = flat.narrow(0, offset, n).view(p.size().as_slice());
+                offset += n;
+                view
+            })
+            .collect();
+        FlatParams { params, flat }
+    }
+
+    /// New handles to the same storage (to move into another thread).
+    pub fn handles(&self) -> FlatParams {
+        FlatParams {
+            params: self.params.iter().map(|p| p.shallow_clone()).collect(),
+            flat: self.flat.shallow_clone(),
+        }
+    }
+
     /// Polyak averaging θ' ← (1 − τ) θ' + τ θ over the whole buffer (SB3 `polyak_update`).
     pub fn polyak_update_from(&self, online: &FlatParams, tau: f64) {
         tch::no_grad(|| {
@@ -90,20 +116,30 @@ impl FlatAdam {
 
     /// One `torch.optim.Adam` step (single-tensor path) with flat gradient `g`.
     fn apply(&mut self, g: &Tensor) {
+        for part in self.step_in_parts(g, 1) {
+            part.run();
+        }
+    }
+
+    /// One Adam step, cut into `parts` contiguous slices of the buffer that can run on
+    /// parallel threads: Adam is elementwise, so the slices are independent.
+    pub fn step_in_parts(&mut self, g: &Tensor, parts: i64) -> Vec<AdamSlice> {
         self.step += 1;
-        let bias_correction1 = 1.0 - BETA1.powi(self.step as i32);
-        let bias_correction2 = 1.0 - BETA2.powi(self.step as i32);
-        tch::no_grad(|| {
-            // m ← β1 m + (1 − β1) g and v ← β2 v + (1 − β2) g², as lerps (torch uses lerp_ for m).
-            let _ = self.exp_avg.lerp_(g, 1.0 - BETA1);
-            let _ = self.exp_avg_sq.lerp_(&g.square(), 1.0 - BETA2);
-            let denom = (self.exp_avg_sq.sqrt() / bias_correction2.sqrt()) + EPS;
-            let _ = self
-                .group
-                .flat
-                .shallow_clone()
-                .addcdiv_(&(&self.exp_avg * (-self.lr / bias_correction1)), &denom);
-        });
+        let n = self.group.numel();
+        let chunk = (n + parts - 1) / parts;
+        let slice = |t: &Tensor, lo: i64| t.detach().narrow(0, lo, chunk.min(n - lo));
+        (0..parts)
+            .map(|k| k * chunk)
+            .filter(|&lo| lo < n)
+            .map(|lo| AdamSlice {
+                param: slice(&self.group.flat, lo),
+                exp_avg: slice(&self.exp_avg, lo),
+                exp_avg_sq: slice(&self.exp_avg_sq, lo),
+                grad: slice(g, lo),
+                lr: self.lr,
+                step: self.step,
+            })
+            .collect()
     }
 
     /// The optimiser state for a checkpoint: `{prefix}.exp_avg`, `.exp_avg_sq`, `.step`.
@@ -134,6 +170,31 @@ impl FlatAdam {
         });
         self.step = t.get(&format!("{prefix}.step"))?.double_value(&[0]) as i64;
         Ok(())
+    }
+}
+
+/// One Adam step over a slice of a [`FlatAdam`]'s buffer (views of the parameters, the moments
+/// and the gradient).
+pub struct AdamSlice {
+    param: Tensor,
+    exp_avg: Tensor,
+    exp_avg_sq: Tensor,
+    grad: Tensor,
+    lr: f64,
+    step: i64,
+}
+
+impl AdamSlice {
+    pub fn run(mut self) {
+        let bias_correction1 = 1.0 - BETA1.powi(self.step as i32);
+        let bias_correction2 = 1.0 - BETA2.powi(self.step as i32);
+        tch::no_grad(|| {
+            // m ← β1 m + (1 − β1) g and v ← β2 v + (1 − β2) g², as lerps (torch uses lerp_ for m).
+            let _ = self.exp_avg.lerp_(&self.grad, 1.0 - BETA1);
+            let _ = self.exp_avg_sq.lerp_(&self.grad.square(), 1.0 - BETA2);
+            let denom = (self.exp_avg_sq.sqrt() / bias_correction2.sqrt()) + EPS;
+            let _ = self.param.addcdiv_(&(&self.exp_avg * (-self.lr / bias_correction1)), &denom);
+        });
     }
 }
 

@@ -20,6 +20,19 @@ pub struct Batch {
     pub dones: Tensor,
 }
 
+impl Batch {
+    /// New handles to the same tensors (to move into another thread).
+    pub fn handles(&self) -> Batch {
+        Batch {
+            obs: self.obs.shallow_clone(),
+            actions: self.actions.shallow_clone(),
+            next_obs: self.next_obs.shallow_clone(),
+            rewards: self.rewards.shallow_clone(),
+            dones: self.dones.shallow_clone(),
+        }
+    }
+}
+
 /// Observation rows: f32, or pixels 0–255 as bytes.
 enum ObsStore {
     F32(Vec<f32>),

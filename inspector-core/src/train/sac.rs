@@ -7,7 +7,9 @@
 //! 5. L_π = mean(α log π(a|s) − min_i Q_i(s, a)) with the *updated* critics (eq. 6), actor step;
 //! 6. Polyak update of the targets every `target_update_interval` steps.
 //!
-//! Where the time goes (measured, see `protosac bench`): the two critics run as one batched
+//! Vector observations on the CPU take the hand-differentiated two-thread update of
+//! [`parallel_update`], which computes the same step; everything else takes the autograd update
+//! here. Where the autograd update's time goes (measured, see `protosac bench`): the two critics run as one batched
 //! ensemble; in step 5 the critic weights stop tracking gradients, so backward computes only
 //! ∂Q/∂a instead of also the (discarded) critic weight gradients; log α has a closed-form
 //! gradient and a scalar Adam instead of an autograd graph.
@@ -28,8 +30,11 @@ use crate::hyperparams::SacHyperparams;
 use crate::policy::actor::SacActor;
 use crate::policy::cnn::{features, ImageEncoder, ImageEncoderSpec};
 use crate::policy::critic::TwinCritic;
+use parallel_update::ParallelUpdate;
 use tch::nn;
 use tch::{Device, Kind, Tensor};
+
+mod parallel_update;
 
 /// Losses and coefficients of one gradient step.
 #[derive(Clone, Copy, Debug, Default)]
@@ -65,6 +70,8 @@ pub struct SacAgent {
     target_flat: FlatParams,
     entropy: EntropyCoef,
     pub n_updates: u64,
+    /// The two-thread update, where it applies (see [`parallel_update`]).
+    parallel: Option<ParallelUpdate>,
 }
 
 impl SacAgent {
@@ -98,7 +105,7 @@ impl SacAgent {
         let critic_target = critic.detached_copy();
         let target_flat = FlatParams::new(with_features(&critic_target, &target_features));
         let entropy = EntropyCoef::new(hp, act_dim);
-        Ok(Self {
+        let mut agent = Self {
             device,
             obs_dim,
             act_dim,
@@ -115,7 +122,16 @@ impl SacAgent {
             target_flat,
             entropy,
             n_updates: 0,
-        })
+            parallel: None,
+        };
+        agent.set_parallel_update(true);
+        Ok(agent)
+    }
+
+    /// Whether updates use the hand-differentiated two-thread update where it applies (the
+    /// default) or always the autograd one (for comparisons: both compute the same step).
+    pub fn set_parallel_update(&mut self, on: bool) {
+        self.parallel = if on { ParallelUpdate::new(self) } else { None };
     }
 
     pub fn ent_coef(&self) -> f64 {
@@ -133,8 +149,21 @@ impl SacAgent {
         })
     }
 
+    /// Whether [`Self::update`] takes the two-thread update (see [`Self::set_parallel_update`]).
+    pub fn uses_parallel_update(&self) -> bool {
+        self.parallel.is_some()
+    }
+
     /// One SAC gradient step on `batch` (see the module doc for the order).
     pub fn update(&mut self, batch: &Batch) -> UpdateStats {
+        match self.update_parallel(batch) {
+            Some(stats) => stats,
+            None => self.update_autograd(batch),
+        }
+    }
+
+    /// The update through autograd, for every architecture.
+    fn update_autograd(&mut self, batch: &Batch) -> UpdateStats {
         // 1. a ~ π(s), log π(a|s) (gSDE: a fresh noise matrix per gradient step, as SB3).
         self.actor.reset_noise();
         let (actions_pi, log_prob) = self.actor.sample_with_log_prob(&batch.obs);

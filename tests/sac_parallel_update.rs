@@ -1,0 +1,96 @@
+//! The two-thread hand-differentiated SAC update (inspector-core
+//! `train/sac/parallel_update.rs`) against the autograd update: from the same weights, on the
+//! same batches, with the same noise, they must keep the same parameters, optimiser moments,
+//! α and losses; and one thread must give exactly what two give.
+//!
+//! Its own test binary: both tests seed torch's global generator, which tests running beside
+//! them in the same process would also draw from.
+
+use inspector_core::hyperparams::SacHyperparams;
+use inspector_core::train::{ReplayBuffer, SacAgent};
+use rand::{Rng, SeedableRng};
+use std::sync::Mutex;
+use tch::Device;
+
+/// The tests here take turns with torch's global generator.
+static TORCH_RNG: Mutex<()> = Mutex::new(());
+
+fn buffer(obs_dim: usize, act_dim: usize, n: usize, rng: &mut impl Rng) -> ReplayBuffer {
+    let mut rb = ReplayBuffer::new(n, obs_dim, act_dim);
+    for k in 0..n {
+        let o: Vec<f32> = (0..obs_dim).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let next: Vec<f32> = (0..obs_dim).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let a: Vec<f32> = (0..act_dim).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        rb.add(&o, &next, &a, rng.gen_range(-10.0..0.0), k % 7 == 0, k as u64);
+    }
+    rb
+}
+
+#[test]
+fn parallel_update_matches_autograd() {
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let hp = SacHyperparams { net_arch: vec![64, 64], batch_size: 32, ..SacHyperparams::default() };
+    let agent = |parallel: bool| {
+        tch::manual_seed(11);
+        let mut a = SacAgent::new(3, 2, &hp, None, Device::Cpu).unwrap();
+        a.set_parallel_update(parallel);
+        a
+    };
+    let (mut fast, mut reference) = (agent(true), agent(false));
+    assert!(fast.uses_parallel_update() && !reference.uses_parallel_update());
+
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+    let rb = buffer(3, 2, 500, &mut rng);
+    for step in 0..6 {
+        let batch = rb.sample(32, &mut rng, Device::Cpu);
+        tch::manual_seed(100 + step);
+        let s_fast = fast.update(&batch);
+        tch::manual_seed(100 + step);
+        let s_ref = reference.update(&batch);
+        for (name, x, y) in [
+            ("critic loss", s_fast.critic_loss, s_ref.critic_loss),
+            ("actor loss", s_fast.actor_loss, s_ref.actor_loss),
+            ("α", s_fast.ent_coef, s_ref.ent_coef),
+            ("entropy", s_fast.entropy, s_ref.entropy),
+        ] {
+            assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "step {step}: {name} {x} vs {y}");
+        }
+    }
+    let (sd_fast, sd_ref) = (fast.state_dict(), reference.state_dict());
+    assert_eq!(sd_fast.len(), sd_ref.len());
+    for ((name, x), (_, y)) in sd_fast.iter().zip(&sd_ref) {
+        let d = (x - y).abs().max().double_value(&[]);
+        let scale = y.abs().max().double_value(&[]).max(1e-3);
+        assert!(d <= 2e-4 * scale, "{name}: differs by {d} (scale {scale})");
+    }
+    // The networks really moved, and the targets followed (τ = 0.005).
+    let initial = agent(false).state_dict();
+    let moved = |prefix: &str| {
+        sd_fast.iter().zip(&initial).any(|((n, x), (_, y))| n.starts_with(prefix) && !x.equal(y))
+    };
+    assert!(
+        moved("critic.qf") && moved("critic_target.qf") && moved("actor.latent_pi") && moved("actor.log_std")
+    );
+}
+
+#[test]
+fn one_thread_equals_two() {
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let hp = SacHyperparams { net_arch: vec![32, 32], batch_size: 16, ..SacHyperparams::default() };
+    let run = |threads: i32| {
+        // The update's pool takes its size from this thread's torch setting.
+        tch::set_num_threads(threads);
+        tch::manual_seed(4);
+        let mut a = SacAgent::new(3, 1, &hp, None, Device::Cpu).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let rb = buffer(3, 1, 100, &mut rng);
+        tch::manual_seed(5);
+        for _ in 0..3 {
+            a.update(&rb.sample(16, &mut rng, Device::Cpu));
+        }
+        a.state_dict()
+    };
+    for ((name, x), (_, y)) in run(1).iter().zip(&run(2)) {
+        assert!(x.equal(y), "{name} differs between one and two threads");
+    }
+}
