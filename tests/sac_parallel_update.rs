@@ -6,6 +6,7 @@
 //! Its own test binary: both tests seed torch's global generator, which tests running beside
 //! them in the same process would also draw from.
 
+use inspector_core::checkpoint::TensorMap;
 use inspector_core::hyperparams::SacHyperparams;
 use inspector_core::train::{ReplayBuffer, SacAgent};
 use rand::{Rng, SeedableRng};
@@ -71,6 +72,25 @@ fn parallel_update_matches_autograd() {
     assert!(
         moved("critic.qf") && moved("critic_target.qf") && moved("actor.latent_pi") && moved("actor.log_std")
     );
+
+    // Loading a state (as `--resume` does) into a fresh agent: the two-thread update trains
+    // the loaded parameters, so it continues exactly as the original agent does.
+    let mut resumed = SacAgent::new(3, 2, &hp, None, Device::Cpu).unwrap();
+    let tensors = sd_fast.iter().map(|(n, t)| (n.clone(), t.copy())).collect();
+    resumed.load_state_dict(&TensorMap { path: "state".into(), tensors }).unwrap();
+    resumed.n_updates = fast.n_updates;
+    let batch = rb.sample(32, &mut rng, Device::Cpu);
+    tch::manual_seed(7);
+    fast.update(&batch);
+    tch::manual_seed(7);
+    resumed.update(&batch);
+    for ((name, x), (_, y)) in fast.state_dict().iter().zip(&resumed.state_dict()) {
+        // log α's own Adam moments are not in checkpoints (docs/checkpoint-format.md), so its
+        // next step differs; this step still used the same α.
+        if name != "log_ent_coef" {
+            assert!(x.equal(y), "{name}: a resumed agent diverges");
+        }
+    }
 }
 
 #[test]

@@ -1,7 +1,8 @@
 //! `protosac bench`: the benchmarks behind the issues' "done when" figures.
 //!
 //! - `throughput`: env steps/s of training with one gradient step per env step, plus the
-//!   time of one SAC update and one action selection measured in isolation;
+//!   time of one update and one action selection measured in isolation (for SAC also the
+//!   autograd update's time, beside the two-thread update it uses);
 //! - `learn`: trains several seeds and reports each one's 30-episode deterministic return;
 //! - `recording`: training throughput with recordings (MCAP + Rerun) on vs off;
 //! - `bridge`: the Gymnasium bridge's cost per step and the bridged envs' steps/s.
@@ -11,7 +12,8 @@ use inspector_core::device::parse_device;
 use inspector_core::envs::make_env;
 use inspector_core::record::RecordSpec;
 use inspector_core::train::{
-    make_agent, train, MaintainContext, ReplayBuffer, TrainCallback, TrainOptions, TrainProgress,
+    make_agent, train, Agent, MaintainContext, ReplayBuffer, SacAgent, TrainCallback, TrainOptions,
+    TrainProgress,
 };
 use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
@@ -213,23 +215,37 @@ fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Res
         let mut ctx =
             MaintainContext { buffer: &rb, step: 0, episodes: 0, episode_ended: false, rng: &mut rng };
         agent.maintain(&mut ctx);
-        let n = 300;
-        for _ in 0..20 {
-            agent.update(&rb.sample(256, &mut rng, device));
-        }
-        let t = Instant::now();
-        for _ in 0..n {
-            agent.update(&rb.sample(256, &mut rng, device));
-        }
-        let update_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
+        let mut time_updates = |agent: &mut dyn Agent| {
+            let n = 300;
+            for _ in 0..20 {
+                agent.update(&rb.sample(256, &mut rng, device));
+            }
+            let t = Instant::now();
+            for _ in 0..n {
+                agent.update(&rb.sample(256, &mut rng, device));
+            }
+            t.elapsed().as_secs_f64() * 1e3 / n as f64
+        };
+        let update_ms = time_updates(agent.as_mut());
+        // SAC: the same step through autograd, for comparison with the two-thread update.
+        let autograd_ms = match algo.as_str() {
+            "sac" => {
+                let mut sac = SacAgent::new(od as i64, ad as i64, &opts.hyperparams, None, device)?;
+                let parallel = sac.uses_parallel_update();
+                sac.set_parallel_update(false);
+                parallel.then(|| time_updates(&mut sac))
+            }
+            _ => None,
+        };
         let obs = tch::Tensor::from_slice(&rb.observation(0)).view([1, od as i64]).to_device(device);
         let t = Instant::now();
         for _ in 0..2000 {
             let _ = Vec::<f32>::try_from(agent.act(&obs, false).flatten(0, -1));
         }
         let act_us = t.elapsed().as_secs_f64() * 1e6 / 2000.0;
+        let autograd = autograd_ms.map(|ms| format!(" (autograd: {ms:.3} ms)")).unwrap_or_default();
         println!(
-            "  {algo:>8}: training {train_sps:6.1} env steps/s ({:.3} ms/step over {} steps) | one update {update_ms:.3} ms | one action {act_us:.1} us",
+            "  {algo:>8}: training {train_sps:6.1} env steps/s ({:.3} ms/step over {} steps) | one update {update_ms:.3} ms{autograd} | one action {act_us:.1} us",
             1e3 / train_sps,
             s1 - s0
         );

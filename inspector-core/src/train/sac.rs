@@ -7,12 +7,13 @@
 //! 5. L_π = mean(α log π(a|s) − min_i Q_i(s, a)) with the *updated* critics (eq. 6), actor step;
 //! 6. Polyak update of the targets every `target_update_interval` steps.
 //!
-//! Vector observations on the CPU take the hand-differentiated two-thread update of
-//! [`parallel_update`], which computes the same step; everything else takes the autograd update
-//! here. Where the autograd update's time goes (measured, see `protosac bench`): the two critics run as one batched
-//! ensemble; in step 5 the critic weights stop tracking gradients, so backward computes only
-//! ∂Q/∂a instead of also the (discarded) critic weight gradients; log α has a closed-form
-//! gradient and a scalar Adam instead of an autograd graph.
+//! Vector observations on the CPU (without gSDE) take the hand-differentiated two-thread
+//! update of [`parallel_update`], which computes the same step; everything else takes the
+//! autograd update here. What the autograd update does to save time (measured, see
+//! `protosac bench`): the two critics run as one batched ensemble; in step 5 the critic weights
+//! stop tracking gradients, so backward computes only ∂Q/∂a instead of also the (discarded)
+//! critic weight gradients; log α has a closed-form gradient and a scalar Adam instead of an
+//! autograd graph.
 //!
 //! Image observations (SB3 `CnnPolicy`, `share_features_extractor=False`): the actor has its
 //! own CNN; the critics share one (`critic.features_extractor`, trained by the critic loss,
