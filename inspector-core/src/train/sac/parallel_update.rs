@@ -6,7 +6,8 @@
 //! scales only 1.35× over one thread (measured with `perf` and `protosac bench throughput`).
 //! But the two critics are independent networks, and each layer's backward is two
 //! independent GEMMs (∂W and ∂x). So here each of two threads runs torch with one intra-op
-//! thread, and whole networks or whole GEMMs are the unit of parallel work.
+//! thread (on 2 cores; `ParallelUpdate::pool` says how more cores are shared), and whole
+//! networks or whole GEMMs are the unit of parallel work.
 //!
 //! The math is the autograd update's (`SacAgent::update_autograd`), in SB3's order; the test
 //! below checks that the two give the same parameters. Each phase is a `rayon::join` of two
@@ -31,8 +32,8 @@ use crate::train::replay_buffer::Batch;
 use std::sync::Arc;
 use tch::{Device, Kind, Tensor};
 
-/// At most this many threads: one per critic.
-const MAX_THREADS: i32 = 2;
+/// At most this many pool threads: one per critic.
+const MAX_WORKERS: i32 = 2;
 
 /// Views of the agent's networks and its gradient buffers, built once.
 pub(super) struct ParallelUpdate {
@@ -72,27 +73,30 @@ impl ParallelUpdate {
         })
     }
 
-    /// The thread pool: as many threads as torch's intra-op setting allows, up to two, each
-    /// running torch ops single-threaded.
+    /// The thread pool, sized from torch's intra-op setting n on the calling thread: min(n, 2)
+    /// threads, each running torch ops on n / 2 threads of its own (so one each on 2 cores;
+    /// more cores than that were not measured).
     fn pool(&mut self) -> Option<Arc<rayon::ThreadPool>> {
         if self.pool.is_none() {
-            let threads = tch::get_num_threads().clamp(1, MAX_THREADS) as usize;
-            self.pool = build_pool(threads).ok().map(Arc::new);
+            let threads = tch::get_num_threads().max(1);
+            let workers = threads.min(MAX_WORKERS);
+            self.pool = build_pool(workers as usize, (threads / workers).max(1)).ok().map(Arc::new);
         }
         self.pool.clone()
     }
 }
 
-/// `threads` threads, each running torch ops single-threaded.
-fn build_pool(threads: usize) -> Result<rayon::ThreadPool, rayon::ThreadPoolBuildError> {
+/// `workers` threads, each running torch ops on `torch_threads` intra-op threads.
+fn build_pool(workers: usize, torch_threads: i32) -> Result<rayon::ThreadPool, rayon::ThreadPoolBuildError> {
     rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
+        .num_threads(workers)
         .thread_name(|i| format!("sac-update-{i}"))
-        .start_handler(|_| run_torch_single_threaded())
+        .start_handler(move |_| set_torch_threads_of_this_thread(torch_threads))
         .build()
 }
 
-/// Makes torch ops on this thread single-threaded, leaving other threads alone.
+/// Sets the number of intra-op threads torch ops use on this thread, leaving other threads
+/// alone.
 ///
 /// `at::set_num_threads` would also change the process-wide count that threads started later
 /// take on their first torch op; so after that first initialisation (which `get_num_threads`
@@ -101,7 +105,7 @@ fn build_pool(threads: usize) -> Result<rayon::ThreadPool, rayon::ThreadPoolBuil
 /// by-value C entry that mkl_service.h maps `mkl_set_num_threads_local` to (the lowercase
 /// symbol is the Fortran one, which takes a pointer). A build without them falls back to
 /// `at::set_num_threads`.
-fn run_torch_single_threaded() {
+fn set_torch_threads_of_this_thread(n: i32) {
     let _ = tch::get_num_threads();
     let lookup = |name: &std::ffi::CStr| {
         // SAFETY: dlsym with RTLD_DEFAULT only reads the loaded objects' symbol tables.
@@ -112,10 +116,10 @@ fn run_torch_single_threaded() {
     };
     match (lookup(c"omp_set_num_threads"), lookup(c"MKL_Set_Num_Threads_Local")) {
         (Some(omp), Some(mkl)) => {
-            omp(1);
-            mkl(1);
+            omp(n);
+            mkl(n);
         }
-        _ => tch::set_num_threads(1),
+        _ => tch::set_num_threads(n),
     }
 }
 
