@@ -215,37 +215,54 @@ fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Res
         let mut ctx =
             MaintainContext { buffer: &rb, step: 0, episodes: 0, episode_ended: false, rng: &mut rng };
         agent.maintain(&mut ctx);
-        let mut time_updates = |agent: &mut dyn Agent| {
-            let n = 300;
-            for _ in 0..20 {
-                agent.update(&rb.sample(256, &mut rng, device));
-            }
-            let t = Instant::now();
-            for _ in 0..n {
-                agent.update(&rb.sample(256, &mut rng, device));
-            }
-            t.elapsed().as_secs_f64() * 1e3 / n as f64
-        };
-        let update_ms = time_updates(agent.as_mut());
-        // SAC: the same step through autograd, for comparison with the two-thread update.
-        let autograd_ms = match algo.as_str() {
+        // SAC: the same step through autograd too, for comparison with the two-thread update.
+        let mut autograd = match algo.as_str() {
             "sac" => {
                 let mut sac = SacAgent::new(od as i64, ad as i64, &opts.hyperparams, None, device)?;
                 let parallel = sac.uses_parallel_update();
                 sac.set_parallel_update(false);
-                parallel.then(|| time_updates(&mut sac))
+                parallel.then_some(sac)
             }
             _ => None,
         };
+        // Updates are timed in windows, the agents' windows interleaved so that both see the
+        // same load on the machine; each figure is the median window.
+        let (windows, per_window) = (10, 30);
+        let mut agents: Vec<&mut dyn Agent> = vec![agent.as_mut()];
+        if let Some(sac) = autograd.as_mut() {
+            agents.push(sac);
+        }
+        let mut times = vec![Vec::new(); agents.len()];
+        for a in agents.iter_mut() {
+            for _ in 0..20 {
+                a.update(&rb.sample(256, &mut rng, device));
+            }
+        }
+        for _ in 0..windows {
+            for (a, t_ms) in agents.iter_mut().zip(times.iter_mut()) {
+                let t = Instant::now();
+                for _ in 0..per_window {
+                    a.update(&rb.sample(256, &mut rng, device));
+                }
+                t_ms.push(t.elapsed().as_secs_f64() * 1e3 / per_window as f64);
+            }
+        }
+        let median = |mut v: Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            (v[v.len() / 2 - 1] + v[v.len() / 2]) / 2.0
+        };
+        let mut medians = times.into_iter().map(median);
+        let update_ms = medians.next().expect("one agent timed");
+        let autograd_ms = medians.next();
         let obs = tch::Tensor::from_slice(&rb.observation(0)).view([1, od as i64]).to_device(device);
         let t = Instant::now();
         for _ in 0..2000 {
             let _ = Vec::<f32>::try_from(agent.act(&obs, false).flatten(0, -1));
         }
         let act_us = t.elapsed().as_secs_f64() * 1e6 / 2000.0;
-        let autograd = autograd_ms.map(|ms| format!(" (autograd: {ms:.3} ms)")).unwrap_or_default();
+        let autograd = autograd_ms.map(|ms| format!(", autograd {ms:.3} ms")).unwrap_or_default();
         println!(
-            "  {algo:>8}: training {train_sps:6.1} env steps/s ({:.3} ms/step over {} steps) | one update {update_ms:.3} ms{autograd} | one action {act_us:.1} us",
+            "  {algo:>8}: training {train_sps:6.1} env steps/s ({:.3} ms/step over {} steps) | one update {update_ms:.3} ms{autograd} (median of {windows}×{per_window}) | one action {act_us:.1} us",
             1e3 / train_sps,
             s1 - s0
         );

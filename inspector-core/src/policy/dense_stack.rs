@@ -51,6 +51,13 @@ pub struct Trace {
     inputs: Vec<Tensor>,
 }
 
+impl Trace {
+    /// The trace of the rows `index` only (a backward pass for those rows).
+    pub fn rows(&self, index: &Tensor) -> Trace {
+        Trace { inputs: self.inputs.iter().map(|x| x.index_select(0, index)).collect() }
+    }
+}
+
 impl DenseStack {
     /// Layers over `nn.Linear` parameters given as (weight [out, in], bias [out]) pairs in
     /// order; also builds gradient views from a buffer laid out as those parameters.

@@ -9,13 +9,15 @@
 //! thread (on 2 cores; `ParallelUpdate::pool` says how more cores are shared), and whole
 //! networks or whole GEMMs are the unit of parallel work.
 //!
-//! The math is the autograd update's (`SacAgent::update_autograd`), in SB3's order; the test
-//! below checks that the two give the same parameters. Each phase is a `rayon::join` of two
-//! halves:
+//! The math is the autograd update's (`SacAgent::update_autograd`), in SB3's order;
+//! `tests/sac_parallel_update.rs` checks that the two give the same parameters. Each phase is a
+//! `rayon::join` of two halves:
 //! 1. π on s (kept for the actor step) | π on s' (for the target);
 //! 2. Q̄_1(s', a') | Q̄_2(s', a'), then y (eq. 4);
 //! 3. Q_1 forward and backward on (s, a) | Q_2 (eq. 5), then Adam in two halves of the buffer;
-//! 4. Q_1(s, a_π) and ∂Q_1/∂a | Q_2 (critics frozen: no weight gradients), then ∂L_π/∂a (eq. 6);
+//! 4. Q_1(s, a_π) | Q_2(s, a_π); then ∂Q_i/∂a over the rows where Q_i is the minimum only (the
+//!    other rows get no gradient from it) | the same for Q_2, with the critics frozen (no weight
+//!    gradients); then ∂L_π/∂a (eq. 6);
 //! 5. the actor's backward, each layer's two GEMMs in parallel | the Polyak update; Adam halves.
 //!
 //! Noise is drawn on one thread before the split, in the autograd update's order, and every op
@@ -162,13 +164,19 @@ fn critic_step(critic: &DenseStack, grads: &DenseStack, x: &Tensor, y: &Tensor) 
     loss
 }
 
-/// Q_i(s, a) and ∂Q_i/∂a per row (the critic frozen), for an input x = [s, a] with `act_dim`
-/// action columns last.
-fn action_grad(critic: &DenseStack, x: &Tensor, act_dim: i64) -> (Tensor, Tensor) {
-    let (q, trace) = critic.forward_traced(x);
-    let dx = critic.backward(&trace, &q.ones_like(), None, true, false).expect("input gradient requested");
-    let obs_dim = x.size()[1] - act_dim;
-    (q, dx.narrow(1, obs_dim, act_dim))
+/// w_i ∂Q_i/∂a for the rows where w_i > 0 (the critic frozen), scattered into [B, A]: a
+/// backward pass over only the rows where this critic is the minimum. `x` = [s, a] with
+/// `act_dim` action columns last, `trace` its forward pass.
+fn weighted_action_grad(critic: &DenseStack, trace: &Trace, w: &Tensor, x: &Tensor, act_dim: i64) -> Tensor {
+    let rows = w.squeeze_dim(1).nonzero().squeeze_dim(1);
+    let mut out = Tensor::zeros([x.size()[0], act_dim], (Kind::Float, x.device()));
+    if rows.size()[0] > 0 {
+        let g = w.index_select(0, &rows);
+        let dx =
+            critic.backward(&trace.rows(&rows), &g, None, true, false).expect("input gradient requested");
+        let _ = out.index_copy_(0, &rows, &dx.narrow(1, x.size()[1] - act_dim, act_dim));
+    }
+    out
 }
 
 impl SacAgent {
@@ -226,15 +234,24 @@ impl SacAgent {
 
         // 4. L_π = mean(α log π(a|s) − min_i Q_i(s, a)) through the updated critics (eq. 6).
         let x_pi = Tensor::cat(&[&batch.obs, &pi.action], 1);
-        let (c0, c1, xa, xb) = (p.critics[0].handles(), p.critics[1].handles(), x_pi.shallow_clone(), x_pi);
-        let ((q0, dq0), (q1, dq1)) =
-            join(move || action_grad(&c0, &xa, act_dim), move || action_grad(&c1, &xb, act_dim));
+        let (c0, c1, xa, xb) =
+            (p.critics[0].handles(), p.critics[1].handles(), x_pi.shallow_clone(), x_pi.shallow_clone());
+        let ((q0, trace0), (q1, trace1)) =
+            join(move || c0.forward_traced(&xa), move || c1.forward_traced(&xb));
         let min_q = q0.minimum(&q1);
         let actor_loss = (pi.log_prob.unsqueeze(-1) * ent_coef - &min_q).mean(Kind::Float).double_value(&[]);
         // ∂L_π/∂a = −(1/B) Σ_i w_i ∂Q_i/∂a, where w_i marks the critic that is the minimum (ties
-        // share it evenly, as torch's amin backward); ∂L_π/∂log π = α/B.
-        let (w0, w1) = (q0.eq_tensor(&min_q).to_kind(Kind::Float), q1.eq_tensor(&min_q).to_kind(Kind::Float));
-        let g_action = (dq0 * &w0 + dq1 * &w1) / (&w0 + &w1) * (-1.0 / b as f64);
+        // share it evenly, as torch's amin backward): each critic's backward runs over its own
+        // rows only. ∂L_π/∂log π = α/B.
+        let (m0, m1) = (q0.eq_tensor(&min_q).to_kind(Kind::Float), q1.eq_tensor(&min_q).to_kind(Kind::Float));
+        let share = (&m0 + &m1).reciprocal() * (-1.0 / b as f64);
+        let (w0, w1) = (m0 * &share, m1 * share);
+        let (c0, c1, xa, xb) = (p.critics[0].handles(), p.critics[1].handles(), x_pi.shallow_clone(), x_pi);
+        let (g0, g1) = join(
+            move || weighted_action_grad(&c0, &trace0, &w0, &xa, act_dim),
+            move || weighted_action_grad(&c1, &trace1, &w1, &xb, act_dim),
+        );
+        let g_action = g0 + g1;
         let g_log_prob = Tensor::full([b], ent_coef / b as f64, opts);
         let (g_mean, g_log_std) = pi.dist.squash_backward(&pi.noise, &pi.action, &g_action, &g_log_prob);
         let g_head = SacActor::dist_of_head_backward(&pi.head, act_dim, &g_mean, &g_log_std);
