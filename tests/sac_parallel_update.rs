@@ -27,10 +27,30 @@ fn buffer(obs_dim: usize, act_dim: usize, n: usize, rng: &mut impl Rng) -> Repla
     rb
 }
 
+/// Element-wise: |x − y| ≤ 1e-3·|y| + 1e-5·max|y| for both optimisers' first moments.
+fn assert_first_moments_close(a: &SacAgent, b: &SacAgent) {
+    let moments = |agent: &SacAgent| -> Vec<(String, tch::Tensor)> {
+        agent.state_dict().into_iter().filter(|(n, _)| n.ends_with(".exp_avg")).collect()
+    };
+    let (ma, mb) = (moments(a), moments(b));
+    assert_eq!(ma.len(), 2, "an actor and a critic optimiser");
+    for ((name, x), (_, y)) in ma.iter().zip(&mb) {
+        let tolerance = y.abs() * 1e-3 + y.abs().max().double_value(&[]) * 1e-5;
+        let worst = ((x - y).abs() - tolerance).max().double_value(&[]);
+        assert!(worst <= 0.0, "{name}: gradients differ beyond tolerance by {worst}");
+    }
+}
+
 #[test]
 fn parallel_update_matches_autograd() {
     let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
-    let hp = SacHyperparams { net_arch: vec![64, 64], batch_size: 32, ..SacHyperparams::default() };
+    // Polyak every second step, so both branches of the target update run.
+    let hp = SacHyperparams {
+        net_arch: vec![64, 64],
+        batch_size: 32,
+        target_update_interval: 2,
+        ..SacHyperparams::default()
+    };
     let agent = |parallel: bool| {
         tch::manual_seed(11);
         let mut a = SacAgent::new(3, 2, &hp, None, Device::Cpu).unwrap();
@@ -55,6 +75,11 @@ fn parallel_update_matches_autograd() {
             ("entropy", s_fast.entropy, s_ref.entropy),
         ] {
             assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "step {step}: {name} {x} vs {y}");
+        }
+        if step == 0 {
+            // After one Adam step the first moment is (1 − β1)·g: the gradients themselves,
+            // compared element by element (Adam's normalised steps would hide a wrong scale).
+            assert_first_moments_close(&fast, &reference);
         }
     }
     let (sd_fast, sd_ref) = (fast.state_dict(), reference.state_dict());
@@ -112,5 +137,50 @@ fn one_thread_equals_two() {
     };
     for ((name, x), (_, y)) in run(1).iter().zip(&run(2)) {
         assert!(x.equal(y), "{name} differs between one and two threads");
+    }
+}
+
+/// Identical twin critics tie on every row: ∂L_π/∂a is shared between them (torch's amin
+/// backward), not counted twice. They get identical gradients, so they stay tied.
+#[test]
+fn tied_critics_share_the_actor_gradient() {
+    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let hp = SacHyperparams { net_arch: vec![32, 32], batch_size: 16, ..SacHyperparams::default() };
+    tch::manual_seed(21);
+    let template = SacAgent::new(3, 1, &hp, None, Device::Cpu).unwrap().state_dict();
+    let twin: std::collections::HashMap<String, tch::Tensor> = template
+        .iter()
+        .map(|(n, t)| {
+            let source = n.replace(".qf1.", ".qf0.");
+            let t = template.iter().find(|(m, _)| *m == source).map(|(_, t)| t).unwrap_or(t);
+            (n.clone(), t.copy())
+        })
+        .collect();
+    let agent = |parallel: bool| {
+        let mut a = SacAgent::new(3, 1, &hp, None, Device::Cpu).unwrap();
+        let tensors = twin.iter().map(|(n, t)| (n.clone(), t.copy())).collect();
+        a.load_state_dict(&TensorMap { path: "twin".into(), tensors }).unwrap();
+        a.set_parallel_update(parallel);
+        a
+    };
+    let (mut fast, mut reference) = (agent(true), agent(false));
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let rb = buffer(3, 1, 200, &mut rng);
+    for step in 0..3 {
+        let batch = rb.sample(16, &mut rng, Device::Cpu);
+        tch::manual_seed(300 + step);
+        fast.update(&batch);
+        tch::manual_seed(300 + step);
+        reference.update(&batch);
+        if step == 0 {
+            assert_first_moments_close(&fast, &reference);
+        }
+    }
+    let sd = fast.state_dict();
+    let get = |name: &str| &sd.iter().find(|(n, _)| n == name).unwrap().1;
+    assert!(get("critic.qf0.2.weight").equal(get("critic.qf1.2.weight")), "the critics stayed tied");
+    for ((name, x), (_, y)) in sd.iter().zip(&reference.state_dict()) {
+        let d = (x - y).abs().max().double_value(&[]);
+        assert!(d <= 2e-4 * y.abs().max().double_value(&[]).max(1e-3), "{name}: differs by {d}");
     }
 }

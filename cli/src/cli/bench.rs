@@ -10,6 +10,7 @@
 use anyhow::{Context, Result};
 use inspector_core::device::parse_device;
 use inspector_core::envs::make_env;
+use inspector_core::policy::cnn::ImageEncoderSpec;
 use inspector_core::record::RecordSpec;
 use inspector_core::train::{
     make_agent, train, Agent, MaintainContext, ReplayBuffer, SacAgent, TrainCallback, TrainOptions,
@@ -217,7 +218,7 @@ fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Res
         agent.maintain(&mut ctx);
         // SAC: the same step through autograd too, for comparison with the two-thread update.
         let mut autograd = match algo.as_str() {
-            "sac" => {
+            "sac" if ImageEncoderSpec::of_env(env.as_ref()).is_none() => {
                 let mut sac = SacAgent::new(od as i64, ad as i64, &opts.hyperparams, None, device)?;
                 let parallel = sac.uses_parallel_update();
                 sac.set_parallel_update(false);

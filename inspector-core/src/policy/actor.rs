@@ -198,3 +198,32 @@ impl SacActor {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+
+    /// The head's backward equals autograd's through split and clamp, with raw log stds below,
+    /// inside and above [LOG_STD_MIN, LOG_STD_MAX] (no gradient outside).
+    #[test]
+    fn dist_of_head_backward_matches_autograd() {
+        let out = Tensor::from_slice(&[0.3f32, -0.7, -25.0, 0.5, 1.1, 0.2, 1.5, 3.0])
+            .view([2, 4])
+            .set_requires_grad(true);
+        let (g_mean, g_log_std) = (
+            Tensor::ones([2, 2], (Kind::Float, Device::Cpu)),
+            Tensor::full([2, 2], 2.0, (Kind::Float, Device::Cpu)),
+        );
+        let dist = SacActor::dist_of_head(&out, 2);
+        let loss = (&dist.mean * &g_mean).sum(Kind::Float) + (&dist.log_std * &g_log_std).sum(Kind::Float);
+        let reference = Tensor::run_backward(&[loss], &[&out], false, false);
+        let got = SacActor::dist_of_head_backward(&out.detach(), 2, &g_mean, &g_log_std);
+        assert!(got.equal(&reference[0]), "{got} vs {}", reference[0]);
+        // Log std −25 (below) and 3.0 (above) pass no gradient; 0.5 and 1.5 do.
+        assert_eq!(
+            Vec::<f32>::try_from(got.flatten(0, -1)).unwrap(),
+            vec![1.0, 1.0, 0.0, 2.0, 1.0, 1.0, 2.0, 0.0]
+        );
+    }
+}

@@ -111,6 +111,8 @@ impl DenseStack {
             };
             let w = &self.layers[k].w;
             let dx = match (grads, need_dx) {
+                // A bare rayon::join: nothing here requires grad (detached views), so the other
+                // thread's grad mode does not matter.
                 (Some(grads), true) if split => {
                     let (gh, xh, into) = (g.shallow_clone(), x.shallow_clone(), grads[k].handles());
                     let (gh2, wh) = (g.shallow_clone(), w.shallow_clone());

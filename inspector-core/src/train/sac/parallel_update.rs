@@ -20,8 +20,9 @@
 //!    gradients); then ∂L_π/∂a (eq. 6);
 //! 5. the actor's backward, each layer's two GEMMs in parallel | the Polyak update; Adam halves.
 //!
-//! Noise is drawn on one thread before the split, in the autograd update's order, and every op
-//! runs single-threaded, so the result does not depend on the threads' timing.
+//! Noise is drawn on one thread before the split, in the autograd update's order, and (with up
+//! to two torch threads) every op runs single-threaded, so the result does not depend on the
+//! threads' timing; with more, each op's own intra-op split is torch's, as in autograd.
 
 use super::{SacAgent, UpdateStats};
 use crate::policy::actor::SacActor;
@@ -75,9 +76,10 @@ impl ParallelUpdate {
         })
     }
 
-    /// The thread pool, sized from torch's intra-op setting n on the calling thread: min(n, 2)
-    /// threads, each running torch ops on n / 2 threads of its own (so one each on 2 cores;
-    /// more cores than that were not measured).
+    /// The thread pool, sized from torch's intra-op setting n on the calling thread at the
+    /// first update (a later change of the setting does not resize it): min(n, 2) threads,
+    /// each running torch ops on n / 2 threads of its own (so one each on 2 cores; more cores
+    /// than that were not measured).
     fn pool(&mut self) -> Option<Arc<rayon::ThreadPool>> {
         if self.pool.is_none() {
             let threads = tch::get_num_threads().max(1);
@@ -103,25 +105,31 @@ fn build_pool(workers: usize, torch_threads: i32) -> Result<rayon::ThreadPool, r
 /// `at::set_num_threads` would also change the process-wide count that threads started later
 /// take on their first torch op; so after that first initialisation (which `get_num_threads`
 /// triggers), only this thread's OpenMP and MKL counts are set. Both functions are looked up in
-/// the loaded libtorch: libgomp's `omp_set_num_threads`, and `MKL_Set_Num_Threads_Local`, the
-/// by-value C entry that mkl_service.h maps `mkl_set_num_threads_local` to (the lowercase
-/// symbol is the Fortran one, which takes a pointer). A build without them falls back to
-/// `at::set_num_threads`.
+/// the loaded libtorch: libgomp's `void omp_set_num_threads(int)`, and
+/// `int MKL_Set_Num_Threads_Local(int)`, the by-value C entry that mkl_service.h maps
+/// `mkl_set_num_threads_local` to (the lowercase symbol is the Fortran one, which takes a
+/// pointer). A libtorch without OpenMP has neither; it falls back to `at::set_num_threads`,
+/// which also sets the process-wide default.
 fn set_torch_threads_of_this_thread(n: i32) {
     let _ = tch::get_num_threads();
     let lookup = |name: &std::ffi::CStr| {
         // SAFETY: dlsym with RTLD_DEFAULT only reads the loaded objects' symbol tables.
         let f = unsafe { libc::dlsym(libc::RTLD_DEFAULT, name.as_ptr()) };
-        // SAFETY: both symbols have the C signature `int|void f(int)`; a returned int is ignored.
-        (!f.is_null())
-            .then(|| unsafe { std::mem::transmute::<*mut libc::c_void, extern "C" fn(libc::c_int)>(f) })
+        (!f.is_null()).then_some(f)
     };
-    match (lookup(c"omp_set_num_threads"), lookup(c"MKL_Set_Num_Threads_Local")) {
-        (Some(omp), Some(mkl)) => {
-            omp(n);
-            mkl(n);
-        }
-        _ => tch::set_num_threads(n),
+    let (omp, mkl) = (lookup(c"omp_set_num_threads"), lookup(c"MKL_Set_Num_Threads_Local"));
+    if let Some(f) = omp {
+        // SAFETY: libgomp's `void omp_set_num_threads(int)`.
+        unsafe { std::mem::transmute::<*mut libc::c_void, extern "C" fn(libc::c_int)>(f)(n) };
+    }
+    if let Some(f) = mkl {
+        // SAFETY: MKL's `int MKL_Set_Num_Threads_Local(int)` (returns the previous count).
+        let _ = unsafe {
+            std::mem::transmute::<*mut libc::c_void, extern "C" fn(libc::c_int) -> libc::c_int>(f)(n)
+        };
+    }
+    if omp.is_none() {
+        tch::set_num_threads(n);
     }
 }
 
@@ -191,6 +199,14 @@ impl SacAgent {
     /// The update on a pool thread (see the module doc for the phases).
     fn parallel_step(&mut self, batch: &Batch) -> UpdateStats {
         let p = self.parallel.as_ref().expect("update_parallel checked");
+        // The views are of the networks' own storage: loading copies in place, and only
+        // `SacAgent::new` re-points parameters (before these views were taken).
+        debug_assert!(
+            p.actor.layers[0].w.data_ptr() == self.actor.latent_pi.layers[0].weight.data_ptr()
+                && p.critics[0].layers[0].w.data_ptr() == self.critic.weights[0].data_ptr()
+                && p.targets[0].layers[0].w.data_ptr() == self.critic_target.weights[0].data_ptr(),
+            "stale parameter views"
+        );
         let (b, act_dim) = (batch.obs.size()[0], self.act_dim);
         let opts = (Kind::Float, self.device);
         // ξ for a ~ π(s), then for a' ~ π(s'): the autograd update draws them in this order.
