@@ -1,6 +1,7 @@
 //! `protosac bench`: the benchmarks behind the issues' "done when" figures.
 //!
-//! - `throughput`: env steps/s of training with one gradient step per env step, plus the
+//! - `throughput`: env steps/s of training with one gradient step per env step (overall, and
+//!   the median of 200-step windows, which a busy moment on the machine moves less), plus the
 //!   time of one update and one action selection measured in isolation (for SAC also the
 //!   autograd update's time, beside the two-thread update it uses);
 //! - `learn`: trains several seeds and reports each one's 30-episode deterministic return;
@@ -140,14 +141,42 @@ pub fn run(a: BenchArgs) -> Result<()> {
 struct Timer {
     learn_start: Option<(Instant, u64)>,
     end: Option<(Instant, u64)>,
+    /// Env steps/s of each `TIMER_WINDOW` steps after learning starts.
+    window_rates: Vec<f64>,
+    window_start: Option<(Instant, u64)>,
 }
+
+/// Steps per window of [`Timer::window_rates`].
+const TIMER_WINDOW: u64 = 200;
 
 impl TrainCallback for Timer {
     fn on_step(&mut self, p: &TrainProgress) {
+        let now = (Instant::now(), p.run_steps);
         if p.updates > 0 && self.learn_start.is_none() {
-            self.learn_start = Some((Instant::now(), p.run_steps));
+            self.learn_start = Some(now);
+            self.window_start = Some(now);
         }
-        self.end = Some((Instant::now(), p.run_steps));
+        if let Some((t0, s0)) = self.window_start {
+            if now.1 - s0 >= TIMER_WINDOW {
+                self.window_rates.push((now.1 - s0) as f64 / (now.0 - t0).as_secs_f64());
+                self.window_start = Some(now);
+            }
+        }
+        self.end = Some(now);
+    }
+}
+
+/// The median of `v` (NaN when empty).
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
     }
 }
 
@@ -248,10 +277,6 @@ fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Res
                 t_ms.push(t.elapsed().as_secs_f64() * 1e3 / per_window as f64);
             }
         }
-        let median = |mut v: Vec<f64>| {
-            v.sort_by(f64::total_cmp);
-            (v[v.len() / 2 - 1] + v[v.len() / 2]) / 2.0
-        };
         let mut medians = times.into_iter().map(median);
         let update_ms = medians.next().expect("one agent timed");
         let autograd_ms = medians.next();
@@ -263,9 +288,11 @@ fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Res
         let act_us = t.elapsed().as_secs_f64() * 1e6 / 2000.0;
         let autograd = autograd_ms.map(|ms| format!(", autograd {ms:.3} ms")).unwrap_or_default();
         println!(
-            "  {algo:>8}: training {train_sps:6.1} env steps/s ({:.3} ms/step over {} steps) | one update {update_ms:.3} ms{autograd} (median of {windows}×{per_window}) | one action {act_us:.1} us",
+            "  {algo:>8}: training {train_sps:6.1} env steps/s ({:.3} ms/step over {} steps; median of {}-step windows {:.1}) | one update {update_ms:.3} ms{autograd} (median of {windows}×{per_window}) | one action {act_us:.1} us",
             1e3 / train_sps,
-            s1 - s0
+            s1 - s0,
+            TIMER_WINDOW,
+            median(std::mem::take(&mut timer.window_rates)),
         );
         ms_per_step.push((algo.clone(), 1e3 / train_sps));
     }
