@@ -69,21 +69,30 @@ impl DenseStack {
         Self { layers: self.layers.iter().map(Dense::handles).collect() }
     }
 
+    /// The output, keeping no trace (a pass that needs no backward).
     pub fn forward(&self, x: &Tensor) -> Tensor {
-        self.forward_traced(x).0
+        self.run(x, None)
     }
 
     /// The output and the trace for [`Self::backward`].
     pub fn forward_traced(&self, x: &Tensor) -> (Tensor, Trace) {
-        let last = self.layers.len() - 1;
         let mut inputs = Vec::with_capacity(self.layers.len());
+        let out = self.run(x, Some(&mut inputs));
+        (out, Trace { inputs })
+    }
+
+    /// The forward pass; each layer's input goes into `inputs` when given.
+    fn run(&self, x: &Tensor, mut inputs: Option<&mut Vec<Tensor>>) -> Tensor {
+        let last = self.layers.len() - 1;
         let mut h = x.shallow_clone();
         for (k, layer) in self.layers.iter().enumerate() {
             let z = layer.forward(&h);
-            inputs.push(h);
+            if let Some(inputs) = inputs.as_mut() {
+                inputs.push(h);
+            }
             h = if k < last { z.relu() } else { z };
         }
-        (h, Trace { inputs })
+        h
     }
 
     /// Backward from `g_out` = ∂L/∂output through the pass recorded in `trace`.

@@ -158,10 +158,16 @@ struct ActorSample {
 impl ActorSample {
     fn draw(actor: &DenseStack, obs: &Tensor, noise: Tensor, act_dim: i64) -> Self {
         let (head, trace) = actor.forward_traced(obs);
-        let dist = SacActor::dist_of_head(&head, act_dim);
-        let (action, log_prob) = dist.squash_with_log_prob(&noise);
+        let (dist, action, log_prob) = squash(&head, &noise, act_dim);
         Self { trace, head, dist, noise, action, log_prob }
     }
+}
+
+/// The distribution of the actor head's output, and the action and log π drawn with `noise`.
+fn squash(head: &Tensor, noise: &Tensor, act_dim: i64) -> (SquashedGaussian, Tensor, Tensor) {
+    let dist = SacActor::dist_of_head(head, act_dim);
+    let (action, log_prob) = dist.squash_with_log_prob(noise);
+    (dist, action, log_prob)
 }
 
 /// Critic i's forward and backward on (s, a) against y: writes ∂L_Q/∂θ_i, returns its loss.
@@ -216,9 +222,10 @@ impl SacAgent {
         // 1. a ~ π(s) (kept for the actor step) | a' ~ π(s').
         let (actor, obs) = (p.actor.handles(), batch.obs.shallow_clone());
         let (actor2, next_obs) = (p.actor.handles(), batch.next_obs.shallow_clone());
-        let (pi, next) = join(
+        let (pi, (_, next_action, next_log_prob)) = join(
             move || ActorSample::draw(&actor, &obs, noise_pi, act_dim),
-            move || ActorSample::draw(&actor2, &next_obs, noise_next, act_dim),
+            // a' needs no backward: no trace kept.
+            move || squash(&actor2.forward(&next_obs), &noise_next, act_dim),
         );
 
         // Entropy coefficient: α read before its update (as SB3).
@@ -227,7 +234,7 @@ impl SacAgent {
         let ent_coef_loss = self.entropy.update(mean_log_prob);
 
         // 2. y = r + γ(1 − d)(min_i Q̄_i(s', a') − α log π(a'|s')) (eq. 4).
-        let x_next = Tensor::cat(&[&batch.next_obs, &next.action], 1);
+        let x_next = Tensor::cat(&[&batch.next_obs, &next_action], 1);
         let (t0, t1, xa, xb) =
             (p.targets[0].handles(), p.targets[1].handles(), x_next.shallow_clone(), x_next);
         let (q0, q1) = join(move || t0.forward(&xa), move || t1.forward(&xb));
@@ -236,7 +243,7 @@ impl SacAgent {
             &batch.dones,
             self.hp.gamma,
             &q0.minimum(&q1),
-            &next.log_prob,
+            &next_log_prob,
             ent_coef,
         );
 
