@@ -42,6 +42,7 @@ fn agent_and_config() -> (SacAgent, CheckpointConfig) {
         protosac: None,
         distill: None,
         observation_normalization: "none".into(),
+        evaluation: None,
     };
     (agent, config)
 }

@@ -5,7 +5,7 @@
 
 mod cli;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 #[derive(Parser)]
 #[command(name = "protosac", version, about = "Self-interpretable RL: train and inspect ProtoSAC agents")]
@@ -41,9 +41,23 @@ enum Command {
     Reproduce(cli::reproduce::ReproduceArgs),
 }
 
+/// The command line as parsed: the derived tree, with negative numbers accepted everywhere.
+fn command() -> clap::Command {
+    cli::args::accept_negative_values(Cli::command())
+}
+
 fn main() {
     inspector_core::runtime::tune_allocator();
-    let cli = Cli::parse();
+    let cli = match command().try_get_matches().and_then(|m| Cli::from_arg_matches(&m)) {
+        Ok(cli) => cli,
+        // A bad value is one line, as every other bad input (the option and why are in it).
+        Err(e) if e.kind() == clap::error::ErrorKind::ValueValidation => {
+            let text = e.render().to_string();
+            eprintln!("{}", text.lines().next().unwrap_or("error: invalid value"));
+            std::process::exit(2);
+        }
+        Err(e) => e.exit(),
+    };
     if let Some(n) = cli.threads {
         if n < 1 {
             eprintln!("error: --threads must be at least 1");
@@ -66,5 +80,74 @@ fn main() {
     if let Err(e) = result {
         eprintln!("error: {e:#}");
         std::process::exit(1);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::error::ErrorKind;
+
+    /// `argv` parsed with errors ignored: the leaf subcommand's raw values of `id`.
+    fn raw_values(argv: &[String], path: &[String], id: &str) -> Vec<String> {
+        let mut m = command().ignore_errors(true).try_get_matches_from(argv).expect("parses");
+        for name in path {
+            m = m.subcommand_matches(name).expect("subcommand").clone();
+        }
+        m.get_raw(id).map(|v| v.map(|s| s.to_string_lossy().into_owned()).collect()).unwrap_or_default()
+    }
+
+    #[test]
+    fn every_number_and_vector_option_takes_negative_values() {
+        let options = cli::args::numeric_options(&command(), &[]);
+        // The options the issue names are found, so the loop below cannot pass vacuously.
+        for (path, long) in [("rollout", "state"), ("explain", "state"), ("bench learn", "threshold")] {
+            assert!(
+                options.iter().any(|o| o.path.join(" ") == path && o.long == long),
+                "{path} --{long} not among {options:?}"
+            );
+        }
+        assert!(options.len() >= 20, "{options:?}");
+        for o in &options {
+            let value = if o.list { "-1,2" } else { "-1" };
+            let mut argv = vec!["protosac".to_string()];
+            argv.extend(o.path.iter().cloned());
+            argv.extend([format!("--{}", o.long), value.to_string()]);
+            match command().try_get_matches_from(&argv) {
+                Ok(_) => {}
+                // A required option left out, or an unsigned type refusing the value: both
+                // mean the value reached the option.
+                Err(e) => assert!(
+                    matches!(
+                        e.kind(),
+                        ErrorKind::MissingRequiredArgument
+                            | ErrorKind::MissingSubcommand
+                            | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+                            | ErrorKind::ValueValidation
+                    ) && (o.signed == (e.kind() != ErrorKind::ValueValidation)),
+                    "{argv:?}: {e}"
+                ),
+            }
+            if o.signed {
+                // A delimited list arrives split at the commas, a vector whole.
+                assert_eq!(raw_values(&argv, &o.path, &o.id).join(","), value, "{argv:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_issue_s_rollout_command_parses() {
+        let argv =
+            ["protosac", "rollout", "--env", "Pendulum-v1", "--state", "-0.5,1.0", "--actions", "a.json"];
+        let cli = Cli::from_arg_matches(&command().try_get_matches_from(argv).expect("parses")).unwrap();
+        let Command::Rollout(a) = cli.command else { panic!("not rollout") };
+        assert_eq!(a.state, Some(cli::args::Vector(vec![-0.5, 1.0])));
+        // A bad element is named, not reported as an unknown flag.
+        let e = command()
+            .try_get_matches_from(["protosac", "explain", "--model", "m", "--state", "-0.5,x"])
+            .err()
+            .expect("refused");
+        assert_eq!(e.kind(), ErrorKind::ValueValidation);
+        assert!(e.to_string().contains("`x` is not a number"), "{e}");
     }
 }

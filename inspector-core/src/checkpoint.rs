@@ -88,6 +88,23 @@ pub struct CheckpointConfig {
     /// Observation normalisation the encoder expects; `none` (raw observations) for now.
     #[serde(default = "no_normalization")]
     pub observation_normalization: String,
+    /// `best.safetensors`: the evaluation that made this the best model of its run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub evaluation: Option<Evaluation>,
+}
+
+/// One deterministic evaluation during training (a row of the run's `evaluations.csv`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Evaluation {
+    /// Env steps of training when it ran.
+    pub step: u64,
+    pub mean: f64,
+    pub std: f64,
+    pub episodes: usize,
+    /// Episode k was reset with seed `seed + k`.
+    pub seed: u64,
+    pub returns: Vec<f64>,
+    pub lengths: Vec<usize>,
 }
 
 fn no_normalization() -> String {

@@ -353,6 +353,10 @@ pub struct ProtoHyperparams {
     pub project_every: u64,
     /// Replay states encoded when choosing, replacing or projecting prototypes and measuring drift.
     pub candidate_pool: usize,
+    /// The second twin critic gets its own f_s and f_a instead of sharing the first's (the
+    /// actor reads the first's). See docs/protosac.md.
+    #[serde(default)]
+    pub separate_critic_encoders: bool,
 }
 
 impl Default for ProtoHyperparams {
@@ -372,6 +376,7 @@ impl Default for ProtoHyperparams {
             ent_loss: true,
             project_every: 0,
             candidate_pool: 4096,
+            separate_critic_encoders: false,
         }
     }
 }
@@ -419,6 +424,7 @@ impl ProtoHyperparams {
             "ent_loss" => self.ent_loss = flag()?,
             "project_every" => self.project_every = int()? as u64,
             "candidate_pool" => self.candidate_pool = int()? as usize,
+            "separate_critic_encoders" => self.separate_critic_encoders = flag()?,
             "tau_init" => {
                 let seq = value.as_sequence().filter(|s| s.len() == 2).ok_or_else(|| bad("[low, high]"))?;
                 let (lo, hi) = (yaml_f64(&seq[0]), yaml_f64(&seq[1]));
@@ -519,6 +525,17 @@ fn split_kwargs(s: &str) -> Vec<(String, String)> {
         }
     }
     out
+}
+
+/// Evaluations in a run of the env's default length: 20 points of a learning curve (paper
+/// Figure 2). rl-zoo3's `--eval-freq` is 25k steps for its budgets of 1M and more; for our
+/// shorter defaults that would evaluate a 20k-step Pendulum run never, and this gives 1000
+/// (Pendulum), 2500 (MountainCar) and, for LunarLander's 500k, zoo's own 25k.
+pub const EVALS_PER_DEFAULT_RUN: usize = 20;
+
+/// `train --eval-freq`'s default: the env's `n_timesteps` over [`EVALS_PER_DEFAULT_RUN`].
+pub fn default_eval_freq(hp: &SacHyperparams) -> usize {
+    (hp.n_timesteps / EVALS_PER_DEFAULT_RUN).max(1)
 }
 
 #[cfg(test)]

@@ -74,6 +74,25 @@ pub fn default_worker_script() -> PathBuf {
     PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/gym_worker.py"))
 }
 
+/// Removes the build-time shim (`scripts/pyshim`, which `.cargo/config.toml` puts on
+/// PYTHONPATH so that torch-sys's build finds the managed venv) from a worker's PYTHONPATH:
+/// it would mix the managed venv's packages into whatever interpreter runs the worker, and
+/// hide a package that interpreter lacks. Any other PYTHONPATH entry of the user's stays.
+pub fn without_build_shim(cmd: &mut Command) {
+    let Some(path) = std::env::var_os("PYTHONPATH") else { return };
+    let is_shim =
+        |p: &PathBuf| p.file_name().is_some_and(|n| n == "pyshim") && p.join("sitecustomize.py").is_file();
+    let kept: Vec<PathBuf> = std::env::split_paths(&path).filter(|p| !is_shim(p)).collect();
+    match std::env::join_paths(&kept) {
+        Ok(joined) if !kept.is_empty() => {
+            cmd.env("PYTHONPATH", joined);
+        }
+        _ => {
+            cmd.env_remove("PYTHONPATH");
+        }
+    }
+}
+
 /// How to start a worker.
 #[derive(Clone, Debug)]
 pub struct BridgeOptions {
@@ -163,7 +182,9 @@ impl Worker {
                 ),
             ));
         }
-        let mut child = Command::new(&opts.python)
+        let mut cmd = Command::new(&opts.python);
+        without_build_shim(&mut cmd);
+        let mut child = cmd
             .arg("-u")
             .arg(&opts.script)
             .stdin(Stdio::piped())

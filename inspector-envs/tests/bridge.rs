@@ -5,7 +5,7 @@
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-use inspector_envs::bridge::{venv_dir, BridgeOptions, GymBridge, GymEnv};
+use inspector_envs::bridge::{venv_dir, without_build_shim, BridgeOptions, GymBridge, GymEnv};
 use inspector_envs::{make_env, Env, EnvError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -310,4 +310,65 @@ fn the_worker_exits_when_its_parent_process_dies() {
     });
     assert!(gone, "worker {pid} outlived its parent by 3 s");
     drop(sh.stdin.take());
+}
+
+/// The README's setup installs the bridge from scripts/requirements (Gymnasium's declared
+/// extras, pinned by the constraints) and keeps those wheels. A fresh venv built from exactly
+/// that spec and those wheels, with nothing else in it (no torch, no test tools), must start,
+/// step and render every paper environment through the worker. A requirement the spec fails
+/// to bring in (`packaging` once was) fails here even when the developer's own venv has it.
+#[test]
+fn a_venv_with_only_the_bridge_spec_runs_every_paper_env() {
+    let req = std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/requirements"));
+    let wheels = venv_dir().join("bridge-wheels");
+    assert!(wheels.is_dir(), "{} is missing: run `make setup`", wheels.display());
+    let dir = tempfile::tempdir().unwrap();
+    let venv = dir.path().join("venv");
+    let run = |cmd: &mut std::process::Command| {
+        // Cargo puts the build shim on PYTHONPATH; the fresh venv must see only its own packages.
+        without_build_shim(cmd);
+        let out = cmd.output().unwrap_or_else(|e| panic!("{cmd:?}: {e}"));
+        assert!(out.status.success(), "{cmd:?}: {}", String::from_utf8_lossy(&out.stderr));
+    };
+    run(std::process::Command::new("python3").args(["-m", "venv"]).arg(&venv));
+    let pip = venv.join("bin/pip");
+    run(std::process::Command::new(&pip)
+        .args(["install", "--quiet", "--no-index", "--find-links"])
+        .arg(&wheels)
+        .arg("-r")
+        .arg(req.join("bridge.txt"))
+        .arg("-c")
+        .arg(req.join("constraints.txt")));
+    let python = venv.join("bin/python");
+    let mut import_torch = std::process::Command::new(&python);
+    without_build_shim(import_torch.args(["-c", "import torch"]));
+    let torch = import_torch.output().unwrap();
+    assert!(!torch.status.success(), "the bridge-only venv must not have torch");
+    let opts = BridgeOptions { python, ..BridgeOptions::default() };
+    let paper = [
+        "Pendulum-v1",
+        "MountainCarContinuous-v0",
+        "InvertedPendulum-v5",
+        "LunarLanderContinuous-v3",
+        "HalfCheetah-v5",
+        "Hopper-v5",
+        "Humanoid-v5",
+        "CarRacing-v3",
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for id in paper {
+        let mut b = GymBridge::spawn_with(id, 1, &opts).unwrap_or_else(|e| panic!("{id}: {e}"));
+        let obs = b.reset(&[Some(0)]).unwrap_or_else(|e| panic!("{id}: {e}"));
+        assert_eq!(obs[0].len(), b.info().observation_space.dim(), "{id}");
+        let space = b.info().action_space.clone();
+        for _ in 0..5 {
+            let a: Vec<f32> =
+                space.low.iter().zip(&space.high).map(|(&l, &h)| rng.gen_range(l..=h)).collect();
+            let s = b.step(&[a]).unwrap_or_else(|e| panic!("{id}: {e}"));
+            assert!(s[0].reward.is_finite(), "{id}");
+        }
+        let img = b.render(0).unwrap_or_else(|e| panic!("{id} render: {e}"));
+        let first = &img.data[..3];
+        assert!(img.data.chunks(3).any(|p| p != first), "{id}: a frame, not a blank image");
+    }
 }

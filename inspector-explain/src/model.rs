@@ -30,6 +30,17 @@ pub struct ModelInfo {
     pub action_space: BoxSpace,
     pub step: u64,
     pub seed: u64,
+    /// `best.safetensors` of a run: the evaluation that made it the best model.
+    pub evaluation: Option<EvaluationView>,
+}
+
+/// The evaluation a best model carries in its config (the trainer writes the whole row).
+#[derive(Clone, Debug, Deserialize, serde::Serialize, PartialEq)]
+pub struct EvaluationView {
+    pub step: u64,
+    pub mean: f64,
+    pub std: f64,
+    pub episodes: usize,
 }
 
 /// The part of the checkpoint config that inference needs (serde ignores the rest).
@@ -48,6 +59,8 @@ struct InferenceConfig {
     hyperparams: Option<HyperparamsView>,
     #[serde(default = "no_normalization")]
     observation_normalization: String,
+    #[serde(default)]
+    evaluation: Option<EvaluationView>,
 }
 
 fn no_normalization() -> String {
@@ -511,6 +524,7 @@ impl Model {
             action_space: cfg.action_space,
             step: cfg.step,
             seed: cfg.seed,
+            evaluation: cfg.evaluation.clone(),
         };
         Ok(Self { info, config: file.config, net })
     }

@@ -65,16 +65,19 @@ enum Which {
         #[arg(long, default_value_t = 30)]
         episodes: usize,
         /// Pass mark for each seed's mean return (negative values are fine: --threshold -200).
-        #[arg(long, allow_hyphen_values = true)]
+        #[arg(long)]
         threshold: Option<f64>,
         #[arg(long, default_value = "recordings/bench")]
         out: PathBuf,
         #[arg(long, default_value = "cpu")]
         device: String,
-        /// Also checkpoint every N steps and evaluate every checkpoint (as rl-zoo3's
-        /// EvalCallback keeps a best model), reporting the best and the final one.
+        /// Also keep checkpoints/step_N.safetensors every N steps.
         #[arg(long, default_value_t = 0)]
         checkpoint_every: usize,
+        /// Evaluate every N steps during training, as `train --eval-freq` (default: the
+        /// env's budget / 20); each seed reports its final model and its best evaluation.
+        #[arg(long)]
+        eval_freq: Option<usize>,
         /// Overrides as `train --hp` (e.g. learning_starts=1000 for a 5k-step run).
         #[arg(long = "hp", value_name = "KEY=VALUE")]
         overrides: Vec<String>,
@@ -117,6 +120,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
             out,
             device,
             checkpoint_every,
+            eval_freq,
             overrides,
         } => learn(
             &env,
@@ -128,6 +132,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
             &out,
             &device,
             checkpoint_every,
+            eval_freq,
             &overrides,
         ),
         Which::Recording { env, algo, steps, record_every, repeats, overrides, device } => {
@@ -208,6 +213,7 @@ fn throughput_options(
         proto,
         device,
         checkpoint_every: 0,
+        eval_freq: 0,
         eval_episodes: 0,
         resume: None,
         stop: Arc::new(AtomicBool::new(false)),
@@ -315,11 +321,13 @@ fn learn(
     out: &std::path::Path,
     device: &str,
     checkpoint_every: usize,
+    eval_freq: Option<usize>,
     overrides: &[String],
 ) -> Result<()> {
     let device = parse_device(device)?;
     let (hp, proto) = super::train::hyperparams(env_id, algo, None, overrides)?;
     let steps = steps.unwrap_or(hp.n_timesteps);
+    let eval_freq = eval_freq.unwrap_or(inspector_core::hyperparams::default_eval_freq(&hp));
     let mut rows = Vec::new();
     for &seed in seeds {
         let opts = TrainOptions {
@@ -332,6 +340,7 @@ fn learn(
             proto: proto.clone(),
             device,
             checkpoint_every,
+            eval_freq,
             eval_episodes: episodes,
             resume: None,
             stop: Arc::new(AtomicBool::new(false)),
@@ -340,7 +349,7 @@ fn learn(
         let s = train(&opts, &mut ())?;
         let e = s.eval.expect("evaluated");
         println!(
-            "seed {seed}: {:.2} ± {:.2} over {episodes} episodes after {} steps ({:.1} s, {:.1} env steps/s){}",
+            "seed {seed}: final model {:.2} ± {:.2} over {episodes} episodes after {} steps ({:.1} s, {:.1} env steps/s){}",
             e.mean,
             e.std,
             s.steps,
@@ -349,21 +358,17 @@ fn learn(
             threshold.map(|t| if e.mean >= t { "  PASS" } else { "  FAIL" }).unwrap_or("")
         );
         rows.push(e.mean);
-        if checkpoint_every > 0 {
-            let mut best: Option<(u64, f64, f64)> = None;
-            for step in (checkpoint_every..=steps).step_by(checkpoint_every) {
-                let path = opts.out_dir.join(format!("checkpoints/step_{step}.safetensors"));
-                let policy = inspector_core::eval::load_policy(&path, device)?;
-                let r = inspector_core::eval::evaluate(policy.as_ref(), env_id, episodes, seed + 1_000_000)?;
-                println!("  seed {seed} checkpoint step {step}: {:.2} ± {:.2}", r.mean, r.std);
-                if best.is_none_or(|(_, m, _)| r.mean > m) {
-                    best = Some((step as u64, r.mean, r.std));
-                }
-            }
-            if let Some((step, m, sd)) = best {
-                let pass = threshold.map(|t| if m >= t { "  PASS" } else { "  FAIL" }).unwrap_or("");
-                println!("seed {seed}: best checkpoint step {step}: {m:.2} ± {sd:.2} over {episodes} episodes{pass}");
-            }
+        if let Some(b) = &s.best {
+            println!(
+                "  seed {seed}: best evaluation at step {} of {}: {:.2} ± {:.2} ({} evaluations, {:.1} s, {:.1}% of the run)",
+                b.step,
+                s.steps,
+                b.mean,
+                b.std,
+                s.evaluations,
+                s.eval_seconds,
+                100.0 * s.eval_seconds / s.wall_seconds.max(1e-9)
+            );
         }
     }
     let (m, sd) = inspector_core::eval::mean_std(&rows);

@@ -35,8 +35,8 @@ pub struct ServeBenchArgs {
     #[arg(long)]
     server_threads: Option<usize>,
     /// The state /explain is asked about.
-    #[arg(long, default_value = "0.3,-0.95,2.5", allow_hyphen_values = true)]
-    state: String,
+    #[arg(long, default_value = "0.3,-0.95,2.5")]
+    state: super::args::Vector,
 }
 
 /// Kills the child when dropped, so a failed benchmark leaves no server behind.

@@ -12,13 +12,8 @@ pub struct ExplainArgs {
     #[arg(long)]
     model: PathBuf,
     /// The observation, comma-separated (e.g. 1,0,0.5).
-    #[arg(
-        long,
-        allow_hyphen_values = true,
-        required_unless_present = "state_file",
-        conflicts_with = "state_file"
-    )]
-    state: Option<String>,
+    #[arg(long, required_unless_present = "state_file", conflicts_with = "state_file")]
+    state: Option<super::args::Vector>,
     /// The observation from a file: a JSON array of numbers, or for image observations
     /// (CarRacing-v3) a PNG frame of the model's size, read as H × W × 3 values 0–255.
     #[arg(long)]
@@ -34,7 +29,7 @@ pub struct ExplainArgs {
 pub fn run(a: ExplainArgs) -> Result<()> {
     anyhow::ensure!(a.top != Some(0), "--top must be at least 1");
     let state: Vec<f32> = match (&a.state, &a.state_file) {
-        (Some(text), _) => super::parse_vector(text, "--state")?.into_iter().map(|v| v as f32).collect(),
+        (Some(v), _) => v.as_f32(),
         (None, Some(path)) => read_state_file(path)?,
         (None, None) => anyhow::bail!("give --state or --state-file"),
     };

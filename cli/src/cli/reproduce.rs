@@ -52,6 +52,11 @@ pub struct ReproduceArgs {
     pub top: usize,
     #[arg(long, default_value = "cpu")]
     pub device: String,
+    /// Which model of each run the report evaluates: `final` (agent.safetensors, the model
+    /// training ended with) or `best` (best.safetensors, its best evaluation during training).
+    /// The report says which one each row is.
+    #[arg(long, default_value = "final", value_parser = ["final", "best"])]
+    pub model: String,
     /// Recordings of each run, as `train --record`.
     #[arg(long, default_value = "mcap,rrd")]
     pub record: String,
@@ -133,6 +138,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             let (hp, proto): (SacHyperparams, ProtoHyperparams) =
                 super::train::hyperparams(&a.env, algo, None, &a.overrides)?;
             let steps = steps_for(a.steps.as_deref(), &a.env, &hp)?;
+            let eval_freq = inspector_core::hyperparams::default_eval_freq(&hp);
             let name = format!("{}-{algo}-seed{seed}", a.env);
             runs.push((
                 name.clone(),
@@ -146,7 +152,9 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
                     proto,
                     device,
                     checkpoint_every: 0,
-                    eval_episodes: 0,
+                    // As `protosac train`: evaluations.csv and best.safetensors in every run.
+                    eval_freq,
+                    eval_episodes: a.episodes,
                     resume: None,
                     stop: stop.clone(),
                     record: record.clone(),
@@ -199,7 +207,20 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
                 s.steps_per_second
             );
         }
-        sources.push(ModelSource { id: name.clone(), path: ckpt });
+        let path = match a.model.as_str() {
+            "best" => {
+                let best = opts.out_dir.join("best.safetensors");
+                anyhow::ensure!(
+                    best.is_file(),
+                    "{}: no best.safetensors (trained before evaluation during training existed?); --retrain",
+                    opts.out_dir.display()
+                );
+                best
+            }
+            _ => ckpt,
+        };
+        let id = if a.model == "best" { format!("{name}:best") } else { name.clone() };
+        sources.push(ModelSource { id, path });
     }
     super::report::make(&sources, &[], &report_opts, &out.join("report")).map(|_| ())
 }

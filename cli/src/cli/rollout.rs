@@ -15,7 +15,7 @@ pub struct RolloutArgs {
     seed: u64,
     /// Initial physical state, e.g. `theta,thetadot` (Pendulum) or `position,velocity` (MountainCar).
     #[arg(long)]
-    state: Option<String>,
+    pub state: Option<super::args::Vector>,
     /// JSON file holding a list of action vectors in env units, e.g. [[0.5], [-2.0]].
     #[arg(long)]
     actions: PathBuf,
@@ -36,8 +36,7 @@ pub fn run(a: RolloutArgs) -> Result<()> {
     }
     env.reset(Some(a.seed));
     if let Some(s) = &a.state {
-        let state = super::parse_vector(s, "--state")?;
-        env.set_state(&state)?;
+        env.set_state(&s.0)?;
     }
     let mut out = std::io::stdout().lock();
     for (i, act) in actions.iter().enumerate() {

@@ -4,7 +4,9 @@
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
+use inspector_core::checkpoint::Evaluation;
 use inspector_core::device::parse_device;
+use inspector_core::hyperparams::default_eval_freq;
 use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
 use inspector_core::record::RecordSpec;
 use inspector_core::train::{train, AgentEvent, TrainCallback, TrainOptions, TrainProgress};
@@ -38,7 +40,11 @@ pub struct TrainArgs {
     /// Also write checkpoints/step_N.safetensors every N env steps (0: only at the end).
     #[arg(long, default_value_t = 0)]
     pub checkpoint_every: usize,
-    /// Episodes of the final deterministic evaluation (0: skip).
+    /// Evaluate every N env steps (and at the end) into evaluations.csv, keeping the best
+    /// model as best.safetensors; 0: only at the end (default: the env's step budget / 20).
+    #[arg(long)]
+    pub eval_freq: Option<usize>,
+    /// Deterministic episodes of each evaluation, periodic and final (0: no evaluation).
     #[arg(long, default_value_t = 30)]
     pub eval_episodes: usize,
     /// Continue from a checkpoint (networks, α and counters; not the replay buffer).
@@ -125,6 +131,12 @@ impl TrainCallback for Bar {
         };
         self.0.println(format!("step {step}: {n} prototypes {what} (prototype_events.jsonl)"));
     }
+    fn on_evaluation(&mut self, e: &Evaluation) {
+        self.0.println(format!(
+            "step {}: eval {:.2} ± {:.2} over {} episodes (evaluations.csv)",
+            e.step, e.mean, e.std, e.episodes
+        ));
+    }
     fn on_eval_start(&mut self, episodes: usize) {
         self.0.finish_and_clear();
         eprintln!("evaluating {episodes} deterministic episodes…");
@@ -143,6 +155,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     }
     proto.validate()?;
     let steps = a.steps.unwrap_or(hp.n_timesteps);
+    let eval_freq = a.eval_freq.unwrap_or(default_eval_freq(&hp));
     let out = a
         .out
         .clone()
@@ -168,6 +181,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         proto,
         device: parse_device(&a.device)?,
         checkpoint_every: a.checkpoint_every,
+        eval_freq,
         eval_episodes: a.eval_episodes,
         resume: a.resume.clone(),
         stop,
@@ -190,15 +204,31 @@ pub fn run(a: TrainArgs) -> Result<()> {
     let summary = train(&opts, &mut cb)?;
     cb.0.finish_and_clear();
     println!(
-        "trained {} steps, {} episodes in {:.1} s ({:.0} env steps/s); checkpoint {}",
+        "trained {} steps, {} episodes in {:.1} s ({:.0} env steps/s of training); checkpoint {}",
         summary.steps,
         summary.episodes,
         summary.run_seconds,
         summary.steps_per_second,
         summary.checkpoint.display()
     );
+    if summary.evaluations > 0 {
+        println!(
+            "{} evaluations took {:.1} s ({:.1}% of the run)",
+            summary.evaluations,
+            summary.eval_seconds,
+            100.0 * summary.eval_seconds / summary.wall_seconds.max(1e-9)
+        );
+    }
     if let Some(e) = summary.eval {
-        println!("eval: {:.2} ± {:.2} over {} deterministic episodes", e.mean, e.std, e.returns.len());
+        println!(
+            "eval: {:.2} ± {:.2} over {} deterministic episodes (the final model, agent.safetensors)",
+            e.mean,
+            e.std,
+            e.returns.len()
+        );
+    }
+    if let Some(b) = summary.best {
+        println!("best evaluation: step {}, {:.2} ± {:.2} (best.safetensors)", b.step, b.mean, b.std);
     }
     if !summary.recordings.is_empty() {
         println!(

@@ -184,13 +184,14 @@ impl UpdateRecord {
     }
 }
 
-/// The final deterministic evaluation.
+/// One deterministic evaluation (periodic or final; `evaluations.csv` has the same rows).
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalRecord {
     pub mean: f64,
     pub std: f64,
     pub episodes: usize,
     pub returns: Vec<f64>,
+    pub lengths: Vec<usize>,
 }
 
 /// Every prototype's interpretable values at one moment (ProtoSAC; `Agent::prototype_snapshot`).

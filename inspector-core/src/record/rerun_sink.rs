@@ -208,7 +208,9 @@ impl Recorder for RerunSink {
     fn eval(&mut self, step: u64, e: &EvalRecord) -> Result<(), RecordError> {
         let Some(rec) = self.at(step) else { return Ok(()) };
         log(rec, "train/eval/mean_return", &Scalars::single(e.mean))?;
-        log(rec, "train/eval/std_return", &Scalars::single(e.std))
+        log(rec, "train/eval/std_return", &Scalars::single(e.std))?;
+        let mean_length = e.lengths.iter().sum::<usize>() as f64 / e.lengths.len().max(1) as f64;
+        log(rec, "train/eval/mean_length", &Scalars::single(mean_length))
     }
 
     fn prototypes(&mut self, step: u64, p: &PrototypeSnapshot) -> Result<(), RecordError> {

@@ -1133,6 +1133,7 @@ fn export_config(
         protosac: None,
         distill: Some(info.clone()),
         observation_normalization: "none".into(),
+        evaluation: None,
     }
 }
 

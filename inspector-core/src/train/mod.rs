@@ -6,6 +6,7 @@ pub mod agent;
 pub mod bellman;
 pub mod distill;
 pub mod entropy;
+pub mod evaluation;
 pub mod flat_adam;
 pub mod protosac;
 pub mod prototypes;
@@ -20,4 +21,5 @@ pub use replay_buffer::{Batch, ReplayBuffer};
 pub use sac::{SacAgent, UpdateStats};
 pub use trainer::{
     checkpoint_config, make_agent, train, TrainCallback, TrainOptions, TrainProgress, TrainSummary,
+    EVAL_SEED_OFFSET,
 };

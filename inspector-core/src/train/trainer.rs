@@ -7,7 +7,8 @@
 //! - a truncated episode bootstraps (the buffer stores `terminated` as done);
 //! - checkpoints `agent.safetensors` (latest) and `checkpoints/step_N.safetensors` every
 //!   `checkpoint_every` steps and at the end (also after a requested stop, e.g. Ctrl-C);
-//! - a final deterministic evaluation;
+//! - deterministic evaluations every `eval_freq` steps and at the end, `evaluations.csv` and
+//!   the best model so far as `best.safetensors` ([`super::evaluation`]);
 //! - recordings (`run.mcap`, `run.rrd`; see [`crate::record`]) through the [`Recorder`]
 //!   interface: episodes, update statistics and prototype snapshots every
 //!   `record.every_updates` updates, prototype events with images of the new source states,
@@ -15,13 +16,14 @@
 //!   unchanged, and a failing sink stops with a warning while training goes on.
 
 use super::agent::{Agent, AgentEvent, MaintainContext};
+use super::evaluation::Evaluator;
 use super::protosac::ProtoSacAgent;
 use super::replay_buffer::ReplayBuffer;
 use super::sac::{SacAgent, UpdateStats};
-use crate::checkpoint::{self, CheckpointConfig, FORMAT_VERSION};
+use crate::checkpoint::{self, CheckpointConfig, Evaluation, FORMAT_VERSION};
 use crate::envs::{make_env, BoxSpace, Env};
 use crate::error::{CoreError, Result};
-use crate::eval::{evaluate, load_policy, EvalResult};
+use crate::eval::EvalResult;
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
 use crate::policy::cnn::ImageEncoderSpec;
 use crate::record::{self, EpisodeRecord, EvalRecord, FanOut, RecordSpec, Recorder, RunInfo, UpdateRecord};
@@ -47,6 +49,10 @@ pub struct TrainOptions {
     pub device: Device,
     /// Write `checkpoints/step_N.safetensors` every this many env steps (0: only at the end).
     pub checkpoint_every: usize,
+    /// Evaluate every this many env steps (0: only at the end), as SB3's `EvalCallback`.
+    pub eval_freq: usize,
+    /// Deterministic episodes of each evaluation, the periodic ones and the final one
+    /// (0: no evaluation at all).
     pub eval_episodes: usize,
     pub resume: Option<PathBuf>,
     /// Set by the caller (e.g. on Ctrl-C) to stop after the current step and save.
@@ -74,6 +80,8 @@ pub trait TrainCallback {
     fn on_episode(&mut self, _p: &TrainProgress, _episode_return: f64, _length: usize) {}
     fn on_checkpoint(&mut self, _path: &Path) {}
     fn on_eval_start(&mut self, _episodes: usize) {}
+    /// After each evaluation, periodic or final.
+    fn on_evaluation(&mut self, _e: &Evaluation) {}
     fn on_agent_event(&mut self, _event: &AgentEvent) {}
 }
 
@@ -85,9 +93,19 @@ pub struct TrainSummary {
     pub steps: u64,
     pub episodes: u64,
     pub episode_returns: Vec<f64>,
+    /// Wall time of the training loop, evaluations during it included.
     pub run_seconds: f64,
+    /// Env steps per second of training alone (the loop's time less its evaluations').
     pub steps_per_second: f64,
+    /// The final model's evaluation.
     pub eval: Option<EvalResult>,
+    /// Wall time of the whole call, the final evaluation included.
+    pub wall_seconds: f64,
+    /// Evaluations run (the final one included) and the wall time they took.
+    pub evaluations: usize,
+    pub eval_seconds: f64,
+    /// The best evaluation of this run so far (`best.safetensors`).
+    pub best: Option<Evaluation>,
     pub stopped_early: bool,
     /// The recordings written to the end (a sink that failed is not listed).
     pub recordings: Vec<String>,
@@ -163,13 +181,41 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     }
     let record_every = opts.record.every_updates;
     let mut recorded_block = agent.n_updates().checked_div(record_every).unwrap_or(0);
-    let save = |agent: &dyn Agent, buffer: &ReplayBuffer, step: u64, episodes: u64| -> Result<PathBuf> {
-        let config = checkpoint_config(opts, agent, &obs_space, &act_space, step, episodes);
-        let bytes = checkpoint::encode(&latest, &agent.state_dict(Some(buffer)), &config)?;
-        let step_path = ckpt_dir.join(format!("step_{step}.safetensors"));
-        checkpoint::write_atomic(&step_path, &bytes)?;
-        checkpoint::write_atomic(&latest, &bytes)?;
-        Ok(step_path)
+    // Writes `agent.safetensors`, and `checkpoints/step_N.safetensors` when `keep`; returns
+    // what it wrote, for an evaluation of that same model.
+    let save =
+        |agent: &dyn Agent, buffer: &ReplayBuffer, step: u64, episodes: u64, keep: bool| -> Result<Saved> {
+            let config = checkpoint_config(opts, agent, &obs_space, &act_space, step, episodes);
+            let tensors = agent.state_dict(Some(buffer));
+            let bytes = checkpoint::encode(&latest, &tensors, &config)?;
+            let step_path = keep.then(|| ckpt_dir.join(format!("step_{step}.safetensors")));
+            if let Some(p) = &step_path {
+                checkpoint::write_atomic(p, &bytes)?;
+            }
+            checkpoint::write_atomic(&latest, &bytes)?;
+            Ok(Saved { tensors, config, step_path })
+        };
+    let mut evaluator = (opts.eval_episodes > 0).then(|| {
+        let seed = opts.seed + EVAL_SEED_OFFSET;
+        Evaluator::new(&opts.out_dir, opts.eval_freq as u64, opts.eval_episodes, seed, opts.resume.is_some())
+    });
+    let evaluate_saved = |ev: &mut Evaluator,
+                          saved: &Saved,
+                          recorder: &mut FanOut,
+                          cb: &mut dyn TrainCallback,
+                          run_seconds: f64|
+     -> Result<Evaluation> {
+        let e = ev.evaluate(&latest, &saved.tensors, &saved.config, opts.device, run_seconds)?;
+        let record = EvalRecord {
+            mean: e.mean,
+            std: e.std,
+            episodes: e.episodes,
+            returns: e.returns.clone(),
+            lengths: e.lengths.clone(),
+        };
+        let _ = recorder.eval(e.step, &record);
+        cb.on_evaluation(&e);
+        Ok(e)
     };
 
     let mut buffer = ReplayBuffer::new(hp.buffer_size, od, ad);
@@ -291,35 +337,44 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         recorder.tick();
         cb.on_step(&progress);
 
-        if opts.checkpoint_every > 0 && (run_step + 1) % opts.checkpoint_every as u64 == 0 {
-            let p = save(agent.as_ref(), &buffer, num_timesteps, episodes)?;
-            cb.on_checkpoint(&p);
-            last_saved = Some(num_timesteps);
+        let checkpoint_due =
+            opts.checkpoint_every > 0 && (run_step + 1).is_multiple_of(opts.checkpoint_every as u64);
+        let eval_due = evaluator.as_ref().is_some_and(|e| e.due(num_timesteps));
+        if checkpoint_due || eval_due {
+            let saved = save(agent.as_ref(), &buffer, num_timesteps, episodes, checkpoint_due)?;
+            if let Some(p) = &saved.step_path {
+                cb.on_checkpoint(p);
+                last_saved = Some(num_timesteps);
+            }
+            if let (true, Some(ev)) = (eval_due, evaluator.as_mut()) {
+                evaluate_saved(ev, &saved, &mut recorder, cb, started.elapsed().as_secs_f64())?;
+            }
         }
     }
     let run_seconds = started.elapsed().as_secs_f64();
+    let loop_eval_seconds = evaluator.as_ref().map_or(0.0, |e| e.seconds);
     if recorder.is_active() {
         // The state the final checkpoint holds.
         record_state(&mut recorder, agent.as_ref(), &progress, &buffer, &act_space);
         let _ = recorder.flush();
     }
-    if last_saved != Some(num_timesteps) {
-        let p = save(agent.as_ref(), &buffer, num_timesteps, episodes)?;
-        cb.on_checkpoint(&p);
+    // The final model (written again even when a checkpoint just was, so that its tensors
+    // are at hand for the evaluation: the same bytes).
+    let saved = save(agent.as_ref(), &buffer, num_timesteps, episodes, last_saved != Some(num_timesteps))?;
+    if let Some(p) = &saved.step_path {
+        cb.on_checkpoint(p);
     }
-
-    let eval = if opts.eval_episodes > 0 && !stopped_early {
-        cb.on_eval_start(opts.eval_episodes);
-        let policy = load_policy(&latest, opts.device)?;
-        Some(evaluate(policy.as_ref(), &opts.env_id, opts.eval_episodes, opts.seed + 1_000_000)?)
-    } else {
-        None
+    // The final evaluation: the periodic one at this step if it just ran, else one more.
+    let eval = match (evaluator.as_mut(), stopped_early) {
+        (Some(ev), false) => Some(match ev.at(num_timesteps).cloned() {
+            Some(e) => e,
+            None => {
+                cb.on_eval_start(opts.eval_episodes);
+                evaluate_saved(ev, &saved, &mut recorder, cb, run_seconds)?
+            }
+        }),
+        _ => None,
     };
-    if let Some(e) = &eval {
-        let record =
-            EvalRecord { mean: e.mean, std: e.std, episodes: e.returns.len(), returns: e.returns.clone() };
-        let _ = recorder.eval(num_timesteps, &record);
-    }
     // MCAP summary and footer, .rrd footer (dropping the recorder on an error path does too).
     let _ = recorder.finish();
     let recordings = recorder.names();
@@ -329,11 +384,26 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         episodes,
         episode_returns,
         run_seconds,
-        steps_per_second: progress.run_steps as f64 / run_seconds.max(1e-9),
-        eval,
+        steps_per_second: progress.run_steps as f64 / (run_seconds - loop_eval_seconds).max(1e-9),
+        eval: eval.map(|e| EvalResult::from_returns(e.returns, e.lengths)),
+        wall_seconds: started.elapsed().as_secs_f64(),
+        evaluations: evaluator.as_ref().map_or(0, |e| e.count),
+        eval_seconds: evaluator.as_ref().map_or(0.0, |e| e.seconds),
+        best: checkpoint::read_config(&opts.out_dir.join("best.safetensors")).ok().and_then(|c| c.evaluation),
         stopped_early,
         recordings,
     })
+}
+
+/// Evaluation episodes are reset with seeds from `seed + EVAL_SEED_OFFSET` on: apart from the
+/// training env's (`seed`), and the same at every evaluation of a run.
+pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
+
+/// A checkpoint as [`train`]'s `save` wrote it.
+struct Saved {
+    tensors: Vec<(String, Tensor)>,
+    config: CheckpointConfig,
+    step_path: Option<PathBuf>,
 }
 
 /// Records the latest update statistics and, for agents with prototypes, a prototype snapshot.
@@ -431,6 +501,7 @@ pub fn checkpoint_config(
         protosac: is_proto.then(|| opts.proto.clone()),
         distill: None,
         observation_normalization: "none".into(),
+        evaluation: None,
     }
 }
 

@@ -157,7 +157,7 @@ fn comparison(h: &mut String, r: &Report) {
 fn model(h: &mut String, m: &ModelReport, r: &Report) {
     let _ = write!(
         h,
-        "<section id=\"{}\"><h2>{}</h2><p>{} · {} · training seed {} · {} steps · {} prototypes<br><span class=\"note\">{}</span></p>",
+        "<section id=\"{}\"><h2>{}</h2><p>{} · {} · training seed {} · {} steps · {} prototypes<br>{}<br><span class=\"note\">{}</span></p>",
         anchor(&m.id),
         esc(&m.id),
         esc(&m.env),
@@ -165,6 +165,7 @@ fn model(h: &mut String, m: &ModelReport, r: &Report) {
         m.seed,
         m.step,
         m.n_prototypes,
+        esc(&m.which),
         esc(&m.path)
     );
     let e = &m.evaluation;

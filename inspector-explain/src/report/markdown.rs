@@ -110,8 +110,8 @@ pub fn render(r: &Report) -> String {
 fn model(s: &mut String, m: &ModelReport) {
     let _ = writeln!(
         s,
-        "\n## {}\n\n{} · {} · training seed {} · {} steps · {} prototypes · `{}`\n",
-        m.id, m.env, m.algo, m.seed, m.step, m.n_prototypes, m.path
+        "\n## {}\n\n{} · {} · training seed {} · {} steps · {} prototypes · `{}`\n\n{}\n",
+        m.id, m.env, m.algo, m.seed, m.step, m.n_prototypes, m.path, m.which
     );
     let e = &m.evaluation;
     let _ = writeln!(

@@ -188,6 +188,10 @@ pub struct ModelReport {
     pub seed: u64,
     /// Env steps trained.
     pub step: u64,
+    /// Which model of its run this is: the final (latest) one, the best evaluated one, or an
+    /// intermediate checkpoint ([`which_model`]).
+    #[serde(default)]
+    pub which: String,
     pub obs_dim: usize,
     pub act_dim: usize,
     pub n_prototypes: usize,
@@ -399,6 +403,7 @@ pub fn model_report(
         algo: model.info.algo.clone(),
         seed: model.info.seed,
         step: model.info.step,
+        which: which_model(&src.path, &model.info),
         obs_dim: model.obs_dim(),
         act_dim: model.act_dim(),
         n_prototypes: model.n_prototypes(),
@@ -407,6 +412,22 @@ pub fn model_report(
         timing,
         figures,
     })
+}
+
+/// What a report says a checkpoint is, so a best model is never taken for the final one:
+/// `best.safetensors` carries the evaluation that chose it, `agent.safetensors` is the run's
+/// latest (its final model once training ended), `step_N` an intermediate checkpoint.
+pub fn which_model(path: &Path, info: &crate::model::ModelInfo) -> String {
+    let file = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    match &info.evaluation {
+        Some(e) => format!(
+            "best model of its run ({file}): chosen by the evaluation at step {} during training, {:.2} ± {:.2} over {} episodes",
+            e.step, e.mean, e.std, e.episodes
+        ),
+        None if file == "agent.safetensors" => format!("final model of its run ({file}, step {})", info.step),
+        None if file.starts_with("step_") => format!("intermediate checkpoint ({file})"),
+        None => format!("{file}, step {}", info.step),
+    }
 }
 
 /// Computes the report of `sources` in order. A model in `optional` that fails to load is

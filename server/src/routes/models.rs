@@ -25,6 +25,8 @@ pub struct ModelSummary {
     pub obs_dim: usize,
     pub act_dim: usize,
     pub version: u64,
+    /// A run's `best.safetensors`: the evaluation that made it the best (null otherwise).
+    pub evaluation: Option<inspector_explain::model::EvaluationView>,
 }
 
 pub fn summary(l: &Loaded) -> ModelSummary {
@@ -40,6 +42,7 @@ pub fn summary(l: &Loaded) -> ModelSummary {
         obs_dim: m.obs_dim(),
         act_dim: m.act_dim(),
         version: l.version,
+        evaluation: m.info.evaluation.clone(),
     }
 }
 

@@ -1,0 +1,134 @@
+//! Conventions every subcommand's options share: a number or a vector may be negative in the
+//! plain `--opt -1` / `--opt -0.5,1` form. clap reads a leading `-` as a flag unless the option
+//! says otherwise, so [`accept_negative_values`] says so for every numeric and [`Vector`]
+//! option of the command tree, and a test walks the same tree.
+
+use clap::builder::Command;
+use std::any::TypeId;
+use std::str::FromStr;
+
+/// A comma-separated vector option, e.g. `--state -0.5,1.0`: finite numbers, at least one.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Vector(pub Vec<f64>);
+
+impl Vector {
+    pub fn as_f32(&self) -> Vec<f32> {
+        self.0.iter().map(|&v| v as f32).collect()
+    }
+}
+
+impl FromStr for Vector {
+    type Err = String;
+    fn from_str(text: &str) -> Result<Self, String> {
+        let values = text
+            .split(',')
+            .map(|s| {
+                let s = s.trim();
+                let v: f64 = s.parse().map_err(|_| format!("`{s}` is not a number"))?;
+                if v.is_finite() {
+                    Ok(v)
+                } else {
+                    Err(format!("`{s}` is not finite"))
+                }
+            })
+            .collect::<Result<Vec<f64>, String>>()?;
+        Ok(Vector(values))
+    }
+}
+
+impl std::fmt::Display for Vector {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let parts: Vec<String> = self.0.iter().map(f64::to_string).collect();
+        f.write_str(&parts.join(","))
+    }
+}
+
+/// The value types that are numbers (negative or not: an unsigned option given `-1` should
+/// say the value is invalid, not that `-1` is an unknown flag).
+fn is_number(t: clap::builder::ValueParser) -> bool {
+    let id = t.type_id();
+    [
+        TypeId::of::<f64>(),
+        TypeId::of::<f32>(),
+        TypeId::of::<i64>(),
+        TypeId::of::<i32>(),
+        TypeId::of::<u64>(),
+        TypeId::of::<u32>(),
+        TypeId::of::<usize>(),
+    ]
+    .iter()
+    .any(|n| id == *n)
+}
+
+fn is_vector(t: clap::builder::ValueParser) -> bool {
+    t.type_id() == TypeId::of::<Vector>()
+}
+
+/// Lets every number and vector option in `cmd` and its subcommands take a value starting
+/// with `-`. A scalar accepts only what clap recognises as a negative number (so `--steps
+/// --seed 1` still reports the missing value); a vector or a comma-delimited list accepts any
+/// leading hyphen, and its own parser then names a bad element.
+pub fn accept_negative_values(cmd: Command) -> Command {
+    let cmd = cmd.mut_args(|arg| {
+        let parser = arg.get_value_parser().clone();
+        let delimited = arg.get_value_delimiter().is_some();
+        if is_vector(parser.clone()) || (delimited && is_number(parser.clone())) {
+            arg.allow_hyphen_values(true)
+        } else if is_number(parser) {
+            arg.allow_negative_numbers(true)
+        } else {
+            arg
+        }
+    });
+    let names: Vec<String> = cmd.get_subcommands().map(|s| s.get_name().to_string()).collect();
+    names.iter().fold(cmd, |cmd, name| cmd.mut_subcommand(name, accept_negative_values))
+}
+
+/// One option that [`accept_negative_values`] covers.
+#[cfg(test)]
+#[derive(Debug)]
+pub struct NumericOption {
+    /// Subcommands leading to it, e.g. `["bench", "learn"]`.
+    pub path: Vec<String>,
+    pub id: String,
+    pub long: String,
+    /// A vector or a comma-delimited list.
+    pub list: bool,
+    /// Its type can hold a negative value.
+    pub signed: bool,
+}
+
+/// Every option of `cmd`'s tree that [`accept_negative_values`] covers.
+#[cfg(test)]
+pub fn numeric_options(cmd: &Command, path: &[String]) -> Vec<NumericOption> {
+    let signed = |p: &clap::builder::ValueParser| {
+        [
+            TypeId::of::<f64>(),
+            TypeId::of::<f32>(),
+            TypeId::of::<i64>(),
+            TypeId::of::<i32>(),
+            TypeId::of::<Vector>(),
+        ]
+        .iter()
+        .any(|n| p.type_id() == *n)
+    };
+    let mut out = Vec::new();
+    for arg in cmd.get_arguments() {
+        let (Some(long), p) = (arg.get_long(), arg.get_value_parser().clone()) else { continue };
+        if is_number(p.clone()) || is_vector(p.clone()) {
+            out.push(NumericOption {
+                path: path.to_vec(),
+                id: arg.get_id().to_string(),
+                long: long.to_string(),
+                list: is_vector(p.clone()) || arg.get_value_delimiter().is_some(),
+                signed: signed(&p),
+            });
+        }
+    }
+    for sub in cmd.get_subcommands() {
+        let mut p = path.to_vec();
+        p.push(sub.get_name().to_string());
+        out.extend(numeric_options(sub, &p));
+    }
+    out
+}
