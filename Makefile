@@ -38,11 +38,12 @@ lint:
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --release --workspace --all-targets -- -D warnings
 
-# Learning results and speed (not part of the tests). About 45 min on 2 cores.
+# Learning results and speed (not part of the tests). About 90 min on 2 cores.
 bench: build
 	./target/release/protosac bench throughput --env Pendulum-v1 --algo sac,protosac --steps 2000
 	./target/release/protosac bench serve
 	./target/release/protosac bench learn --env Pendulum-v1 --algo sac --seeds 0,1,2 --steps 20000 --episodes 30 --threshold -200
 	./target/release/protosac bench learn --env Pendulum-v1 --algo protosac --seeds 0,1,2 --steps 30000 --episodes 30 --threshold -200
 	./target/release/protosac bench learn --env MountainCarContinuous-v0 --algo sac --seeds 0 --steps 50000 --episodes 30 --threshold 90
-	./target/release/protosac bench learn --env MountainCarContinuous-v0 --algo protosac --seeds 0 --steps 50000 --episodes 30 --threshold 90
+	./target/release/protosac bench learn --env MountainCarContinuous-v0 --algo protosac --seeds 0,1,2 --steps 50000 --episodes 30 --threshold 90
+	./target/release/protosac bench learn --env MountainCarContinuous-v0 --algo protosac --seeds 0,1,2 --steps 100000 --episodes 30 --threshold 90

@@ -78,8 +78,15 @@ impl SacHyperparams {
     /// from rl-zoo3 (Pendulum-v1: learning_starts 200).
     pub fn for_env_algo(env_id: &str, algo: &str) -> Self {
         let mut hp = Self::for_env(env_id);
-        if algo == "protosac" && env_id.strip_prefix("gym:").unwrap_or(env_id) == "Pendulum-v1" {
+        let base = env_id.strip_prefix("gym:").unwrap_or(env_id);
+        if algo == "protosac" && base == "Pendulum-v1" {
             hp.learning_starts = 200;
+        }
+        // Table 4's γ = 0.9999 made every ProtoSAC run collapse at 40–45k steps: within 1e-4
+        // per step of discount, a critic error of a few units makes braking before the goal
+        // look better than reaching it (docs/protosac.md, "MountainCar"). SAC keeps 0.9999.
+        if algo == "protosac" && base == "MountainCarContinuous-v0" {
+            hp.gamma = PROTOSAC_MOUNTAIN_CAR_GAMMA;
         }
         hp
     }
@@ -353,10 +360,6 @@ pub struct ProtoHyperparams {
     pub project_every: u64,
     /// Replay states encoded when choosing, replacing or projecting prototypes and measuring drift.
     pub candidate_pool: usize,
-    /// The second twin critic gets its own f_s and f_a instead of sharing the first's (the
-    /// actor reads the first's). See docs/protosac.md.
-    #[serde(default)]
-    pub separate_critic_encoders: bool,
 }
 
 impl Default for ProtoHyperparams {
@@ -376,7 +379,6 @@ impl Default for ProtoHyperparams {
             ent_loss: true,
             project_every: 0,
             candidate_pool: 4096,
-            separate_critic_encoders: false,
         }
     }
 }
@@ -424,7 +426,6 @@ impl ProtoHyperparams {
             "ent_loss" => self.ent_loss = flag()?,
             "project_every" => self.project_every = int()? as u64,
             "candidate_pool" => self.candidate_pool = int()? as usize,
-            "separate_critic_encoders" => self.separate_critic_encoders = flag()?,
             "tau_init" => {
                 let seq = value.as_sequence().filter(|s| s.len() == 2).ok_or_else(|| bad("[low, high]"))?;
                 let (lo, hi) = (yaml_f64(&seq[0]), yaml_f64(&seq[1]));
@@ -526,6 +527,9 @@ fn split_kwargs(s: &str) -> Vec<(String, String)> {
     }
     out
 }
+
+/// ProtoSAC's discount on MountainCarContinuous-v0 (Table 4: 0.9999), see [`SacHyperparams::for_env_algo`].
+pub const PROTOSAC_MOUNTAIN_CAR_GAMMA: f64 = 0.99;
 
 /// Evaluations in a run of the env's default length: 20 points of a learning curve (paper
 /// Figure 2). rl-zoo3's `--eval-freq` is 25k steps for its budgets of 1M and more; for our

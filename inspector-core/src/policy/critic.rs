@@ -51,20 +51,6 @@ impl TwinCritic {
         h
     }
 
-    /// Q-values when each critic has its own input (ProtoSAC with a state encoder per critic):
-    /// `xs` [n_critics, B, in], critic i reading `xs[i]`; [n_critics, B, 1].
-    pub fn forward_each(&self, xs: &Tensor) -> Tensor {
-        let last = self.weights.len() - 1;
-        let mut h = xs.shallow_clone();
-        for (k, (w, bias)) in self.weights.iter().zip(&self.biases).enumerate() {
-            h = bias.baddbmm(&h, w, 1.0, 1.0);
-            if k < last {
-                h = h.relu();
-            }
-        }
-        h
-    }
-
     /// min_i Q_i(x): [B, 1].
     pub fn min_q(&self, x: &Tensor) -> Tensor {
         self.forward(x).amin(0, false)

@@ -41,13 +41,8 @@ const USAGE_STATES: usize = 1000;
 
 /// The critic side: f_s, f_a and the twin MLP on [z, f_a(a)].
 struct ProtoCritic {
-    /// f_s: the latent the ProtoActor reads, and the first critic's.
     encoder: StateEncoder,
     action_encoder: ActionEncoder,
-    /// `separate_critic_encoders`: the second critic's own f_s and f_a, so that the twins'
-    /// errors are not those of one shared representation and clipped double Q keeps its bound
-    /// (docs/protosac.md, MountainCar). None: both critics read `encoder` and `action_encoder`.
-    second: Option<(StateEncoder, ActionEncoder)>,
     q: TwinCritic,
 }
 
@@ -69,32 +64,13 @@ impl ProtoCritic {
                 image,
             ),
             action_encoder: ActionEncoder::new(&(path / "action_encoder"), act_dim, php.action_latent_dim),
-            second: php.separate_critic_encoders.then(|| {
-                (
-                    StateEncoder::new(
-                        &(path / "encoder1"),
-                        obs_dim,
-                        &php.encoder_arch,
-                        php.latent_dim,
-                        image,
-                    ),
-                    ActionEncoder::new(&(path / "action_encoder1"), act_dim, php.action_latent_dim),
-                )
-            }),
             q: TwinCritic::new(&(path / "q"), php.latent_dim + php.action_latent_dim, &hp.net_arch, 2),
         }
     }
 
-    /// Q-values [n, B, 1] for observations `obs` (latents z = f_s(obs)) and actions in [-1, 1].
-    fn q_values(&self, z: &Tensor, obs: &Tensor, actions: &Tensor) -> Tensor {
-        let x = Tensor::cat(&[z, &self.action_encoder.forward(actions)], 1);
-        match &self.second {
-            None => self.q.forward(&x),
-            Some((encoder, action_encoder)) => {
-                let x1 = Tensor::cat(&[encoder.forward(obs), action_encoder.forward(actions)], 1);
-                self.q.forward_each(&Tensor::stack(&[x, x1], 0))
-            }
-        }
+    /// Q-values [n, B, 1] for latents z and actions in [-1, 1].
+    fn q_values(&self, z: &Tensor, actions: &Tensor) -> Tensor {
+        self.q.forward(&Tensor::cat(&[z, &self.action_encoder.forward(actions)], 1))
     }
 
     /// Every trainable tensor in a fixed order: f_s (its CNN, then its layers), f_a, the twin MLP.
@@ -102,11 +78,6 @@ impl ProtoCritic {
         let mut v = self.encoder.parameters();
         v.push(self.action_encoder.layer.weight.shallow_clone());
         v.push(self.action_encoder.layer.bias.shallow_clone());
-        if let Some((encoder, action_encoder)) = &self.second {
-            v.extend(encoder.parameters());
-            v.push(action_encoder.layer.weight.shallow_clone());
-            v.push(action_encoder.layer.bias.shallow_clone());
-        }
         v.extend(self.q.parameters().map(|t| t.shallow_clone()));
         v
     }
@@ -114,19 +85,11 @@ impl ProtoCritic {
     fn state_dict(&self, prefix: &str) -> Vec<(String, Tensor)> {
         let mut out = self.q.state_dict(prefix);
         out.extend(self.action_encoder.state_dict(&format!("{prefix}.action_encoder")));
-        if let Some((encoder, action_encoder)) = &self.second {
-            out.extend(encoder.state_dict(&format!("{prefix}.encoder1")));
-            out.extend(action_encoder.state_dict(&format!("{prefix}.action_encoder1")));
-        }
         out
     }
 
     fn load_state_dict(&mut self, t: &TensorMap, prefix: &str) -> Result<()> {
         self.q.load_state_dict(t, prefix)?;
-        if let Some((encoder, action_encoder)) = &mut self.second {
-            encoder.load_state_dict(t, &format!("{prefix}.encoder1"))?;
-            action_encoder.load_state_dict(t, &format!("{prefix}.action_encoder1"))?;
-        }
         self.action_encoder.load_state_dict(t, &format!("{prefix}.action_encoder"))
     }
 }
@@ -415,12 +378,12 @@ impl Agent for ProtoSacAgent {
             let next_z = self.critic.encoder.forward(&batch.next_obs);
             let (next_actions, next_log_prob) = self.sample(&self.actor.forward(&next_z), &next_z);
             let next_zt = self.critic_target.encoder.forward(&batch.next_obs);
-            let next_q = self.critic_target.q_values(&next_zt, &batch.next_obs, &next_actions).amin(0, false);
+            let next_q = self.critic_target.q_values(&next_zt, &next_actions).amin(0, false);
             soft_target(&batch.rewards, &batch.dones, self.hp.gamma, &next_q, &next_log_prob, ent_coef)
         });
 
         // 4. Critic (and encoder) loss (eq. 5).
-        let q = self.critic.q_values(&z, &batch.obs, &batch.actions);
+        let q = self.critic.q_values(&z, &batch.actions);
         let critic_loss = critic_loss(&q, &target_q);
         self.critic_opt.backward_step(&critic_loss);
 
@@ -435,7 +398,7 @@ impl Agent for ProtoSacAgent {
         };
         if actor_phase {
             let z_new = self.encode(&batch.obs);
-            let min_q_pi = self.critic.q_values(&z_new, &batch.obs, &actions_pi).amin(0, false);
+            let min_q_pi = self.critic.q_values(&z_new, &actions_pi).amin(0, false);
             let policy_loss = (log_prob.unsqueeze(-1) * ent_coef - min_q_pi).mean(Kind::Float);
             let ent_loss = ProtoActor::neg_entropy_loss(&proto.weights);
             let orth_loss = self.actor.orth_loss();
