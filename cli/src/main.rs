@@ -145,8 +145,7 @@ mod tests {
         // A bad element is named, not reported as an unknown flag.
         let e = command()
             .try_get_matches_from(["protosac", "explain", "--model", "m", "--state", "-0.5,x"])
-            .err()
-            .expect("refused");
+            .expect_err("refused");
         assert_eq!(e.kind(), ErrorKind::ValueValidation);
         assert!(e.to_string().contains("`x` is not a number"), "{e}");
     }

@@ -93,19 +93,8 @@ pub struct CheckpointConfig {
     pub evaluation: Option<Evaluation>,
 }
 
-/// One deterministic evaluation during training (a row of the run's `evaluations.csv`).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Evaluation {
-    /// Env steps of training when it ran.
-    pub step: u64,
-    pub mean: f64,
-    pub std: f64,
-    pub episodes: usize,
-    /// Episode k was reset with seed `seed + k`.
-    pub seed: u64,
-    pub returns: Vec<f64>,
-    pub lengths: Vec<usize>,
-}
+/// One deterministic evaluation during training (the schema lives with the torch-free reader).
+pub use crate::explain::evaluate::Evaluation;
 
 fn no_normalization() -> String {
     "none".into()

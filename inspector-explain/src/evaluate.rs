@@ -31,6 +31,21 @@ impl EvalResult {
     }
 }
 
+/// One deterministic evaluation during training: a row of the run's `evaluations.csv`, and
+/// `config.evaluation` of its `best.safetensors` (the trainer writes it, every reader reads it).
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Evaluation {
+    /// Env steps of training when it ran.
+    pub step: u64,
+    pub mean: f64,
+    pub std: f64,
+    pub episodes: usize,
+    /// Episode k was reset with seed `seed + k`.
+    pub seed: u64,
+    pub returns: Vec<f64>,
+    pub lengths: Vec<usize>,
+}
+
 /// Mean and population standard deviation (NumPy's default, as SB3's `evaluate_policy`).
 pub fn mean_std(xs: &[f64]) -> (f64, f64) {
     if xs.is_empty() {

@@ -31,16 +31,7 @@ pub struct ModelInfo {
     pub step: u64,
     pub seed: u64,
     /// `best.safetensors` of a run: the evaluation that made it the best model.
-    pub evaluation: Option<EvaluationView>,
-}
-
-/// The evaluation a best model carries in its config (the trainer writes the whole row).
-#[derive(Clone, Debug, Deserialize, serde::Serialize, PartialEq)]
-pub struct EvaluationView {
-    pub step: u64,
-    pub mean: f64,
-    pub std: f64,
-    pub episodes: usize,
+    pub evaluation: Option<crate::evaluate::Evaluation>,
 }
 
 /// The part of the checkpoint config that inference needs (serde ignores the rest).
@@ -60,7 +51,7 @@ struct InferenceConfig {
     #[serde(default = "no_normalization")]
     observation_normalization: String,
     #[serde(default)]
-    evaluation: Option<EvaluationView>,
+    evaluation: Option<crate::evaluate::Evaluation>,
 }
 
 fn no_normalization() -> String {

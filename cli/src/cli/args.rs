@@ -43,21 +43,16 @@ impl std::fmt::Display for Vector {
     }
 }
 
-/// The value types that are numbers (negative or not: an unsigned option given `-1` should
-/// say the value is invalid, not that `-1` is an unknown flag).
+/// Number types that can be negative.
+fn signed_numbers() -> [TypeId; 4] {
+    [TypeId::of::<f64>(), TypeId::of::<f32>(), TypeId::of::<i64>(), TypeId::of::<i32>()]
+}
+
+/// The value types that are numbers, negative or not: an unsigned option given `-1` should
+/// say the value is invalid, not that `-1` is an unknown flag.
 fn is_number(t: clap::builder::ValueParser) -> bool {
-    let id = t.type_id();
-    [
-        TypeId::of::<f64>(),
-        TypeId::of::<f32>(),
-        TypeId::of::<i64>(),
-        TypeId::of::<i32>(),
-        TypeId::of::<u64>(),
-        TypeId::of::<u32>(),
-        TypeId::of::<usize>(),
-    ]
-    .iter()
-    .any(|n| id == *n)
+    let unsigned = [TypeId::of::<u64>(), TypeId::of::<u32>(), TypeId::of::<usize>()];
+    signed_numbers().iter().chain(&unsigned).any(|n| t.type_id() == *n)
 }
 
 fn is_vector(t: clap::builder::ValueParser) -> bool {
@@ -102,15 +97,7 @@ pub struct NumericOption {
 #[cfg(test)]
 pub fn numeric_options(cmd: &Command, path: &[String]) -> Vec<NumericOption> {
     let signed = |p: &clap::builder::ValueParser| {
-        [
-            TypeId::of::<f64>(),
-            TypeId::of::<f32>(),
-            TypeId::of::<i64>(),
-            TypeId::of::<i32>(),
-            TypeId::of::<Vector>(),
-        ]
-        .iter()
-        .any(|n| p.type_id() == *n)
+        is_vector(p.clone()) || signed_numbers().iter().any(|n| p.type_id() == *n)
     };
     let mut out = Vec::new();
     for arg in cmd.get_arguments() {

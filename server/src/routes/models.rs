@@ -26,7 +26,7 @@ pub struct ModelSummary {
     pub act_dim: usize,
     pub version: u64,
     /// A run's `best.safetensors`: the evaluation that made it the best (null otherwise).
-    pub evaluation: Option<inspector_explain::model::EvaluationView>,
+    pub evaluation: Option<inspector_explain::evaluate::Evaluation>,
 }
 
 pub fn summary(l: &Loaded) -> ModelSummary {
