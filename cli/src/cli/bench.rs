@@ -347,7 +347,7 @@ fn learn(
             record: RecordSpec::default(),
         };
         let s = train(&opts, &mut ())?;
-        let e = s.eval.expect("evaluated");
+        let e = s.eval.clone().expect("evaluated");
         println!(
             "seed {seed}: final model {:.2} ± {:.2} over {episodes} episodes after {} steps ({:.1} s, {:.1} env steps/s){}",
             e.mean,
@@ -367,7 +367,7 @@ fn learn(
                 b.std,
                 s.evaluations,
                 s.eval_seconds,
-                100.0 * s.eval_seconds / s.wall_seconds.max(1e-9)
+                s.eval_percent()
             );
         }
     }

@@ -216,7 +216,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
             "{} evaluations took {:.1} s ({:.1}% of the run)",
             summary.evaluations,
             summary.eval_seconds,
-            100.0 * summary.eval_seconds / summary.wall_seconds.max(1e-9)
+            summary.eval_percent()
         );
     }
     if let Some(e) = summary.eval {

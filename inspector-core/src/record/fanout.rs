@@ -4,7 +4,7 @@
 
 use super::images::{ImageWorker, Render};
 use super::{
-    AgentEvent, EpisodeRecord, EvalRecord, PrototypeSnapshot, RecordError, Recorder, SourceImage,
+    AgentEvent, EpisodeRecord, Evaluation, PrototypeSnapshot, RecordError, Recorder, SourceImage,
     UpdateRecord,
 };
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -132,7 +132,7 @@ impl Recorder for FanOut {
         self.each(|s| s.update(step, u));
         Ok(())
     }
-    fn eval(&mut self, step: u64, e: &EvalRecord) -> Result<(), RecordError> {
+    fn eval(&mut self, step: u64, e: &Evaluation) -> Result<(), RecordError> {
         self.each(|s| s.eval(step, e));
         Ok(())
     }
@@ -205,7 +205,7 @@ mod tests {
         fn update(&mut self, _: u64, _: &UpdateRecord) -> Result<(), RecordError> {
             Ok(())
         }
-        fn eval(&mut self, _: u64, _: &EvalRecord) -> Result<(), RecordError> {
+        fn eval(&mut self, _: u64, _: &Evaluation) -> Result<(), RecordError> {
             Ok(())
         }
         fn prototypes(&mut self, _: u64, _: &PrototypeSnapshot) -> Result<(), RecordError> {

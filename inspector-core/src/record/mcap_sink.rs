@@ -7,7 +7,7 @@
 //! reader reads. [`Recorder::finish`] writes the summary section and footer.
 
 use super::{
-    AgentEvent, EpisodeRecord, EvalRecord, PrototypeSnapshot, RecordError, Recorder, RunInfo, SourceImage,
+    AgentEvent, EpisodeRecord, Evaluation, PrototypeSnapshot, RecordError, Recorder, RunInfo, SourceImage,
     UpdateRecord,
 };
 use base64::Engine;
@@ -24,7 +24,7 @@ const EPISODE_SCHEMA: &str = r#"{"title":"protosac.Episode","description":"One f
 
 const UPDATE_SCHEMA: &str = r#"{"title":"protosac.Update","description":"Statistics of the latest gradient update","type":"object","properties":{"step":{"type":"integer"},"updates":{"type":"integer"},"critic_loss":{"type":"number"},"actor_loss":{"type":["number","null"]},"ent_coef":{"type":"number","description":"alpha"},"entropy":{"type":"number"},"tau_loss":{"type":["number","null"],"description":"L_tau (eq. 13)"},"orth_loss":{"type":["number","null"],"description":"L_orth (eq. 14)"},"ent_loss":{"type":["number","null"],"description":"L_ent (eq. 15)"}}}"#;
 
-const EVAL_SCHEMA: &str = r#"{"title":"protosac.Eval","description":"Deterministic evaluation (periodic or final)","type":"object","properties":{"step":{"type":"integer"},"mean":{"type":"number"},"std":{"type":"number"},"episodes":{"type":"integer"},"returns":{"type":"array","items":{"type":"number"}},"lengths":{"type":"array","items":{"type":"integer"}}}}"#;
+const EVAL_SCHEMA: &str = r#"{"title":"protosac.Eval","description":"Deterministic evaluation (periodic or final)","type":"object","properties":{"step":{"type":"integer"},"mean":{"type":"number"},"std":{"type":"number"},"episodes":{"type":"integer"},"seed":{"type":"integer","description":"episode k was reset with seed + k"},"returns":{"type":"array","items":{"type":"number"}},"lengths":{"type":"array","items":{"type":"integer"}}}}"#;
 
 const PROTOTYPES_SCHEMA: &str = r#"{"title":"protosac.Prototypes","description":"Every prototype's interpretable values","type":"object","properties":{"step":{"type":"integer"},"updates":{"type":"integer"},"tau":{"type":"array","items":{"type":"number"}},"mu":{"type":"array","items":{"type":"array","items":{"type":"number"}},"description":"before tanh"},"sigma":{"type":"array","items":{"type":"array","items":{"type":"number"}},"description":"before tanh"},"mean_action":{"type":"array","items":{"type":"array","items":{"type":"number"}},"description":"tanh(mu) in env units"},"usage":{"type":"array","items":{"type":"number"},"description":"mean P_i over recent states"},"usage_states":{"type":"integer"},"source_states":{"type":"array","items":{"type":["array","null"],"items":{"type":"number"}}},"source_steps":{"type":"array","items":{"type":["integer","null"]}},"drift":{"type":["array","null"],"items":{"type":"number"}}}}"#;
 
@@ -200,8 +200,9 @@ impl Recorder for McapSink {
         self.write(self.ch.update, &Stamped { step, inner: u })
     }
 
-    fn eval(&mut self, step: u64, e: &EvalRecord) -> Result<(), RecordError> {
-        self.write(self.ch.eval, &Stamped { step, inner: e })
+    fn eval(&mut self, _step: u64, e: &Evaluation) -> Result<(), RecordError> {
+        // The evaluation carries its own step.
+        self.write(self.ch.eval, e)
     }
 
     fn prototypes(&mut self, step: u64, p: &PrototypeSnapshot) -> Result<(), RecordError> {

@@ -184,15 +184,8 @@ impl UpdateRecord {
     }
 }
 
-/// One deterministic evaluation (periodic or final; `evaluations.csv` has the same rows).
-#[derive(Clone, Debug, Serialize)]
-pub struct EvalRecord {
-    pub mean: f64,
-    pub std: f64,
-    pub episodes: usize,
-    pub returns: Vec<f64>,
-    pub lengths: Vec<usize>,
-}
+/// One deterministic evaluation, periodic or final: the row `evaluations.csv` has.
+pub use crate::explain::evaluate::Evaluation;
 
 /// Every prototype's interpretable values at one moment (ProtoSAC; `Agent::prototype_snapshot`).
 #[derive(Clone, Debug, Default, Serialize)]
@@ -255,7 +248,7 @@ pub trait Recorder {
     fn name(&self) -> String;
     fn episode(&mut self, step: u64, e: &EpisodeRecord) -> Result<(), RecordError>;
     fn update(&mut self, step: u64, u: &UpdateRecord) -> Result<(), RecordError>;
-    fn eval(&mut self, step: u64, e: &EvalRecord) -> Result<(), RecordError>;
+    fn eval(&mut self, step: u64, e: &Evaluation) -> Result<(), RecordError>;
     fn prototypes(&mut self, step: u64, p: &PrototypeSnapshot) -> Result<(), RecordError>;
     /// Prototype initialisation, replacement or projection (old and new source states).
     fn prototype_event(&mut self, step: u64, e: &AgentEvent) -> Result<(), RecordError>;

@@ -12,7 +12,7 @@
 //! forwarding thread, keeps the first error and reports it at the next flush.
 
 use super::{
-    AgentEvent, EpisodeRecord, EvalRecord, PrototypeSnapshot, RecordError, Recorder, RunInfo, SourceImage,
+    AgentEvent, EpisodeRecord, Evaluation, PrototypeSnapshot, RecordError, Recorder, RunInfo, SourceImage,
     UpdateRecord,
 };
 use rerun::external::re_log_encoding::Encoder;
@@ -205,7 +205,7 @@ impl Recorder for RerunSink {
         Ok(())
     }
 
-    fn eval(&mut self, step: u64, e: &EvalRecord) -> Result<(), RecordError> {
+    fn eval(&mut self, step: u64, e: &Evaluation) -> Result<(), RecordError> {
         let Some(rec) = self.at(step) else { return Ok(()) };
         log(rec, "train/eval/mean_return", &Scalars::single(e.mean))?;
         log(rec, "train/eval/std_return", &Scalars::single(e.std))?;

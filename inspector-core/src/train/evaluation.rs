@@ -26,8 +26,8 @@ pub struct Evaluator {
     seed: u64,
     csv: PathBuf,
     best_path: PathBuf,
-    /// The best mean so far, including a resumed run's earlier best.
-    best_mean: Option<f64>,
+    /// The best evaluation so far (`best.safetensors`), a resumed run's earlier one included.
+    pub best: Option<Evaluation>,
     /// Add rows to an existing `evaluations.csv` (a resumed run) rather than start it anew.
     append: bool,
     last: Option<Evaluation>,
@@ -42,16 +42,15 @@ impl Evaluator {
     /// as it does `agent.safetensors`.
     pub fn new(out_dir: &Path, freq: u64, episodes: usize, seed: u64, resumed: bool) -> Self {
         let best_path = out_dir.join("best.safetensors");
-        let best_mean = resumed
-            .then(|| checkpoint::read_config(&best_path).ok().and_then(|c| c.evaluation).map(|e| e.mean))
-            .flatten();
+        let best =
+            resumed.then(|| checkpoint::read_config(&best_path).ok().and_then(|c| c.evaluation)).flatten();
         Self {
             freq,
             episodes,
             seed,
             csv: out_dir.join("evaluations.csv"),
             best_path,
-            best_mean,
+            best,
             append: resumed,
             last: None,
             seconds: 0.0,
@@ -91,13 +90,13 @@ impl Evaluator {
             returns: r.returns,
             lengths: r.lengths,
         };
-        if self.best_mean.is_none_or(|best| e.mean > best) {
+        if self.best.as_ref().is_none_or(|best| e.mean > best.mean) {
             let config = CheckpointConfig { evaluation: Some(e.clone()), ..config.clone() };
             checkpoint::write_atomic(
                 &self.best_path,
                 &checkpoint::encode(&self.best_path, tensors, &config)?,
             )?;
-            self.best_mean = Some(e.mean);
+            self.best = Some(e.clone());
         }
         let seconds = started.elapsed().as_secs_f64();
         self.append_row(&e, run_seconds, seconds)?;

@@ -26,7 +26,7 @@ use crate::error::{CoreError, Result};
 use crate::eval::EvalResult;
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
 use crate::policy::cnn::ImageEncoderSpec;
-use crate::record::{self, EpisodeRecord, EvalRecord, FanOut, RecordSpec, Recorder, RunInfo, UpdateRecord};
+use crate::record::{self, EpisodeRecord, FanOut, RecordSpec, Recorder, RunInfo, UpdateRecord};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::{Path, PathBuf};
@@ -109,6 +109,13 @@ pub struct TrainSummary {
     pub stopped_early: bool,
     /// The recordings written to the end (a sink that failed is not listed).
     pub recordings: Vec<String>,
+}
+
+impl TrainSummary {
+    /// Evaluation's share of the whole call's wall time, in percent.
+    pub fn eval_percent(&self) -> f64 {
+        100.0 * self.eval_seconds / self.wall_seconds.max(1e-9)
+    }
 }
 
 /// The agent `opts` asks for on `env`'s spaces; frames (H × W × C in [0, 255], e.g.
@@ -206,14 +213,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
                           run_seconds: f64|
      -> Result<Evaluation> {
         let e = ev.evaluate(&latest, &saved.tensors, &saved.config, opts.device, run_seconds)?;
-        let record = EvalRecord {
-            mean: e.mean,
-            std: e.std,
-            episodes: e.episodes,
-            returns: e.returns.clone(),
-            lengths: e.lengths.clone(),
-        };
-        let _ = recorder.eval(e.step, &record);
+        let _ = recorder.eval(e.step, &e);
         cb.on_evaluation(&e);
         Ok(e)
     };
@@ -237,7 +237,8 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let started = Instant::now();
     let mut monitor = Monitor::open(&opts.out_dir.join("monitor.csv"));
     let mut stopped_early = false;
-    let mut last_saved = None;
+    // The latest checkpoint written in the loop, so that the end need not write it again.
+    let mut last_save: Option<Saved> = None;
     if opts.resume.is_some() && recorder.is_active() {
         // A resumed agent already has its prototypes: record them and their source images.
         if let Some(p) = one_thread(|| agent.prototype_snapshot(&buffer, &act_space)) {
@@ -344,11 +345,11 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             let saved = save(agent.as_ref(), &buffer, num_timesteps, episodes, checkpoint_due)?;
             if let Some(p) = &saved.step_path {
                 cb.on_checkpoint(p);
-                last_saved = Some(num_timesteps);
             }
             if let (true, Some(ev)) = (eval_due, evaluator.as_mut()) {
                 evaluate_saved(ev, &saved, &mut recorder, cb, started.elapsed().as_secs_f64())?;
             }
+            last_save = Some(saved);
         }
     }
     let run_seconds = started.elapsed().as_secs_f64();
@@ -358,12 +359,17 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         record_state(&mut recorder, agent.as_ref(), &progress, &buffer, &act_space);
         let _ = recorder.flush();
     }
-    // The final model (written again even when a checkpoint just was, so that its tensors
-    // are at hand for the evaluation: the same bytes).
-    let saved = save(agent.as_ref(), &buffer, num_timesteps, episodes, last_saved != Some(num_timesteps))?;
-    if let Some(p) = &saved.step_path {
-        cb.on_checkpoint(p);
-    }
+    // The final model: the checkpoint the last step wrote, or one written now.
+    let saved = match last_save {
+        Some(s) if s.config.step == num_timesteps && s.step_path.is_some() => s,
+        _ => {
+            let s = save(agent.as_ref(), &buffer, num_timesteps, episodes, true)?;
+            if let Some(p) = &s.step_path {
+                cb.on_checkpoint(p);
+            }
+            s
+        }
+    };
     // The final evaluation: the periodic one at this step if it just ran, else one more.
     let eval = match (evaluator.as_mut(), stopped_early) {
         (Some(ev), false) => Some(match ev.at(num_timesteps).cloned() {
@@ -389,7 +395,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         wall_seconds: started.elapsed().as_secs_f64(),
         evaluations: evaluator.as_ref().map_or(0, |e| e.count),
         eval_seconds: evaluator.as_ref().map_or(0.0, |e| e.seconds),
-        best: checkpoint::read_config(&opts.out_dir.join("best.safetensors")).ok().and_then(|c| c.evaluation),
+        best: evaluator.as_ref().and_then(|e| e.best.clone()),
         stopped_early,
         recordings,
     })
