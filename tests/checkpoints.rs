@@ -43,6 +43,8 @@ fn agent_and_config() -> (SacAgent, CheckpointConfig) {
         distill: None,
         observation_normalization: "none".into(),
         evaluation: None,
+        train_seconds: None,
+        train_cpu: None,
     };
     (agent, config)
 }

@@ -299,12 +299,57 @@ fn tiny_distillation_explains_like_protosac() {
         let err = z.iter().zip(net.prototype(i)).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
         assert!(err < 1e-4, "prototype {i} is {err} from its source state's latent");
     }
-    assert!(net.tau.iter().all(|t| *t >= 0.0) && net.sigma.iter().all(|s| *s > 0.0));
+    // Eq. 9's prediction layer: W [A, K], no τ, μ, σ.
+    assert_eq!(t.get("actor.prediction.weight").unwrap().size(), [1, 4]);
+    assert!(t.get("actor.tau").is_err() && t.get("actor.mu").is_err() && t.get("actor.sigma").is_err());
+    let w = values(t.get("actor.prediction.weight").unwrap());
+    assert!(matches!(&net.head, explain::model::Head::Linear { weight } if *weight == w));
+    assert_eq!(model.distribution(), explain::model::Distribution::Deterministic);
 
-    // Explain a state; fidelity over 2 episodes runs; the tch policy agrees with the model.
-    let e = explain::explain(&model, "spw", &[1.0, 0.0, 0.5], None).unwrap();
+    // Explain a state the paper's way (eq. 9): contributions W_{·i} sim_i sum to the
+    // prediction, the most active prototype is the most similar one, and the counterfactual
+    // drops its term.
+    let s = [1.0f32, 0.0, 0.5];
+    let e = explain::explain(&model, "spw", &s, None).unwrap();
     assert_eq!(e.prototypes.len(), 4);
-    assert!(e.most_active.is_some() && e.deviation.is_some());
+    assert_eq!(e.head, Some(explain::breakdown::HeadKind::Linear));
+    assert!(e.std.is_none());
+    let mut total = 0f64;
+    for p in &e.prototypes {
+        let col = p.prediction_weight.as_ref().unwrap();
+        assert_eq!(col[0], w[p.index]);
+        close(p.contribution[0] as f64, (col[0] * p.similarity) as f64, 1e-6);
+        assert!(p.tau.is_none() && p.mu.is_none() && p.sigma.is_none());
+        total += p.contribution[0] as f64;
+    }
+    close(total, e.mean[0] as f64, 1e-5);
+    close(2.0 * (e.mean[0] as f64).tanh(), e.action[0] as f64, 1e-5);
+    let most_similar = e.prototypes.iter().max_by(|a, b| a.similarity.total_cmp(&b.similarity)).unwrap();
+    assert_eq!(e.most_active, Some(most_similar.index));
+    let without = (total - most_similar.contribution[0] as f64).tanh();
+    close(2.0 * without, e.action_without_most_active.as_ref().unwrap()[0] as f64, 1e-5);
+    close(e.deviation.unwrap() as f64, (without - (e.mean[0] as f64).tanh()).powi(2), 1e-5);
+
+    // The tch rebuild agrees with the torch-free one to 1e-5.
+    let tch_proto = inspector_core::eval::ProtoPolicy::load(&path, Device::Cpu).unwrap();
+    let obs: Vec<f32> = (0..200)
+        .flat_map(|i| {
+            let th = i as f32 * 0.7393;
+            [th.cos(), th.sin(), (i as f32 * 1.37).sin() * 8.0]
+        })
+        .collect();
+    let x = Tensor::from_slice(&obs).view([200, 3]);
+    let out = tch_proto.forward(&x, None);
+    assert!(out.std.is_none());
+    let (tm, tw) = (values(&out.mean), values(&out.weights));
+    for i in 0..200 {
+        let sims = net.similarities(&net.latent(&obs[3 * i..3 * i + 3]));
+        let o = net.output(&sims, None);
+        close(o.mean[0] as f64, tm[i] as f64, 1e-5);
+        for k in 0..4 {
+            close(o.weights[k] as f64, tw[4 * i + k] as f64, 1e-5);
+        }
+    }
     let f = fidelity::fidelity(&model, 2, 0).unwrap();
     assert_eq!(f.n_prototypes, 4);
     assert!(f.fidelity.mean.is_finite());
@@ -380,4 +425,30 @@ fn cli_distill_then_eval_and_inspect() {
         "{}",
         String::from_utf8_lossy(&bad.stderr)
     );
+}
+
+#[test]
+fn the_mixture_variant_is_exported_under_its_own_name() {
+    let dir = tempfile::tempdir().unwrap();
+    let hp = DistillHyperparams {
+        prediction_layer: inspector_core::train::distill::PredictionLayer::Mixture,
+        ..tiny()
+    };
+    let opts = DistillOptions {
+        teacher: teacher_path(),
+        out_dir: dir.path().to_path_buf(),
+        seed: 0,
+        hyperparams: hp,
+        device: Device::Cpu,
+    };
+    let summary = distill(&opts, &mut |_| {}).unwrap();
+    assert_eq!(checkpoint::read_config(&summary.checkpoint).unwrap().algo, "mixture_imitation");
+    let model = Model::load(&summary.checkpoint).unwrap();
+    let net = model.proto().unwrap();
+    let explain::model::Head::Mixture { tau, sigma, .. } = &net.head else { panic!("a mixture head") };
+    assert!(tau.iter().all(|t| *t >= 0.0) && sigma.iter().all(|s| *s > 0.0));
+    assert!(summary.epochs.iter().all(|e| e.sigma.is_some()));
+    let e = explain::explain(&model, "mix", &[1.0, 0.0, 0.5], None).unwrap();
+    assert_eq!(e.head, Some(explain::breakdown::HeadKind::Mixture));
+    assert!(e.prototypes.iter().all(|p| p.tau.is_some() && p.sigma.is_some()));
 }

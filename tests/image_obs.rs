@@ -79,12 +79,12 @@ fn carracing_cnn_models_train_explain_and_serve() {
     let tch_proto = ProtoPolicy::load(&proto_path, Device::Cpu).unwrap();
     let x = Tensor::from_slice(&obs).view([n as i64, OBS as i64]);
     let z = Vec::<f32>::try_from(tch_proto.encode(&x).flatten(0, -1)).unwrap();
-    let w = Vec::<f32>::try_from(tch_proto.mixture(&x, None).weights.flatten(0, -1)).unwrap();
+    let w = Vec::<f32>::try_from(tch_proto.forward(&x, None).weights.flatten(0, -1)).unwrap();
     let h = net.latent_dim;
     for i in 0..n {
         let zi = net.latent(&obs[i * OBS..(i + 1) * OBS]);
         close(&zi, &z[i * h..(i + 1) * h], 1e-4, "latent");
-        let mix = net.mixture(&net.similarities(&zi).logits, None);
+        let mix = net.output(&net.similarities(&zi), None);
         close(&mix.weights, &w[i * net.n..(i + 1) * net.n], 1e-4, "weights");
     }
     close(

@@ -289,6 +289,8 @@ fn reproduce_trains_each_seed_and_reports_beside_the_paper() {
         "--hp", "learning_starts=100", "--hp", "batch_size=32", "--hp", "policy_kwargs=dict(net_arch=[32, 32])",
         "--hp", "warmup_updates=50", "--hp", "n_prototypes=6", "--record", "none",
         "--episodes", "2", "--pruning-episodes", "1", "--out", out.to_str().unwrap(),
+        "--distill-hp", "states=300", "--distill-hp", "epochs=2", "--distill-hp", "head_epochs=1",
+        "--distill-hp", "n_prototypes=3", "--distill-hp", "pool_size=6", "--distill-hp", "latent_dim=4",
     ];
     let first = ok(&args);
     for run in [
@@ -296,13 +298,17 @@ fn reproduce_trains_each_seed_and_reports_beside_the_paper() {
         "Pendulum-v1-sac-seed0",
         "Pendulum-v1-protosac-seed1",
         "Pendulum-v1-sac-seed1",
+        "Pendulum-v1-shared_pw_net-seed0",
+        "Pendulum-v1-shared_pw_net-seed1",
     ] {
         assert!(out.join(run).join("agent.safetensors").is_file(), "missing {run}\n{first}");
     }
     assert!(first.contains("trained 200 steps"), "{first}");
     let report = read_json(&out.join("report/report.json"));
     let cmp = report["comparison"].as_array().unwrap();
-    assert_eq!(cmp.len(), 2, "{cmp:?}");
+    assert_eq!(cmp.len(), 3, "{cmp:?}");
+    let algos: Vec<&str> = cmp.iter().map(|r| r["algo"].as_str().unwrap()).collect();
+    assert_eq!(algos, ["sac", "protosac", "shared_pw_net"]);
     for row in cmp {
         assert_eq!(row["seeds"], serde_json::json!([0, 1]));
         assert_eq!(row["steps"], serde_json::json!([200, 200]));
@@ -325,13 +331,41 @@ fn reproduce_trains_each_seed_and_reports_beside_the_paper() {
     }
     assert_eq!(cmp[0]["paper_return"]["mean"], -141.79);
     assert_eq!(cmp[1]["paper_return"]["mean"], -152.24);
+    assert_eq!(cmp[2]["paper_return"]["mean"], -524.33);
     assert_eq!(report["paper"][0]["return_shared_pw_net"]["mean"], -524.33);
+    // Table 3 has both prototype methods: fidelity of each seed's model.
+    assert!(
+        cmp[1]["fidelity_across_seeds"]["mean"].is_f64() && cmp[2]["fidelity_across_seeds"]["mean"].is_f64()
+    );
+    // Each Shared-PW-Net was distilled from its own seed's SAC.
+    for seed in [0, 1] {
+        let c = inspector_core::checkpoint::read_config(
+            &out.join(format!("Pendulum-v1-shared_pw_net-seed{seed}/agent.safetensors")),
+        )
+        .unwrap();
+        let teacher = c.distill.unwrap().teacher;
+        assert!(teacher.ends_with(&format!("Pendulum-v1-sac-seed{seed}/agent.safetensors")), "{teacher}");
+    }
+    // Table 5: both algorithms timed by the runs themselves, with the ratio and the CPU.
+    let t5 = &report["training_times"][0];
+    assert_eq!(t5["env"], "Pendulum-v1");
+    assert_eq!((t5["sac_models"].as_u64(), t5["protosac_models"].as_u64()), (Some(2), Some(2)));
+    let (sm, pm) =
+        (t5["sac_minutes"]["mean"].as_f64().unwrap(), t5["protosac_minutes"]["mean"].as_f64().unwrap());
+    assert!(sm > 0.0 && pm > 0.0 && (t5["ratio"].as_f64().unwrap() - pm / sm).abs() < 1e-9);
+    assert_eq!(
+        (t5["paper_sac_minutes"].as_f64(), t5["paper_protosac_minutes"].as_f64()),
+        (Some(314.0), Some(490.0))
+    );
+    assert!(!t5["cpus"][0].as_str().unwrap().is_empty());
     let html = std::fs::read_to_string(out.join("report/report.html")).unwrap();
     assert!(html.contains("Paper return (Table 2)") && html.contains("-152.24 ± 83.50"));
+    assert!(html.contains("Training time (paper Table 5)") && html.contains("-524.33 ± 386.99"));
 
     // A second run reuses the finished runs and reports the same numbers.
     let second = ok(&args);
     assert_eq!(second.matches("already trained").count(), 4, "{second}");
+    assert_eq!(second.matches("already distilled").count(), 2, "{second}");
     let again = read_json(&out.join("report/report.json"));
     assert_eq!(again["comparison"], report["comparison"]);
 }

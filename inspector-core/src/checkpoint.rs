@@ -58,7 +58,7 @@ pub struct LayerSpec {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointConfig {
     pub format_version: u32,
-    /// `sac`, `protosac` or `shared_pw_net`.
+    /// `sac`, `protosac`, `shared_pw_net` or `mixture_imitation`.
     pub algo: String,
     pub env_id: String,
     pub observation_space: BoxSpace,
@@ -91,6 +91,14 @@ pub struct CheckpointConfig {
     /// `best.safetensors`: the evaluation that made this the best model of its run.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub evaluation: Option<Evaluation>,
+    /// Wall seconds the training loop ran to reach `step`, evaluations during training left
+    /// out and `--resume` runs summed (the paper's Table 5 compares these).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_seconds: Option<f64>,
+    /// The CPU that training ran on ([`crate::runtime::cpu_model`]), so that a training time
+    /// always names its machine.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub train_cpu: Option<String>,
 }
 
 /// One deterministic evaluation during training (the schema lives with the torch-free reader).

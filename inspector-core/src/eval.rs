@@ -6,7 +6,7 @@ use crate::error::{CoreError, Result};
 pub use crate::explain::evaluate::{evaluate, evaluate_collect, mean_std, EvalResult, Policy};
 use crate::policy::actor::SacActor;
 use crate::policy::encoders::StateEncoder;
-use crate::policy::proto_actor::{mixture, ProtoOutput};
+use crate::policy::proto_actor::{linear_prediction, mixture};
 use std::path::Path;
 use tch::{nn, Device, Tensor};
 
@@ -40,6 +40,11 @@ impl SacPolicy {
         })?;
         Ok(Self { config, _vs: vs, actor, device })
     }
+
+    /// The actor's last hidden layer for observations [B, obs_dim] (gSDE's features).
+    pub fn latent(&self, obs: &Tensor) -> Tensor {
+        tch::no_grad(|| self.actor.latent(&obs.to_device(self.device)))
+    }
 }
 
 impl Policy for SacPolicy {
@@ -56,17 +61,38 @@ impl Policy for SacPolicy {
     }
 }
 
-/// A ProtoSAC (or Shared-PW-Net) policy rebuilt from a checkpoint's interpretable tensors only
-/// (`encoder.*`, `actor.prototypes`, `actor.tau`, `actor.mu`, `actor.sigma`, `config.sim_eps`):
-/// exactly what docs/checkpoint-format.md tells a NumPy user to compute.
+/// The prediction layer of a [`ProtoPolicy`], as tensors.
+pub enum TchHead {
+    /// Eq. 10–11: τ [N], μ [N, A], σ [N, A].
+    Mixture { tau: Tensor, mu: Tensor, sigma: Tensor },
+    /// Eq. 9: W [A, N] (`actor.prediction.weight`, torch Linear layout, no bias).
+    Linear { weight: Tensor },
+}
+
+/// What a [`ProtoPolicy`] computes for a batch.
+pub struct ProtoPolicyOutput {
+    /// [B, N]
+    pub distance: Tensor,
+    /// [B, N], eq. 8.
+    pub similarity: Tensor,
+    /// [B, N]: P (eq. 10), or sim / Σ sim over the kept prototypes (eq. 9's layer).
+    pub weights: Tensor,
+    /// [B, A]: μ_z (eq. 11) or W·sim (eq. 9), before tanh.
+    pub mean: Tensor,
+    /// [B, A]: σ_z (mixture); none for the linear layer.
+    pub std: Option<Tensor>,
+}
+
+/// A prototype policy (ProtoSAC, Shared-PW-Net, a mixture imitation) rebuilt from a
+/// checkpoint's interpretable tensors only (`encoder.*`, `actor.prototypes`, the prediction
+/// layer's tensors, `config.sim_eps`): exactly what docs/checkpoint-format.md tells a NumPy
+/// user to compute.
 pub struct ProtoPolicy {
     pub config: CheckpointConfig,
     _vs: nn::VarStore,
     encoder: StateEncoder,
     pub prototypes: Tensor,
-    pub tau: Tensor,
-    pub mu: Tensor,
-    pub sigma: Tensor,
+    pub head: TchHead,
     pub sim_eps: f64,
     device: Device,
 }
@@ -74,8 +100,7 @@ pub struct ProtoPolicy {
 impl ProtoPolicy {
     pub fn load(path: &Path, device: Device) -> Result<Self> {
         let (config, t) = checkpoint::load(path)?;
-        // Shared-PW-Net checkpoints carry the same interpretable tensors (train/distill.rs).
-        checkpoint::expect_algo(path, &config, &["protosac", "shared_pw_net"])?;
+        checkpoint::expect_algo(path, &config, &["protosac", "shared_pw_net", "mixture_imitation"])?;
         let bad = |m: &str| CoreError::checkpoint(path, m.to_string());
         let layers =
             config.architecture.encoder.clone().ok_or_else(|| bad("config has no architecture.encoder"))?;
@@ -101,18 +126,26 @@ impl ProtoPolicy {
             other => other,
         })?;
         let get = |name: &str| t.get(name).map(|x| x.to_device(device));
-        let (prototypes, tau, mu, sigma) =
-            (get("actor.prototypes")?, get("actor.tau")?, get("actor.mu")?, get("actor.sigma")?);
+        let prototypes = get("actor.prototypes")?;
         let (n, h) = (prototypes.size()[0], prototypes.size()[1]);
         let a = config.action_space.dim() as i64;
-        if tau.size() != [n]
-            || mu.size() != [n, a]
-            || sigma.size() != [n, a]
-            || h != layers[layers.len() - 1].output
-        {
-            return Err(bad("prototype tensors have inconsistent shapes"));
+        let head = if config.algo == "shared_pw_net" {
+            let weight = get("actor.prediction.weight")?;
+            if weight.size() != [a, n] {
+                return Err(bad("actor.prediction.weight must be [A, N]"));
+            }
+            TchHead::Linear { weight }
+        } else {
+            let (tau, mu, sigma) = (get("actor.tau")?, get("actor.mu")?, get("actor.sigma")?);
+            if tau.size() != [n] || mu.size() != [n, a] || sigma.size() != [n, a] {
+                return Err(bad("prototype tensors have inconsistent shapes"));
+            }
+            TchHead::Mixture { tau, mu, sigma }
+        };
+        if h != layers[layers.len() - 1].output {
+            return Err(bad("actor.prototypes and the encoder's latent differ in size"));
         }
-        Ok(Self { config, _vs: vs, encoder, prototypes, tau, mu, sigma, sim_eps, device })
+        Ok(Self { config, _vs: vs, encoder, prototypes, head, sim_eps, device })
     }
 
     pub fn n_prototypes(&self) -> i64 {
@@ -124,11 +157,28 @@ impl ProtoPolicy {
         tch::no_grad(|| self.encoder.forward(&obs.to_device(self.device)))
     }
 
-    /// Eq. 8–11 for observations [B, obs_dim], optionally without some prototypes.
-    pub fn mixture(&self, obs: &Tensor, keep: Option<&Tensor>) -> ProtoOutput {
+    /// Eq. 8 and the prediction layer for observations [B, obs_dim], optionally without some
+    /// prototypes (`keep` [N], 1 keep, 0 remove).
+    pub fn forward(&self, obs: &Tensor, keep: Option<&Tensor>) -> ProtoPolicyOutput {
         tch::no_grad(|| {
             let z = self.encode(obs);
-            mixture(&z, &self.prototypes, &self.tau, &self.mu, &self.sigma, self.sim_eps, keep)
+            match &self.head {
+                TchHead::Mixture { tau, mu, sigma } => {
+                    let o = mixture(&z, &self.prototypes, tau, mu, sigma, self.sim_eps, keep);
+                    ProtoPolicyOutput {
+                        distance: o.distance,
+                        similarity: o.similarity,
+                        weights: o.weights,
+                        mean: o.mean,
+                        std: Some(o.std),
+                    }
+                }
+                TchHead::Linear { weight } => {
+                    let (distance, similarity, weights, mean) =
+                        linear_prediction(&z, &self.prototypes, weight, self.sim_eps, keep);
+                    ProtoPolicyOutput { distance, similarity, weights, mean, std: None }
+                }
+            }
         })
     }
 }
@@ -142,7 +192,7 @@ impl Policy for ProtoPolicy {
     }
     fn deterministic_actions(&self, obs: &[f32], n: usize) -> Vec<f32> {
         let x = Tensor::from_slice(obs).view([n as i64, self.obs_dim() as i64]);
-        let a = self.mixture(&x, None).mean.tanh();
+        let a = self.forward(&x, None).mean.tanh();
         Vec::<f32>::try_from(a.to_device(Device::Cpu).flatten(0, -1)).expect("f32 actions")
     }
 }
@@ -152,7 +202,7 @@ pub fn load_policy(path: &Path, device: Device) -> Result<Box<dyn Policy>> {
     let config = checkpoint::read_config(path)?;
     match config.algo.as_str() {
         "sac" => Ok(Box::new(SacPolicy::load(path, device)?)),
-        "protosac" | "shared_pw_net" => Ok(Box::new(ProtoPolicy::load(path, device)?)),
+        "protosac" | "shared_pw_net" | "mixture_imitation" => Ok(Box::new(ProtoPolicy::load(path, device)?)),
         other => Err(CoreError::checkpoint(path, format!("unsupported algo `{other}`"))),
     }
 }

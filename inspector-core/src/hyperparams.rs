@@ -348,6 +348,10 @@ pub struct ProtoHyperparams {
     pub tau_init: [f64; 2],
     /// Critic-only updates before actor updates start (paper: 3000).
     pub warmup_updates: u64,
+    /// τ learns during the warm-up (paper, section 4 "Training": "In this phase, the
+    /// importance weights τ are updated"); `false` freezes τ with the rest of the actor.
+    #[serde(default = "yes")]
+    pub tau_in_warmup: bool,
     /// M: replace prototypes every M episodes (paper: 20; 0 disables).
     pub replace_every_episodes: u64,
     /// q: prototypes with τ below this quantile are replaced (paper: 0.5).
@@ -372,6 +376,7 @@ impl Default for ProtoHyperparams {
             sim_eps: 1e-4,
             tau_init: default_tau_init(),
             warmup_updates: 3000,
+            tau_in_warmup: true,
             replace_every_episodes: 20,
             replace_quantile: 0.5,
             reg_gamma: 1e-4,
@@ -419,6 +424,7 @@ impl ProtoHyperparams {
             "action_latent_dim" => self.action_latent_dim = int()? as i64,
             "sim_eps" => self.sim_eps = num()?,
             "warmup_updates" => self.warmup_updates = int()? as u64,
+            "tau_in_warmup" => self.tau_in_warmup = flag()?,
             "replace_every_episodes" => self.replace_every_episodes = int()? as u64,
             "replace_quantile" => self.replace_quantile = num()?,
             "reg_gamma" => self.reg_gamma = num()?,

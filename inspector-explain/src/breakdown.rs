@@ -1,11 +1,33 @@
 //! The explanation of one state (DESIGN.md contract, `GET /explain`, `protosac explain`):
-//! the latent z, every prototype's distance, similarity (eq. 8), τ, weight P_i (eq. 10),
-//! Gaussian and contribution P_i·μ_i to μ_z (eq. 11), the action, and the counterfactual
-//! action without the most active prototype (the paper's fidelity test, Table 3).
+//! the latent z, every prototype's distance and similarity (eq. 8), its weight and its
+//! contribution to the prediction, the action, and the counterfactual action without the most
+//! active prototype (the paper's fidelity test, Table 3). Two prediction layers:
+//! - ProtoSAC's mixture (eq. 10–11): weight P_i, contribution P_i·μ_i, with τ_i, μ_i, σ_i;
+//! - Shared-PW-Net's linear layer (eq. 9): contribution W_{·i}·sim_i, weight sim_i / Σ sim,
+//!   with W's column; no τ, μ or σ.
 
 use crate::error::Result;
-use crate::model::{Mixture, Model, Net, ProtoNet, Similarities};
+use crate::model::{Distribution, Head, HeadOutput, Model, Net, ProtoNet, Similarities};
 use serde::{Deserialize, Serialize};
+
+/// Which prediction layer turns similarities into the action.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HeadKind {
+    /// Eq. 10–11 (ProtoSAC).
+    Mixture,
+    /// Eq. 9 (Shared-PW-Net).
+    Linear,
+}
+
+impl HeadKind {
+    pub fn of(net: &ProtoNet) -> Self {
+        match net.head {
+            Head::Mixture { .. } => HeadKind::Mixture,
+            Head::Linear { .. } => HeadKind::Linear,
+        }
+    }
+}
 
 /// One prototype's part in an explanation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -13,18 +35,24 @@ pub struct PrototypeTerm {
     pub index: usize,
     /// ‖z − p_i‖₂.
     pub distance: f32,
-    /// log((d + 1)/(d + ε)), eq. 8.
+    /// log((d + 1)/(d + ε)), eq. 8: the prototype layer's activation.
     pub similarity: f32,
-    pub tau: f32,
-    /// P_i, eq. 10.
+    /// Mixture: P_i (eq. 10). Linear: sim_i / Σ_k sim_k. Sums to 1; the list is sorted by it.
     pub weight: f32,
-    /// μ_i and σ_i, before tanh.
-    pub mu: Vec<f32>,
-    pub sigma: Vec<f32>,
-    /// The action this prototype alone would take, tanh(μ_i), in env units.
-    pub action_mode: Vec<f32>,
-    /// P_i·μ_i: its share of μ_z.
+    /// Its additive share of `mean`: P_i·μ_i (eq. 11) or W_{·i}·sim_i (eq. 9).
     pub contribution: Vec<f32>,
+    /// τ_i (mixture; null for the linear layer, which has none).
+    pub tau: Option<f32>,
+    /// μ_i before tanh (mixture).
+    pub mu: Option<Vec<f32>>,
+    /// σ_i (mixture, when the agent samples from the σ_i; null under gSDE, where they are not
+    /// trained and the noise comes from the latent, see `Explanation::std`).
+    pub sigma: Option<Vec<f32>>,
+    /// The action this prototype alone would take, tanh(μ_i), in env units (mixture).
+    pub action_mode: Option<Vec<f32>>,
+    /// W_{·i}: prototype i's column of the prediction layer, one weight per action dimension
+    /// (linear).
+    pub prediction_weight: Option<Vec<f32>>,
 }
 
 /// The breakdown of one state.
@@ -32,16 +60,24 @@ pub struct PrototypeTerm {
 pub struct Explanation {
     pub model: String,
     pub state: Vec<f32>,
-    /// z = f_s(s) (ProtoSAC); the actor's last hidden layer (SAC).
+    /// z = f_s(s) (prototype models); the actor's last hidden layer (SAC).
     pub latent: Vec<f32>,
     /// The deterministic action in env units.
     pub action: Vec<f32>,
-    /// μ_z and σ_z before tanh (SAC: the actor's mean and std; std is null with gSDE).
+    /// The action before tanh: μ_z (eq. 11), W·sim (eq. 9), or SAC's (clipped) mean.
     pub mean: Vec<f32>,
+    /// The std of the distribution the agent samples from at this state, before tanh (see
+    /// `distribution`); null for a deterministic model.
     pub std: Option<Vec<f32>>,
-    /// argmax_i P_i (null for models without prototypes).
+    /// `gaussian` (σ_z, or SAC's std head), `gsde` (sqrt(φ(s)²·std² + 1e-6)), `deterministic`.
+    pub distribution: Distribution,
+    /// The prediction layer (null for SAC).
+    pub head: Option<HeadKind>,
+    /// argmax_i of the weights: the prototype with the largest similarity for the linear
+    /// layer, the largest P_i for the mixture (null for models without prototypes).
     pub most_active: Option<usize>,
-    /// The action in env units with the most active prototype removed and P renormalised.
+    /// The action in env units with the most active prototype removed (its term dropped from
+    /// eq. 9, or P renormalised over the rest).
     pub action_without_most_active: Option<Vec<f32>>,
     /// Mean over action dimensions of the squared difference of the two actions, in
     /// normalised units [-1, 1].
@@ -67,29 +103,31 @@ pub fn argmax(xs: &[f32]) -> usize {
     best
 }
 
-/// The paper's fidelity test for one state, from its logits: (most active prototype, action
-/// in [-1, 1] without it, squared deviation from the full action `full`).
+/// The paper's fidelity test for one state: (most active prototype, action in [-1, 1]
+/// without it, squared deviation from the full action `full`).
 pub fn without_most_active(
     net: &ProtoNet,
-    logits: &[f32],
+    sims: &Similarities,
     weights: &[f32],
     full: &[f32],
 ) -> (usize, Vec<f32>, f32) {
     let top = argmax(weights);
     let mut keep = vec![true; net.n];
     keep[top] = false;
-    let a = net.action_from_logits(logits, Some(&keep));
+    let a = net.action(sims, Some(&keep));
     let dev = squared_deviation(full, &a);
     (top, a, dev)
 }
 
-/// The numbers of one ProtoSAC explanation, before they are laid out (shared by [`explain`]
+/// The numbers of one prototype explanation, before they are laid out (shared by [`explain`]
 /// and the server's JSON writer).
 pub struct ProtoBreakdown {
     pub latent: Vec<f32>,
     pub similarities: Similarities,
-    pub mixture: Mixture,
-    /// tanh(μ_z), in [-1, 1].
+    pub output: HeadOutput,
+    /// The std the agent samples with (gSDE's, σ_z, or none).
+    pub std: Option<Vec<f32>>,
+    /// tanh of the prediction, in [-1, 1].
     pub action: Vec<f32>,
     pub most_active: usize,
     /// The action in [-1, 1] without the most active prototype.
@@ -99,25 +137,46 @@ pub struct ProtoBreakdown {
     pub order: Vec<usize>,
 }
 
-/// Eq. 8–11 and the counterfactual for one (checked) state.
+/// Eq. 8 and the prediction layer, and the counterfactual, for one (checked) state.
 pub fn proto_breakdown(net: &ProtoNet, state: &[f32]) -> ProtoBreakdown {
     let latent = net.latent(state);
     let similarities = net.similarities(&latent);
-    let mixture = net.mixture(&similarities.logits, None);
-    let action: Vec<f32> = mixture.mean.iter().map(|m| m.tanh()).collect();
+    let output = net.output(&similarities, None);
+    let action: Vec<f32> = output.mean.iter().map(|m| m.tanh()).collect();
     let (most_active, without_most_active, deviation) =
-        without_most_active(net, &similarities.logits, &mixture.weights, &action);
+        without_most_active(net, &similarities, &output.weights, &action);
     let mut order: Vec<usize> = (0..net.n).collect();
-    order.sort_by(|&i, &j| mixture.weights[j].total_cmp(&mixture.weights[i]).then(i.cmp(&j)));
+    order.sort_by(|&i, &j| output.weights[j].total_cmp(&output.weights[i]).then(i.cmp(&j)));
+    let std = net.sampling_std(&latent, &output);
     ProtoBreakdown {
         latent,
         similarities,
-        mixture,
+        output,
+        std,
         action,
         most_active,
         without_most_active,
         deviation,
         order,
+    }
+}
+
+/// A prototype's state-free fields: (τ, μ, σ, action mode, W column), each where its head
+/// has it (see [`PrototypeTerm`]).
+pub type StaticTerm = (Option<f32>, Option<Vec<f32>>, Option<Vec<f32>>, Option<Vec<f32>>, Option<Vec<f32>>);
+
+pub fn static_term(model: &Model, net: &ProtoNet, i: usize) -> StaticTerm {
+    let a = net.act_dim;
+    match &net.head {
+        Head::Mixture { tau, mu, sigma } => {
+            let mu = mu[i * a..(i + 1) * a].to_vec();
+            let mode: Vec<f32> = mu.iter().map(|m| m.tanh()).collect();
+            let sigma = net.sigma_is_sampled().then(|| sigma[i * a..(i + 1) * a].to_vec());
+            (Some(tau[i]), Some(mu), sigma, Some(model.info.action_space.unscale(&mode)), None)
+        }
+        Head::Linear { weight } => {
+            (None, None, None, None, Some((0..a).map(|j| weight[j * net.n + i]).collect()))
+        }
     }
 }
 
@@ -136,7 +195,9 @@ pub fn explain(model: &Model, model_id: &str, state: &[f32], top: Option<usize>)
                 latent: out.latent,
                 action: space.unscale(&a),
                 mean: out.mean,
-                std: out.std,
+                std: Some(out.std),
+                distribution: net.distribution(),
+                head: None,
                 most_active: None,
                 action_without_most_active: None,
                 deviation: None,
@@ -146,40 +207,38 @@ pub fn explain(model: &Model, model_id: &str, state: &[f32], top: Option<usize>)
         }
         Net::Proto(net) => {
             let b = proto_breakdown(net, state);
-            let mut order = b.order;
+            let mut order = b.order.clone();
             order.truncate(top.unwrap_or(net.n));
-            let (sims, mix) = (&b.similarities, &b.mixture);
             let prototypes = order
                 .into_iter()
                 .map(|i| {
-                    let mu = net.mu_of(i).to_vec();
-                    let w = mix.weights[i];
-                    let mode: Vec<f32> = mu.iter().map(|m| m.tanh()).collect();
+                    let (tau, mu, sigma, action_mode, prediction_weight) = static_term(model, net, i);
                     PrototypeTerm {
                         index: i,
-                        distance: sims.distance[i],
-                        similarity: sims.similarity[i],
-                        tau: net.tau[i],
-                        weight: w,
-                        contribution: mu.iter().map(|m| w * m).collect(),
-                        action_mode: space.unscale(&mode),
-                        sigma: net.sigma_of(i).to_vec(),
+                        distance: b.similarities.distance[i],
+                        similarity: b.similarities.similarity[i],
+                        weight: b.output.weights[i],
+                        contribution: net.contribution(i, &b.similarities, &b.output),
+                        tau,
                         mu,
+                        sigma,
+                        action_mode,
+                        prediction_weight,
                     }
                 })
                 .collect();
-            let (z, mix) = (b.latent, b.mixture);
-            let (a, without, dev, top_i) = (b.action, b.without_most_active, b.deviation, b.most_active);
             Ok(Explanation {
                 model: model_id.to_string(),
                 state: state.to_vec(),
-                latent: z,
-                action: space.unscale(&a),
-                mean: mix.mean,
-                std: Some(mix.std),
-                most_active: Some(top_i),
-                action_without_most_active: Some(space.unscale(&without)),
-                deviation: Some(dev),
+                action: space.unscale(&b.action),
+                mean: b.output.mean,
+                std: b.std,
+                distribution: net.distribution(),
+                head: Some(HeadKind::of(net)),
+                latent: b.latent,
+                most_active: Some(b.most_active),
+                action_without_most_active: Some(space.unscale(&b.without_most_active)),
+                deviation: Some(b.deviation),
                 n_prototypes: net.n,
                 prototypes,
             })

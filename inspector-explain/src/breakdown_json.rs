@@ -1,10 +1,10 @@
 //! The explanation JSON written straight from the breakdown's arrays, for the server's hot
 //! path: the same document as serialising [`crate::Explanation`] with serde (a test holds them
 //! equal), without building the intermediate structs, and with each prototype's state-free
-//! fields (τ, μ, σ, action mode) rendered once when the model is loaded. At ~300 numbers per
+//! fields (τ, μ, σ, action mode, W's column) rendered once when the model is loaded. At ~300 numbers per
 //! answer, number formatting and allocation are most of an explanation's cost.
 
-use crate::breakdown::{explain, proto_breakdown};
+use crate::breakdown::{explain, proto_breakdown, static_term, HeadKind};
 use crate::error::Result;
 use crate::model::{Model, Net};
 
@@ -37,6 +37,17 @@ fn push_key(out: &mut Vec<u8>, key: &str) {
     out.extend_from_slice(b"\":");
 }
 
+fn push_opt_list(out: &mut Vec<u8>, vs: Option<&[f32]>) {
+    match vs {
+        Some(vs) => push_list(out, vs.iter().copied()),
+        None => out.extend_from_slice(b"null"),
+    }
+}
+
+fn push_json(out: &mut Vec<u8>, v: &impl serde::Serialize) {
+    serde_json::to_writer(&mut *out, v).expect("writing to a Vec cannot fail");
+}
+
 impl JsonExplainer {
     pub fn new(model: &Model, model_id: &str) -> Self {
         let model_field = format!("\"model\":{}", serde_json::Value::String(model_id.to_string()));
@@ -44,19 +55,20 @@ impl JsonExplainer {
             Net::Sac(_) => Vec::new(),
             Net::Proto(net) => (0..net.n)
                 .map(|i| {
+                    let (tau, mu, sigma, mode, column) = static_term(model, net, i);
                     let mut out = Vec::new();
                     push_key(&mut out, "tau");
-                    push_f32(&mut out, net.tau[i]);
-                    out.push(b',');
-                    push_key(&mut out, "mu");
-                    push_list(&mut out, net.mu_of(i).iter().copied());
-                    out.push(b',');
-                    push_key(&mut out, "sigma");
-                    push_list(&mut out, net.sigma_of(i).iter().copied());
-                    out.push(b',');
-                    push_key(&mut out, "action_mode");
-                    let mode: Vec<f32> = net.mu_of(i).iter().map(|m| m.tanh()).collect();
-                    push_list(&mut out, model.info.action_space.unscale(&mode));
+                    push_json(&mut out, &tau);
+                    for (key, v) in [
+                        ("mu", &mu),
+                        ("sigma", &sigma),
+                        ("action_mode", &mode),
+                        ("prediction_weight", &column),
+                    ] {
+                        out.push(b',');
+                        push_key(&mut out, key);
+                        push_opt_list(&mut out, v.as_deref());
+                    }
                     String::from_utf8(out).expect("JSON is UTF-8")
                 })
                 .collect(),
@@ -94,10 +106,16 @@ impl JsonExplainer {
         push_list(out, space.unscale(&b.action));
         out.push(b',');
         push_key(out, "mean");
-        push_list(out, b.mixture.mean.iter().copied());
+        push_list(out, b.output.mean.iter().copied());
         out.push(b',');
         push_key(out, "std");
-        push_list(out, b.mixture.std.iter().copied());
+        push_opt_list(out, b.std.as_deref());
+        out.push(b',');
+        push_key(out, "distribution");
+        push_json(out, &net.distribution());
+        out.push(b',');
+        push_key(out, "head");
+        push_json(out, &HeadKind::of(net));
         out.push(b',');
         push_key(out, "most_active");
         out.extend_from_slice(b.most_active.to_string().as_bytes());
@@ -117,7 +135,6 @@ impl JsonExplainer {
             if k > 0 {
                 out.push(b',');
             }
-            let w = b.mixture.weights[i];
             out.extend_from_slice(b"{\"index\":");
             out.extend_from_slice(i.to_string().as_bytes());
             out.push(b',');
@@ -128,10 +145,10 @@ impl JsonExplainer {
             push_f32(out, b.similarities.similarity[i]);
             out.push(b',');
             push_key(out, "weight");
-            push_f32(out, w);
+            push_f32(out, b.output.weights[i]);
             out.push(b',');
             push_key(out, "contribution");
-            push_list(out, net.mu_of(i).iter().map(|m| w * m));
+            push_list(out, net.contribution(i, &b.similarities, &b.output));
             out.push(b',');
             out.extend_from_slice(self.static_fields[i].as_bytes());
             out.push(b'}');

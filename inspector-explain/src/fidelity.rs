@@ -1,8 +1,10 @@
 //! Fidelity of prototype explanations, over the states the deterministic policy visits.
 //!
-//! - The paper's metric (Table 3): remove the most active prototype (argmax P_i), renormalise
-//!   eq. 10's softmax over the rest and measure the mean squared deviation of the action in
-//!   normalised units [-1, 1]; mean ± std over the visited states.
+//! - The paper's metric (Table 3): remove the most active prototype and measure the mean
+//!   squared deviation of the action in normalised units [-1, 1]; mean ± std over the visited
+//!   states. ProtoSAC: argmax P_i, eq. 10's softmax renormalised over the rest. Shared-PW-Net:
+//!   the prototype with the largest similarity (the prototype layer's activation), its term
+//!   W_{·i}·sim_i dropped from eq. 9.
 //! - Beyond the paper: deletion and insertion curves over prototypes ordered by per-state
 //!   weight (as for saliency maps: deleting the prototypes an explanation ranks first should
 //!   move the action fastest, inserting them should restore it fastest), each with a
@@ -13,7 +15,7 @@
 use crate::breakdown::{squared_deviation, without_most_active};
 use crate::error::Result;
 use crate::evaluate::{evaluate_collect, mean_std};
-use crate::model::{Model, ProtoNet};
+use crate::model::{Model, ProtoNet, Similarities};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -66,10 +68,11 @@ pub struct TopBottomGap {
     pub gap: f64,
 }
 
-/// The randomisation sanity check: explanations with τ shuffled across prototypes.
+/// The randomisation sanity check: explanations with τ (mixture) or the prototype ↔ W-column
+/// pairing (linear) shuffled across prototypes ([`ProtoNet::permuted`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Randomization {
-    /// Mean over states of ½ Σ_i |P_i − P'_i|.
+    /// Mean over states of ½ Σ_i |w_i − w'_i| of the explanation weights (P, or sim shares).
     pub mean_weight_tv: f64,
     /// Fraction of states whose most active prototype changes.
     pub most_active_changed: f64,
@@ -109,7 +112,7 @@ fn gap_ks(n: usize) -> Vec<usize> {
 /// (`remove = true`, k removed) or added one by one (`remove = false`, k kept).
 fn accumulate_curve(
     net: &ProtoNet,
-    logits: &[f32],
+    sims: &Similarities,
     full: &[f32],
     order: &[usize],
     remove: bool,
@@ -121,12 +124,12 @@ fn accumulate_curve(
         if k > 0 {
             keep[order[k - 1]] = !remove;
         }
-        let a = net.action_from_logits(logits, Some(&keep));
+        let a = net.action(sims, Some(&keep));
         sums[k] += squared_deviation(full, &a) as f64;
     }
 }
 
-/// Computes the fidelity report of a ProtoSAC `model` over `episodes` deterministic episodes.
+/// Computes the fidelity report of a prototype `model` over `episodes` deterministic episodes.
 pub fn fidelity(model: &Model, episodes: usize, seed: u64) -> Result<FidelityReport> {
     let net = model.require_proto("fidelity")?;
     crate::evaluate::check_episodes(episodes, MAX_EPISODES)?;
@@ -136,8 +139,9 @@ pub fn fidelity(model: &Model, episodes: usize, seed: u64) -> Result<FidelityRep
     let n_states = states.len() / od;
 
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut shuffled_tau = net.tau.clone();
-    shuffled_tau.shuffle(&mut rng);
+    let mut perm: Vec<usize> = (0..n).collect();
+    perm.shuffle(&mut rng);
+    let randomized = net.permuted(&perm);
 
     let mut fid = Vec::with_capacity(n_states);
     let (mut del, mut del_rand, mut ins, mut ins_rand, mut del_bottom) =
@@ -147,29 +151,28 @@ pub fn fidelity(model: &Model, episodes: usize, seed: u64) -> Result<FidelityRep
     for s in states.chunks_exact(od) {
         let z = net.latent(s);
         let sims = net.similarities(&z);
-        let mix = net.mixture(&sims.logits, None);
-        let full: Vec<f32> = mix.mean.iter().map(|m| m.tanh()).collect();
-        let (top, _, dev) = without_most_active(net, &sims.logits, &mix.weights, &full);
+        let out = net.output(&sims, None);
+        let full: Vec<f32> = out.mean.iter().map(|m| m.tanh()).collect();
+        let (top, _, dev) = without_most_active(net, &sims, &out.weights, &full);
         fid.push(dev as f64);
 
         let mut by_weight: Vec<usize> = (0..n).collect();
-        by_weight.sort_by(|&i, &j| mix.weights[j].total_cmp(&mix.weights[i]).then(i.cmp(&j)));
-        accumulate_curve(net, &sims.logits, &full, &by_weight, true, &mut del);
-        accumulate_curve(net, &sims.logits, &full, &by_weight, false, &mut ins);
+        by_weight.sort_by(|&i, &j| out.weights[j].total_cmp(&out.weights[i]).then(i.cmp(&j)));
+        accumulate_curve(net, &sims, &full, &by_weight, true, &mut del);
+        accumulate_curve(net, &sims, &full, &by_weight, false, &mut ins);
         let lightest_first: Vec<usize> = by_weight.iter().rev().copied().collect();
-        accumulate_curve(net, &sims.logits, &full, &lightest_first, true, &mut del_bottom);
+        accumulate_curve(net, &sims, &full, &lightest_first, true, &mut del_bottom);
         random_order.shuffle(&mut rng);
-        accumulate_curve(net, &sims.logits, &full, &random_order, true, &mut del_rand);
-        accumulate_curve(net, &sims.logits, &full, &random_order, false, &mut ins_rand);
+        accumulate_curve(net, &sims, &full, &random_order, true, &mut del_rand);
+        accumulate_curve(net, &sims, &full, &random_order, false, &mut ins_rand);
 
-        let logits_r: Vec<f32> = sims.similarity.iter().zip(&shuffled_tau).map(|(s, t)| s * t).collect();
-        let mix_r = net.mixture(&logits_r, None);
+        let out_r = randomized.output(&randomized.similarities(&z), None);
         tv_sum +=
-            0.5 * mix.weights.iter().zip(&mix_r.weights).map(|(a, b)| (a - b).abs() as f64).sum::<f64>();
-        if crate::breakdown::argmax(&mix_r.weights) != top {
+            0.5 * out.weights.iter().zip(&out_r.weights).map(|(a, b)| (a - b).abs() as f64).sum::<f64>();
+        if crate::breakdown::argmax(&out_r.weights) != top {
             changed += 1;
         }
-        let a_r: Vec<f32> = mix_r.mean.iter().map(|m| m.tanh()).collect();
+        let a_r: Vec<f32> = out_r.mean.iter().map(|m| m.tanh()).collect();
         rand_dev += squared_deviation(&full, &a_r) as f64;
     }
     let deletion = Curve::from_sums(&del, n_states);

@@ -1,6 +1,9 @@
-//! The prototype gallery: each prototype's τ, Gaussian, action mode, the real state it was set
-//! from (with its image) and its drift from the nearest real state, sorted by τ.
+//! The prototype gallery: each prototype's importance (τ, or its column norm ‖W_{·i}‖₂ in a
+//! Shared-PW-Net), its Gaussian or its prediction-layer column, its action mode, the real
+//! state it was set from (with its image) and its drift from the nearest real state, sorted by
+//! importance.
 
+use crate::breakdown::static_term;
 use crate::error::{ExplainError, Result};
 use crate::model::{Model, ProtoNet};
 use serde::{Deserialize, Serialize};
@@ -9,11 +12,16 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PrototypeCard {
     pub index: usize,
-    pub tau: f32,
-    pub mu: Vec<f32>,
-    pub sigma: Vec<f32>,
-    /// tanh(μ_i) in env units.
-    pub action_mode: Vec<f32>,
+    /// τ_i (mixture) or ‖W_{·i}‖₂ (linear): what the gallery sorts by and pruning removes.
+    pub importance: f32,
+    /// The fields of [`crate::breakdown::PrototypeTerm`] of the same names: τ, μ, σ (null
+    /// under gSDE, where the σ_i are not what the agent samples from), action mode (mixture);
+    /// W's column (linear).
+    pub tau: Option<f32>,
+    pub mu: Option<Vec<f32>>,
+    pub sigma: Option<Vec<f32>>,
+    pub action_mode: Option<Vec<f32>>,
+    pub prediction_weight: Option<Vec<f32>>,
     /// The observation the prototype was set from (null if it never was).
     pub source_state: Option<Vec<f32>>,
     pub source_step: Option<u64>,
@@ -28,24 +36,26 @@ fn finite_row(rows: &Option<Vec<f32>>, i: usize, dim: usize) -> Option<Vec<f32>>
     row.iter().all(|v| v.is_finite()).then(|| row.to_vec())
 }
 
-/// Prototype indices by τ descending (index on ties).
-pub fn by_tau(net: &ProtoNet) -> Vec<usize> {
+/// Prototype indices by importance descending (index on ties).
+pub fn by_importance(net: &ProtoNet) -> Vec<usize> {
+    let importance = net.importance();
     let mut order: Vec<usize> = (0..net.n).collect();
-    order.sort_by(|&i, &j| net.tau[j].total_cmp(&net.tau[i]).then(i.cmp(&j)));
+    order.sort_by(|&i, &j| importance[j].total_cmp(&importance[i]).then(i.cmp(&j)));
     order
 }
 
 pub fn card(model: &Model, net: &ProtoNet, i: usize) -> PrototypeCard {
     let od = model.obs_dim();
-    let mu = net.mu_of(i).to_vec();
-    let mode: Vec<f32> = mu.iter().map(|m| m.tanh()).collect();
+    let (tau, mu, sigma, action_mode, prediction_weight) = static_term(model, net, i);
     let source_state = finite_row(&net.source_states, i, od);
     PrototypeCard {
         index: i,
-        tau: net.tau[i],
-        action_mode: model.info.action_space.unscale(&mode),
-        sigma: net.sigma_of(i).to_vec(),
+        importance: net.importance()[i],
+        tau,
         mu,
+        sigma,
+        action_mode,
+        prediction_weight,
         source_step: source_state.as_ref().and(net.source_steps.as_ref()).map(|s| s[i] as u64),
         source_state,
         drift: net.drift.as_ref().map(|d| d[i]).filter(|d| d.is_finite()),
@@ -53,12 +63,12 @@ pub fn card(model: &Model, net: &ProtoNet, i: usize) -> PrototypeCard {
     }
 }
 
-/// The `top` prototypes by τ (all when `None`).
+/// The `top` prototypes by importance (all when `None`).
 pub fn gallery(model: &Model, top: Option<usize>) -> Result<Vec<PrototypeCard>> {
     let net = model
         .proto()
         .ok_or_else(|| ExplainError::invalid(format!("a {} model has no prototypes", model.info.algo)))?;
-    let mut order = by_tau(net);
+    let mut order = by_importance(net);
     order.truncate(top.unwrap_or(net.n));
     Ok(order.into_iter().map(|i| card(model, net, i)).collect())
 }

@@ -4,7 +4,7 @@
 //! and the self-contained reports embed the same files and nothing needs a font at build time.
 
 use crate::fidelity::FidelityReport;
-use crate::model::ProtoNet;
+use crate::model::{Head, ProtoNet};
 use crate::pruning::PruningSweep;
 use inspector_envs::BoxSpace;
 use std::fmt::Write;
@@ -214,17 +214,24 @@ impl LineChart {
 /// paper's Figures 3, 4 and 8 draw them): the policy's action is tanh(u) rescaled to the bounds,
 /// so |u| ≳ 3 is a saturated action. Drawn before the squashing because after it a saturated
 /// prototype (|μ| ≫ 1, most of the high-τ ones) is a spike at the bound that shows nothing.
-pub fn gaussian_svg(net: &ProtoNet, i: usize, space: &BoxSpace) -> String {
+/// `None` where the model has no per-prototype Gaussian the agent samples from: a linear
+/// prediction layer (Shared-PW-Net), or gSDE, whose noise comes from the latent.
+pub fn gaussian_svg(net: &ProtoNet, i: usize, space: &BoxSpace) -> Option<String> {
+    let (Head::Mixture { tau, mu, sigma }, true) = (&net.head, net.sigma_is_sampled()) else {
+        return None;
+    };
+    let a = net.act_dim;
+    let (mu, sigma) = (&mu[i * a..(i + 1) * a], &sigma[i * a..(i + 1) * a]);
     let mut series = Vec::new();
     let mut markers = Vec::new();
     let (mut lo_u, mut hi_u) = (-3.0f64, 3.0f64);
     for j in 0..net.act_dim {
-        let (mu, sigma) = (net.mu_of(i)[j] as f64, net.sigma_of(i)[j] as f64);
+        let (mu, sigma) = (mu[j] as f64, sigma[j] as f64);
         lo_u = lo_u.min(mu - 4.0 * sigma);
         hi_u = hi_u.max(mu + 4.0 * sigma);
     }
     for j in 0..net.act_dim {
-        let (mu, sigma) = (net.mu_of(i)[j] as f64, net.sigma_of(i)[j] as f64);
+        let (mu, sigma) = (mu[j] as f64, sigma[j] as f64);
         let points = (0..=400)
             .map(|k| {
                 let u = lo_u + (hi_u - lo_u) * k as f64 / 400.0;
@@ -242,32 +249,38 @@ pub fn gaussian_svg(net: &ProtoNet, i: usize, space: &BoxSpace) -> String {
         });
         markers.push((mu, format!("a[{j}] = {mode:.2}")));
     }
-    LineChart {
-        title: format!("Prototype {i}: action Gaussian (τ = {:.2})", net.tau[i]),
+    let chart = LineChart {
+        title: format!("Prototype {i}: action Gaussian (τ = {:.2})", tau[i]),
         x_label: "u before tanh (action = tanh(u), rescaled to the bounds)".into(),
         y_label: "density".into(),
         series,
         markers,
-    }
-    .to_svg()
+    };
+    Some(chart.to_svg())
 }
 
-/// τ of every prototype as bars, sorted descending, labelled with the prototype index.
-pub fn tau_svg(tau: &[f32]) -> String {
+/// Every prototype's importance as bars, sorted descending, labelled with the prototype
+/// index: τ (eq. 10) for ProtoSAC, ‖W_{·i}‖₂ (eq. 9's column) for Shared-PW-Net.
+pub fn importance_svg(net: &ProtoNet) -> String {
+    let (name, title) = match net.head {
+        Head::Mixture { .. } => ("τ", "Prototype importance τ (eq. 10)"),
+        Head::Linear { .. } => ("‖W·i‖", "Prototype importance ‖W·i‖₂ (eq. 9's prediction layer)"),
+    };
+    let tau = &net.importance();
     let mut order: Vec<usize> = (0..tau.len()).collect();
     order.sort_by(|&i, &j| tau[j].total_cmp(&tau[i]).then(i.cmp(&j)));
     let max = tau.iter().cloned().fold(0f32, f32::max).max(1e-6) as f64;
     let n = tau.len().max(1) as f64;
     let bw = (W - LEFT - RIGHT) / n;
     let py = |v: f64| TOP + (1.0 - v / max) * (H - TOP - BOTTOM);
-    let mut s = open_svg("Prototype importance τ (eq. 10)");
+    let mut s = open_svg(title);
     y_grid(&mut s, ticks(0.0, max, 5), py);
     for (rank, &i) in order.iter().enumerate() {
         let x = LEFT + rank as f64 * bw;
         let y = py(tau[i] as f64);
         let _ = write!(
             s,
-            r##"<rect x="{:.1}" y="{y:.1}" width="{:.1}" height="{:.1}" fill="#1f77b4"><title>prototype {i}: τ = {:.4}</title></rect>"##,
+            r##"<rect x="{:.1}" y="{y:.1}" width="{:.1}" height="{:.1}" fill="#1f77b4"><title>prototype {i}: {name} = {:.4}</title></rect>"##,
             x + 0.1 * bw,
             0.8 * bw,
             (H - BOTTOM - y).max(0.0),
@@ -284,7 +297,7 @@ pub fn tau_svg(tau: &[f32]) -> String {
     }
     let _ = write!(
         s,
-        r##"<line x1="{LEFT}" x2="{}" y1="{}" y2="{}" stroke="#333"/><text x="{}" y="{}" text-anchor="middle">prototype (sorted by τ)</text><text transform="translate(14 {}) rotate(-90)" text-anchor="middle">τ</text></svg>"##,
+        r##"<line x1="{LEFT}" x2="{}" y1="{}" y2="{}" stroke="#333"/><text x="{}" y="{}" text-anchor="middle">prototype (sorted by {name})</text><text transform="translate(14 {}) rotate(-90)" text-anchor="middle">{name}</text></svg>"##,
         W - RIGHT,
         H - BOTTOM,
         H - BOTTOM,

@@ -1,6 +1,8 @@
-//! The pruning sweep (paper Figure 5): remove the k prototypes with the smallest τ, renormalise
-//! eq. 10 over the rest and evaluate the deterministic return; k = 0 … N−1 or given ks. Each k
-//! runs its E episodes as one batch; ks are spread over the machine's cores.
+//! The pruning sweep (paper Figure 5): remove the k least important prototypes and evaluate the
+//! deterministic return; k = 0 … N−1 or given ks. ProtoSAC: the k smallest τ, eq. 10
+//! renormalised over the rest. Shared-PW-Net: the k smallest columns ‖W_{·i}‖₂ of eq. 9's
+//! prediction layer, their terms dropped ([`crate::model::ProtoNet::importance`]). Each k runs
+//! its E episodes as one batch; ks are spread over the machine's cores.
 
 use crate::error::{ExplainError, Result};
 use crate::evaluate::evaluate;
@@ -16,7 +18,7 @@ pub const KEEP_FRACTION: f64 = 0.95;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PruningPoint {
-    /// Prototypes removed (the k smallest τ).
+    /// Prototypes removed (the k least important: smallest τ, or smallest ‖W_{·i}‖₂).
     pub removed: usize,
     pub kept: usize,
     pub mean: f64,
@@ -28,7 +30,7 @@ pub struct PruningSweep {
     pub episodes: usize,
     pub seed: u64,
     pub n_prototypes: usize,
-    /// Prototype indices in the order they are removed (τ ascending, index on ties).
+    /// Prototype indices in the order they are removed (importance ascending, index on ties).
     pub removal_order: Vec<usize>,
     /// By `removed`, ascending.
     pub points: Vec<PruningPoint>,
@@ -55,7 +57,7 @@ pub fn smallest_kept(points: &[PruningPoint], fraction: f64) -> Option<usize> {
     Some(kept)
 }
 
-/// Which prototypes remain after removing the `k` with the smallest τ.
+/// Which prototypes remain after removing the first `k` of `order`.
 pub fn keep_mask(order: &[usize], k: usize) -> Vec<bool> {
     let mut keep = vec![true; order.len()];
     for &i in &order[..k] {
@@ -88,8 +90,9 @@ pub fn pruning_sweep(
             "k = {k} would remove every prototype; ks must be in 0..{n}"
         )));
     }
+    let importance = net.importance();
     let mut order: Vec<usize> = (0..n).collect();
-    order.sort_by(|&i, &j| net.tau[i].total_cmp(&net.tau[j]).then(i.cmp(&j)));
+    order.sort_by(|&i, &j| importance[i].total_cmp(&importance[j]).then(i.cmp(&j)));
 
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);

@@ -42,6 +42,7 @@ fn op(summary: &str, params: Vec<Value>, ok: Value) -> Value {
 fn build() -> Value {
     let svg = json!({ "description": "SVG image", "content": { "image/svg+xml": { "schema": { "type": "string" } } } });
     let number_list = json!({ "type": "array", "items": { "type": "number" } });
+    let nullable_list = json!({ "type": ["array", "null"], "items": { "type": "number" } });
     json!({
         "openapi": "3.1.0",
         "info": {
@@ -54,15 +55,18 @@ fn build() -> Value {
             "schemas": {
                 "Error": { "type": "object", "required": ["error"], "properties": { "error": { "type": "string" } } },
                 "ModelSummary": { "type": "object", "required": ["id", "env", "algo", "step", "n_prototypes", "obs_dim", "act_dim", "version"],
-                    "properties": { "id": {"type": "string"}, "file": {"type": "string"}, "env": {"type": "string"}, "algo": {"type": "string", "enum": ["sac", "protosac", "shared_pw_net"]},
+                    "properties": { "id": {"type": "string"}, "file": {"type": "string"}, "env": {"type": "string"}, "algo": {"type": "string", "enum": ["sac", "protosac", "shared_pw_net", "mixture_imitation"]},
+                        "head": {"type": ["string", "null"], "enum": ["mixture", "linear", null]}, "distribution": {"type": "string", "enum": ["gaussian", "gsde", "deterministic"]},
                         "step": {"type": "integer"}, "seed": {"type": "integer"}, "n_prototypes": {"type": "integer"}, "obs_dim": {"type": "integer"}, "act_dim": {"type": "integer"}, "version": {"type": "integer"},
                         "evaluation": { "type": ["object", "null"], "description": "best.safetensors: the evaluation that made it its run's best model",
                             "properties": { "step": {"type": "integer"}, "mean": {"type": "number"}, "std": {"type": "number"}, "episodes": {"type": "integer"} } } } },
-                "PrototypeTerm": { "type": "object", "required": ["index", "distance", "similarity", "tau", "weight", "mu", "sigma", "action_mode", "contribution"],
-                    "properties": { "index": {"type": "integer"}, "distance": {"type": "number"}, "similarity": {"type": "number"}, "tau": {"type": "number"}, "weight": {"type": "number"},
-                        "mu": number_list, "sigma": number_list, "action_mode": number_list, "contribution": number_list } },
-                "Explanation": { "type": "object", "required": ["model", "state", "latent", "action", "mean", "most_active", "deviation", "prototypes"],
+                "PrototypeTerm": { "type": "object", "required": ["index", "distance", "similarity", "weight", "contribution", "tau", "mu", "sigma", "action_mode", "prediction_weight"],
+                    "description": "Mixture head (ProtoSAC, eq. 10-11): weight P_i, contribution P_i mu_i, tau/mu/action_mode set, sigma null under gSDE. Linear head (Shared-PW-Net, eq. 9): weight sim_i / sum sim, contribution W_i sim_i, prediction_weight W's column, tau/mu/sigma/action_mode null.",
+                    "properties": { "index": {"type": "integer"}, "distance": {"type": "number"}, "similarity": {"type": "number"}, "tau": {"type": ["number", "null"]}, "weight": {"type": "number"},
+                        "mu": nullable_list, "sigma": nullable_list, "action_mode": nullable_list, "prediction_weight": nullable_list, "contribution": number_list } },
+                "Explanation": { "type": "object", "required": ["model", "state", "latent", "action", "mean", "distribution", "head", "most_active", "deviation", "prototypes"],
                     "properties": { "model": {"type": "string"}, "state": number_list, "latent": number_list, "action": number_list, "mean": number_list,
+                        "distribution": {"type": "string", "enum": ["gaussian", "gsde", "deterministic"]}, "head": {"type": ["string", "null"], "enum": ["mixture", "linear", null]},
                         "std": {"type": ["array", "null"], "items": {"type": "number"}}, "most_active": {"type": ["integer", "null"]},
                         "action_without_most_active": {"type": ["array", "null"], "items": {"type": "number"}}, "deviation": {"type": ["number", "null"]},
                         "n_prototypes": {"type": "integer"}, "prototypes": { "type": "array", "items": { "$ref": "#/components/schemas/PrototypeTerm" } } } },
@@ -84,7 +88,7 @@ fn build() -> Value {
             ], json_ok("The breakdown", json!({ "$ref": "#/components/schemas/Explanation" }))) },
             "/api/models": { "get": op("List the loaded models", vec![], json_ok("Models", json!({ "type": "array", "items": { "$ref": "#/components/schemas/ModelSummary" } }))) },
             "/api/models/{id}": { "get": op("A model's summary and its whole checkpoint config", vec![id_param()], json_ok("Model", json!({"type": "object"}))) },
-            "/api/models/{id}/prototypes": { "get": op("Prototypes by τ descending: tau, mu, sigma, action mode, source state and step, drift, image URL", vec![id_param(),
+            "/api/models/{id}/prototypes": { "get": op("Prototypes by importance descending (τ, or ‖W·i‖₂ for a linear head): importance, tau, mu, sigma, action mode or prediction_weight, source state and step, drift, image URL, gaussian URL (null without sampled per-prototype Gaussians)", vec![id_param(),
                 json!({ "name": "top", "in": "query", "required": false, "description": "At most K prototypes (more than N: all)", "schema": { "type": "integer", "minimum": 1, "maximum": 1048576 } })], json_ok("Prototypes", json!({"type": "array", "items": {"type": "object"}}))) },
             "/api/models/{id}/prototypes/{i}/state.png": { "get": op("The prototype's source state, rendered", vec![id_param(), index_param()], json!({ "description": "PNG", "content": { "image/png": { "schema": { "type": "string", "format": "binary" } } } })) },
             "/api/models/{id}/prototypes/{i}/gaussian.svg": { "get": op("The prototype's action distribution (paper Figures 3, 4, 8)", vec![id_param(), index_param()], svg.clone()) },

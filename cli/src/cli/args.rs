@@ -43,6 +43,43 @@ impl std::fmt::Display for Vector {
     }
 }
 
+/// `--steps`: a number of env steps, or `paper` for the paper's Table 4 budget of the env.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Steps {
+    N(usize),
+    Paper,
+}
+
+impl FromStr for Steps {
+    type Err = String;
+    fn from_str(text: &str) -> Result<Self, String> {
+        match text.trim() {
+            "paper" => Ok(Steps::Paper),
+            n => n
+                .parse()
+                .map(Steps::N)
+                .map_err(|_| format!("`{n}`: expected a number of env steps or `paper`")),
+        }
+    }
+}
+
+impl Steps {
+    /// The env steps for `env`: `None` (no `--steps`) gives `default`, the env's
+    /// `n_timesteps`.
+    pub fn resolve(steps: Option<Steps>, env: &str, default: usize) -> anyhow::Result<usize> {
+        match steps {
+            None => Ok(default),
+            Some(Steps::N(n)) => Ok(n),
+            Some(Steps::Paper) => {
+                let base = env.strip_prefix("gym:").unwrap_or(env);
+                inspector_core::explain::report::paper::timesteps(base).ok_or_else(|| {
+                    anyhow::anyhow!("--steps paper: the paper's Table 4 has no timesteps for {env}")
+                })
+            }
+        }
+    }
+}
+
 /// Number types that can be negative.
 fn signed_numbers() -> [TypeId; 4] {
     [TypeId::of::<f64>(), TypeId::of::<f32>(), TypeId::of::<i64>(), TypeId::of::<i32>()]

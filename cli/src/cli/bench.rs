@@ -60,8 +60,9 @@ enum Which {
         algo: String,
         #[arg(long, value_delimiter = ',', default_value = "0,1,2")]
         seeds: Vec<u64>,
+        /// Env steps per seed, or `paper` for Table 4's budget (default: the env's `n_timesteps`).
         #[arg(long)]
-        steps: Option<usize>,
+        steps: Option<super::args::Steps>,
         #[arg(long, default_value_t = 30)]
         episodes: usize,
         /// Pass mark for each seed's mean return (negative values are fine: --threshold -200).
@@ -315,7 +316,7 @@ fn learn(
     env_id: &str,
     algo: &str,
     seeds: &[u64],
-    steps: Option<usize>,
+    steps: Option<super::args::Steps>,
     episodes: usize,
     threshold: Option<f64>,
     out: &std::path::Path,
@@ -326,7 +327,7 @@ fn learn(
 ) -> Result<()> {
     let device = parse_device(device)?;
     let (hp, proto) = super::train::hyperparams(env_id, algo, None, overrides)?;
-    let steps = steps.unwrap_or(hp.n_timesteps);
+    let steps = super::args::Steps::resolve(steps, env_id, hp.n_timesteps)?;
     let eval_freq = eval_freq.unwrap_or(inspector_core::hyperparams::default_eval_freq(&hp));
     let mut rows = Vec::new();
     for &seed in seeds {

@@ -1,7 +1,8 @@
 //! `protosac distill`: distils a SAC checkpoint (the teacher) into a Shared-PW-Net prototype
 //! model (Borzillo et al. 2023) by imitation, writes `DIR/agent.safetensors` (algo
-//! `shared_pw_net`, ProtoSAC's interpretable tensors) and `DIR/distill.json`, then evaluates
-//! student and teacher on the same episodes. Method and differences from the original:
+//! `shared_pw_net`: prototypes and eq. 9's linear prediction layer; or with
+//! `--prediction-layer mixture`, algo `mixture_imitation`: ProtoSAC's eq. 10–11 tensors) and
+//! `DIR/distill.json`, then evaluates student and teacher on the same episodes. Method and differences from the original:
 //! docs/shared-pw-net.md; the work is `inspector_core::train::distill`.
 
 use anyhow::Result;
@@ -10,7 +11,7 @@ use inspector_core::device::parse_device;
 use inspector_core::eval::evaluate;
 use inspector_core::explain::{fidelity, Model};
 use inspector_core::train::distill::{
-    distill, teacher_agreement, DistillHyperparams, DistillOptions, Teacher,
+    distill, teacher_agreement, DistillHyperparams, DistillOptions, PredictionLayer, Teacher,
 };
 use std::path::PathBuf;
 
@@ -34,6 +35,10 @@ pub struct DistillArgs {
     /// Prototypes in the pool the slots choose from (default 2 × --prototypes).
     #[arg(long)]
     pub pool: Option<i64>,
+    /// The prediction layer: `linear` (eq. 9, the paper's Shared-PW-Net) or `mixture`
+    /// (ProtoSAC's eq. 10–11 by imitation, exported as `mixture_imitation`).
+    #[arg(long, value_enum, default_value_t = Layer::Linear)]
+    pub prediction_layer: Layer,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Any other distillation setting, e.g. `--hp latent_dim=32` or `--hp projection_arch=[64]`
@@ -47,9 +52,21 @@ pub struct DistillArgs {
     pub device: String,
 }
 
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum Layer {
+    Linear,
+    Mixture,
+}
+
 /// The settings: defaults, then the flags, then `--hp`.
 pub fn hyperparams(a: &DistillArgs) -> Result<DistillHyperparams> {
-    let mut hp = DistillHyperparams::default();
+    let mut hp = DistillHyperparams {
+        prediction_layer: match a.prediction_layer {
+            Layer::Linear => PredictionLayer::Linear,
+            Layer::Mixture => PredictionLayer::Mixture,
+        },
+        ..DistillHyperparams::default()
+    };
     if let Some(n) = a.states {
         hp.states = n;
     }
@@ -73,8 +90,10 @@ pub fn run(a: DistillArgs) -> Result<()> {
     let device = parse_device(&a.device)?;
     let total = (hp.epochs + hp.head_epochs) as u64;
     eprintln!(
-        "distilling {} into {} prototypes (pool {}) from {} states, seed {}, into {}",
+        "distilling {} into {} ({:?} prediction layer, {} prototypes, pool {}) from {} states, seed {}, into {}",
         a.teacher.display(),
+        hp.prediction_layer.algo(),
+        hp.prediction_layer,
         hp.n_prototypes,
         hp.pool_size,
         hp.states,

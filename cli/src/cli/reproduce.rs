@@ -1,15 +1,19 @@
-//! `protosac reproduce`: trains ProtoSAC and SAC for each seed with the per-env defaults (the
-//! paper's Table 4 hyperparameters, as `protosac train` uses them) and writes the report with
-//! the paper's Table 2/3 numbers beside ours. Training is `inspector_core::train::train`, as in
-//! `protosac train` and `bench learn`; the report is `protosac report`'s.
+//! `protosac reproduce`: the paper's comparison as one command. For each seed it trains ProtoSAC
+//! and SAC with the per-env defaults (as `protosac train` uses them; docs/protosac.md says
+//! where they differ from Table 4), distils a Shared-PW-Net (eq. 9) from that seed's SAC, and
+//! writes the report: Tables 2 and 3 with all three methods and Table 5 (training times from
+//! the runs' own `config.train_seconds`), each beside the paper's numbers. Training is
+//! `inspector_core::train::train`, as in `protosac train` and `bench learn`; distillation is
+//! `protosac distill`'s; the report is `protosac report`'s.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
 use inspector_core::checkpoint;
 use inspector_core::device::parse_device;
 use inspector_core::explain::report::{paper, ModelSource, ReportOptions};
 use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
 use inspector_core::record::RecordSpec;
+use inspector_core::train::distill::{distill, DistillHyperparams, DistillOptions};
 use inspector_core::train::{train, TrainCallback, TrainOptions, TrainProgress};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -25,10 +29,14 @@ pub struct ReproduceArgs {
     /// Env steps per run: a number, or `paper` for Table 4's timesteps (default: the env's
     /// `n_timesteps`, as `protosac train`).
     #[arg(long)]
-    pub steps: Option<String>,
-    /// Algorithms to train (default both).
-    #[arg(long, value_delimiter = ',', default_value = "protosac,sac")]
+    pub steps: Option<super::args::Steps>,
+    /// Methods (default all three). `shared_pw_net` is distilled from the same seed's SAC
+    /// run, so it needs `sac` too (or a SAC run already in OUT).
+    #[arg(long, value_delimiter = ',', default_value = "protosac,sac,shared_pw_net")]
     pub algos: Vec<String>,
+    /// A Shared-PW-Net distillation setting, as `distill --hp` (repeatable).
+    #[arg(long = "distill-hp", value_name = "KEY=VALUE")]
+    pub distill_overrides: Vec<String>,
     /// Runs go to OUT/<env>-<algo>-seed<seed>/, the report to OUT/report/
     /// (default: recordings/reproduce-<env>).
     #[arg(long)]
@@ -92,23 +100,20 @@ fn already_trained(path: &Path, opts: &TrainOptions) -> bool {
         && same_proto
 }
 
-fn steps_for(arg: Option<&str>, env: &str, hp: &SacHyperparams) -> Result<usize> {
-    Ok(match arg {
-        None => hp.n_timesteps,
-        Some("paper") => paper::timesteps(env)
-            .with_context(|| format!("--steps paper: the paper's Table 4 has no timesteps for {env}"))?,
-        Some(n) => n.parse().with_context(|| format!("--steps `{n}`: expected a number or `paper`"))?,
-    })
-}
-
 pub fn run(a: ReproduceArgs) -> Result<()> {
     anyhow::ensure!(!a.seeds.is_empty(), "--seeds is empty");
     for algo in &a.algos {
         anyhow::ensure!(
-            algo == "sac" || algo == "protosac",
-            "--algos: unknown algo `{algo}` (sac, protosac)"
+            matches!(algo.as_str(), "sac" | "protosac" | "shared_pw_net"),
+            "--algos: unknown algo `{algo}` (sac, protosac, shared_pw_net)"
         );
     }
+    let distill_hp = {
+        let mut hp = DistillHyperparams::default();
+        hp.apply_overrides(&a.distill_overrides)?;
+        hp.validate()?;
+        hp
+    };
     let device = parse_device(&a.device)?;
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("recordings/reproduce-{}", a.env)));
     let report_opts = ReportOptions {
@@ -133,11 +138,11 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
 
     let mut runs: Vec<(String, TrainOptions)> = Vec::new();
     for &seed in &a.seeds {
-        // ProtoSAC first, as the paper's tables list it beside SAC.
-        for algo in &a.algos {
+        // ProtoSAC first, as the paper's tables list it beside SAC; Shared-PW-Net after them.
+        for algo in a.algos.iter().filter(|a| *a != "shared_pw_net") {
             let (hp, proto): (SacHyperparams, ProtoHyperparams) =
                 super::train::hyperparams(&a.env, algo, None, &a.overrides)?;
-            let steps = steps_for(a.steps.as_deref(), &a.env, &hp)?;
+            let steps = super::args::Steps::resolve(a.steps, &a.env, hp.n_timesteps)?;
             let eval_freq = inspector_core::hyperparams::default_eval_freq(&hp);
             let name = format!("{}-{algo}-seed{seed}", a.env);
             runs.push((
@@ -222,5 +227,76 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
         let id = if a.model == "best" { format!("{name}:best") } else { name.clone() };
         sources.push(ModelSource { id, path });
     }
+
+    // Shared-PW-Net: distilled from each seed's SAC model (the one the report evaluates).
+    if a.algos.iter().any(|x| x == "shared_pw_net") {
+        for &seed in &a.seeds {
+            if stop.load(Ordering::SeqCst) {
+                anyhow::bail!("stopped before distilling; run the same command again to go on");
+            }
+            let sac_name = format!("{}-sac-seed{seed}", a.env);
+            let teacher =
+                match sources.iter().find(|s| s.id == sac_name || s.id == format!("{sac_name}:best")) {
+                    Some(s) => s.path.clone(),
+                    None => {
+                        let file = if a.model == "best" { "best.safetensors" } else { "agent.safetensors" };
+                        out.join(&sac_name).join(file)
+                    }
+                };
+            anyhow::ensure!(
+                teacher.is_file(),
+                "shared_pw_net seed {seed}: no SAC model at {} to distil (add `sac` to --algos)",
+                teacher.display()
+            );
+            let name = format!("{}-shared_pw_net-seed{seed}", a.env);
+            let dir = out.join(&name);
+            let ckpt = dir.join("agent.safetensors");
+            if !a.retrain && already_distilled(&ckpt, &teacher, seed, &distill_hp) {
+                eprintln!("{name}: already distilled from {}, reusing {}", teacher.display(), ckpt.display());
+            } else {
+                let bar = ProgressBar::new((distill_hp.epochs + distill_hp.head_epochs) as u64);
+                bar.set_style(
+                    ProgressStyle::with_template(
+                        "{spinner} {prefix} [{bar:30}] {pos}/{len} epochs  ETA {eta}  {msg}",
+                    )
+                    .expect("valid template")
+                    .progress_chars("=> "),
+                );
+                bar.set_prefix(format!("{name} (from {sac_name})"));
+                let opts = DistillOptions {
+                    teacher: teacher.clone(),
+                    out_dir: dir.clone(),
+                    seed,
+                    hyperparams: distill_hp.clone(),
+                    device,
+                };
+                let summary = distill(&opts, &mut |e| {
+                    bar.inc(1);
+                    bar.set_message(format!("{} mse {:.4}", e.stage, e.train_mse));
+                })?;
+                bar.finish_and_clear();
+                eprintln!(
+                    "{name}: distilled in {:.1} s, imitation MSE {:.5} (train), {} distinct prototypes",
+                    summary.seconds, summary.info.train_mse, summary.info.distinct_prototypes
+                );
+            }
+            sources.push(ModelSource { id: name, path: ckpt });
+        }
+    }
     super::report::make(&sources, &[], &report_opts, &out.join("report")).map(|_| ())
+}
+
+/// Whether `path` already holds the Shared-PW-Net these settings would distil from `teacher`
+/// (the same teacher file at the same step, seed and settings).
+fn already_distilled(path: &Path, teacher: &Path, seed: u64, hp: &DistillHyperparams) -> bool {
+    let (Ok(c), Ok(t)) = (checkpoint::read_config(path), checkpoint::read_config(teacher)) else {
+        return false;
+    };
+    let Some(d) = c.distill else { return false };
+    c.algo == "shared_pw_net"
+        && c.seed == seed
+        && Path::new(&d.teacher) == teacher
+        && d.teacher_step == t.step
+        && d.teacher_seed == t.seed
+        && &d.hyperparams == hp
 }

@@ -21,9 +21,11 @@ pub struct TrainArgs {
     pub env: String,
     #[arg(long, default_value = "sac")]
     pub algo: String,
-    /// Env steps (default: the env's `n_timesteps`; added to the checkpoint's steps with --resume).
+    /// Env steps, or `paper` for Table 4's budget (default: the env's `n_timesteps`, shorter
+    /// than Table 4's on Pendulum, MountainCar and LunarLander; added to the checkpoint's steps
+    /// with --resume).
     #[arg(long)]
-    pub steps: Option<usize>,
+    pub steps: Option<super::args::Steps>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Run directory (default: recordings/<env>-<algo>-seed<seed>).
@@ -154,7 +156,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         proto.project_every = k;
     }
     proto.validate()?;
-    let steps = a.steps.unwrap_or(hp.n_timesteps);
+    let steps = super::args::Steps::resolve(a.steps, &a.env, hp.n_timesteps)?;
     let eval_freq = a.eval_freq.unwrap_or(default_eval_freq(&hp));
     let out = a
         .out

@@ -121,24 +121,25 @@ impl ProtoActor {
         (weights * weights.clamp_min(1e-30).log()).sum_dim_intlist(-1, false, Kind::Float).mean(Kind::Float)
     }
 
-    /// Replaces prototype `i` with latent `z` [H], Gaussian (μ, σ) and a random τ drawn
-    /// uniformly from (tau_low, tau_high).
+    /// Replaces prototype `i` with latent `z` [H], Gaussian (μ, σ) and, with `tau_range`, a
+    /// random τ drawn uniformly from [low, high] (`None` keeps the learned τ_i).
     pub fn set_prototype(
         &mut self,
         i: i64,
         z: &Tensor,
         mu: &Tensor,
         sigma: &Tensor,
-        tau_low: f64,
-        tau_high: f64,
+        tau_range: Option<[f64; 2]>,
     ) {
         tch::no_grad(|| {
             self.prototypes.get(i).copy_(z);
             self.mu.get(i).copy_(mu);
             self.log_sigma.get(i).copy_(&sigma.log());
-            let u = Tensor::rand([1], (Kind::Float, self.tau_raw.device()));
-            let tau = (u * (tau_high - tau_low) + tau_low).clamp_min(1e-6);
-            self.tau_raw.get(i).copy_(&inverse_softplus(&tau).squeeze());
+            if let Some([tau_low, tau_high]) = tau_range {
+                let u = Tensor::rand([1], (Kind::Float, self.tau_raw.device()));
+                let tau = (u * (tau_high - tau_low) + tau_low).clamp_min(1e-6);
+                self.tau_raw.get(i).copy_(&inverse_softplus(&tau).squeeze());
+            }
         });
     }
 
@@ -199,6 +200,27 @@ pub fn mixture(
     let mean = weights.matmul(mu);
     let std = weights.matmul(sigma);
     ProtoOutput { distance, similarity, weights, mean, std }
+}
+
+/// Eq. 8–9, Shared-PW-Net's prediction layer: a_j = Σ_i W_ji sim(z, p_i) for latents z
+/// [B, H], prototypes [N, H], W [A, N]; `keep` [N] (1 keep, 0 remove) drops the removed
+/// prototypes' terms. Returns (distance, similarity, sim shares over the kept prototypes,
+/// the prediction before tanh).
+pub fn linear_prediction(
+    z: &Tensor,
+    prototypes: &Tensor,
+    weight: &Tensor,
+    sim_eps: f64,
+    keep: Option<&Tensor>,
+) -> (Tensor, Tensor, Tensor, Tensor) {
+    let (distance, similarity) = similarity(z, prototypes, sim_eps);
+    let kept = match keep {
+        Some(k) => &similarity * k.unsqueeze(0),
+        None => similarity.shallow_clone(),
+    };
+    let shares = &kept / kept.sum_dim_intlist(-1, true, Kind::Float).clamp_min(1e-30);
+    let mean = kept.matmul(&weight.tr());
+    (distance, similarity, shares, mean)
 }
 
 /// softplus⁻¹(y) = log(exp(y) − 1).

@@ -1,9 +1,11 @@
 //! Shared-PW-Net (Borzillo et al. 2023), the prototype baseline of the paper's Tables 1–3: a
 //! prototype network trained by *imitation* of a pre-trained black-box agent (here one of our
 //! SAC checkpoints, the teacher), with prototypes shared across the action outputs and selected
-//! automatically (ProtoPool, Rymarczyk et al. 2022). The trained model is exported in
-//! ProtoSAC's interpretable form (eq. 8–11) under `algo = "shared_pw_net"`, so the server, the
-//! CLI, the fidelity metrics, pruning and the reports explain it like any ProtoSAC model.
+//! automatically (ProtoPool, Rymarczyk et al. 2022). Its prediction layer is the paper's eq. 9,
+//! a linear map from the similarities to the actions, exported as `algo = "shared_pw_net"` with
+//! `actor.prediction.weight` [A, K]. The other prediction layer, `--hp prediction_layer=mixture`,
+//! trains ProtoSAC's eq. 10–11 mixture by imitation instead and is exported as
+//! `algo = "mixture_imitation"`: a variant of ours, not the paper's baseline.
 //! docs/shared-pw-net.md says what differs from the original method and why.
 //!
 //! The pieces, in the order [`distill`] runs them:
@@ -18,18 +20,18 @@
 //!   straight-through Gumbel-softmax over learnable logits ([`gumbel_softmax`]), hard one-hot in
 //!   the forward pass, with the temperature annealed ([`anneal_temperature`]); the slots are
 //!   shared by every action dimension;
-//! - the prediction layer, a regression head in eq. 10–11 form: per slot an importance τ_k ≥ 0
-//!   and action values μ_k (and σ_k, fitted to the teacher's std), P = softmax(τ_k sim(z, p̃_k)),
-//!   a = tanh(Σ_k P_k μ_k);
+//! - the prediction layer ([`PredictionLayer`]): eq. 9, a = tanh(W sim(z, p̃)) with W [A, K]
+//!   and no bias (PW-Net's), squashed by tanh as the SAC teacher squashes its mean; or the
+//!   mixture, per slot τ_k ≥ 0, μ_k and σ_k (fitted to the teacher's std), a = tanh(Σ P_k μ_k);
 //! - losses: imitation (MSE to the teacher's action in [-1, 1], the unit of the paper's
 //!   fidelity), cluster (every state close to some slot prototype), separation (distinct slot
 //!   prototypes at least a margin apart), ProtoPool's slot orthogonality (slots pick different
-//!   prototypes) and a σ fit;
+//!   prototypes) and, for the mixture, a σ fit;
 //! - every `project_every` epochs and at the end, ProtoPNet's projection: each pool prototype
 //!   moves onto the nearest unclaimed encoded training state ([`SharedPwNet::project`]);
 //! - after the last projection, ProtoPNet's last-layer stage: the slots are fixed to their
-//!   argmax and only τ, μ, σ are trained (prototypes and encoder frozen, so they stay real
-//!   states: drift 0);
+//!   argmax and only the prediction layer is trained (prototypes and encoder frozen, so they
+//!   stay real states: drift 0);
 //! - export: one entry per slot (the prototypes the slots selected; the rest of the pool is
 //!   dropped), with the source state each was projected onto.
 
@@ -40,7 +42,7 @@ use crate::eval::{evaluate_collect, EvalResult, Policy};
 use crate::policy::actor::{SacActor, LOG_STD_MAX, LOG_STD_MIN};
 use crate::policy::encoders::layernorm_tanh;
 use crate::policy::mlp::Linear;
-use crate::policy::proto_actor::{mixture, similarity, ProtoOutput};
+use crate::policy::proto_actor::{linear_prediction, mixture, similarity};
 use crate::train::flat_adam::{FlatAdam, FlatParams};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
@@ -112,8 +114,43 @@ pub struct DistillHyperparams {
     pub orthogonality_weight: f64,
     /// Weight of the σ fit (log σ_z against the teacher's log std).
     pub sigma_weight: f64,
-    /// Initial τ of every slot.
+    /// Initial τ of every slot (mixture).
     pub tau_init: f64,
+    /// The prediction layer: `linear` (eq. 9, Shared-PW-Net) or `mixture` (eq. 10–11).
+    /// Checkpoints written before the choice existed were mixtures.
+    #[serde(default = "legacy_prediction_layer")]
+    pub prediction_layer: PredictionLayer,
+    /// Std of the initial W of the linear layer.
+    #[serde(default = "default_prediction_init_std")]
+    pub prediction_init_std: f64,
+}
+
+/// The layer that maps the K similarities to the actions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PredictionLayer {
+    /// Eq. 9: a_j = tanh(Σ_k W_jk sim_k), the paper's Shared-PW-Net (`algo = "shared_pw_net"`).
+    Linear,
+    /// Eq. 10–11 by imitation (`algo = "mixture_imitation"`), ours.
+    Mixture,
+}
+
+impl PredictionLayer {
+    /// The checkpoint's `algo` for this layer.
+    pub fn algo(self) -> &'static str {
+        match self {
+            PredictionLayer::Linear => "shared_pw_net",
+            PredictionLayer::Mixture => "mixture_imitation",
+        }
+    }
+}
+
+fn legacy_prediction_layer() -> PredictionLayer {
+    PredictionLayer::Mixture
+}
+
+fn default_prediction_init_std() -> f64 {
+    0.1
 }
 
 impl Default for DistillHyperparams {
@@ -141,6 +178,8 @@ impl Default for DistillHyperparams {
             orthogonality_weight: 1.0,
             sigma_weight: 0.1,
             tau_init: 3.0,
+            prediction_layer: PredictionLayer::Linear,
+            prediction_init_std: default_prediction_init_std(),
         }
     }
 }
@@ -187,6 +226,7 @@ impl DistillHyperparams {
             self.learning_rate,
             self.head_learning_rate,
             self.tau_init,
+            self.prediction_init_std,
         ];
         if weights.iter().any(|w| !w.is_finite() || *w < 0.0)
             || !(0.0..=1.0).contains(&self.random_action_prob)
@@ -560,6 +600,9 @@ pub struct SharedPwNet {
     pub mu: Tensor,
     /// log σ_k: [K, A].
     pub log_sigma: Tensor,
+    /// W: [A, K], eq. 9's prediction layer (torch Linear layout, no bias).
+    pub prediction: Tensor,
+    pub layer: PredictionLayer,
     pub sim_eps: f64,
     /// The data row each pool prototype was last projected onto (`None`: not yet).
     pub pool_sources: Vec<Option<usize>>,
@@ -586,6 +629,8 @@ impl SharedPwNet {
         let tau_raw = root.var("tau_raw", &[k], Init::Const(inverse_softplus(hp.tau_init.max(1e-3))));
         let mu = root.var("mu", &[k, act_dim], Init::Randn { mean: 0.0, stdev: 0.1 });
         let log_sigma = root.var("log_sigma", &[k, act_dim], Init::Const(0.0));
+        let prediction =
+            root.var("prediction", &[act_dim, k], Init::Randn { mean: 0.0, stdev: hp.prediction_init_std });
         Self {
             _vs: vs,
             projection,
@@ -594,6 +639,8 @@ impl SharedPwNet {
             tau_raw,
             mu,
             log_sigma,
+            prediction,
+            layer: hp.prediction_layer,
             sim_eps: hp.sim_eps,
             pool_sources: vec![None; m as usize],
         }
@@ -644,9 +691,31 @@ impl SharedPwNet {
         q.matmul(&self.pool)
     }
 
-    /// Eq. 8–11 over the slot prototypes of assignment Q for latents z [B, H].
-    pub fn forward(&self, z: &Tensor, q: &Tensor) -> ProtoOutput {
-        mixture(z, &self.slot_prototypes(q), &self.tau(), &self.mu, &self.sigma(), self.sim_eps, None)
+    /// Eq. 8 and the prediction layer over the slot prototypes of assignment Q for latents
+    /// z [B, H].
+    pub fn forward(&self, z: &Tensor, q: &Tensor) -> StudentOutput {
+        self.predict(z, &self.slot_prototypes(q))
+    }
+
+    /// Eq. 8 and the prediction layer over given slot prototypes [K, H].
+    pub fn predict(&self, z: &Tensor, prototypes: &Tensor) -> StudentOutput {
+        match self.layer {
+            PredictionLayer::Linear => {
+                let (distance, _, weights, mean) =
+                    linear_prediction(z, prototypes, &self.prediction, self.sim_eps, None);
+                StudentOutput { distance, weights, mean }
+            }
+            PredictionLayer::Mixture => {
+                let o = mixture(z, prototypes, &self.tau(), &self.mu, &self.sigma(), self.sim_eps, None);
+                StudentOutput { distance: o.distance, weights: o.weights, mean: o.mean }
+            }
+        }
+    }
+
+    /// The σ fit's loss: the mixture's σ_z against the teacher's std, P detached (none for the
+    /// linear layer, which has no σ).
+    fn sigma_fit(&self, out: &StudentOutput, teacher_std: &Tensor) -> Option<Tensor> {
+        (self.layer == PredictionLayer::Mixture).then(|| sigma_loss(&out.weights, &self.sigma(), teacher_std))
     }
 
     /// The representation (learning rate `learning_rate`): the projection and the pool.
@@ -657,9 +726,14 @@ impl SharedPwNet {
         v
     }
 
-    /// The prediction layer alone (the last-layer stage): τ̃, μ, log σ.
+    /// The prediction layer alone (the last-layer stage): W, or τ̃, μ, log σ.
     pub fn head_parameters(&self) -> Vec<Tensor> {
-        vec![self.tau_raw.shallow_clone(), self.mu.shallow_clone(), self.log_sigma.shallow_clone()]
+        match self.layer {
+            PredictionLayer::Linear => vec![self.prediction.shallow_clone()],
+            PredictionLayer::Mixture => {
+                vec![self.tau_raw.shallow_clone(), self.mu.shallow_clone(), self.log_sigma.shallow_clone()]
+            }
+        }
     }
 
     /// Puts the pool on M distinct training latents drawn at random (as eq. 12 starts
@@ -719,6 +793,16 @@ impl SharedPwNet {
     }
 }
 
+/// The student's output for a batch.
+pub struct StudentOutput {
+    /// [B, K]: ‖z − p̃_k‖.
+    pub distance: Tensor,
+    /// [B, K]: P (mixture) or the similarity shares (linear).
+    pub weights: Tensor,
+    /// [B, A]: the action before tanh.
+    pub mean: Tensor,
+}
+
 /// One epoch's statistics (both stages).
 #[derive(Clone, Debug, Serialize)]
 pub struct EpochStats {
@@ -735,7 +819,8 @@ pub struct EpochStats {
     pub cluster: f64,
     pub separation: f64,
     pub orthogonality: f64,
-    pub sigma: f64,
+    /// The σ fit (mixture only).
+    pub sigma: Option<f64>,
     /// Imitation MSE with the noise-free argmax assignment on the training / held-out rows.
     pub train_mse: f64,
     pub val_mse: Option<f64>,
@@ -892,17 +977,20 @@ pub fn distill(opts: &DistillOptions, on_epoch: &mut dyn FnMut(&EpochStats)) -> 
             let l_clst = cluster_loss(&out.distance);
             let l_sep = separation_loss(&net.slot_prototypes(&q), &assignment, hp.separation_margin);
             let l_orth = slot_orthogonality_loss(&net.slot_logits);
-            let l_sigma = sigma_loss(&out.weights, &net.sigma(), &index(&t.stds, batch));
-            let loss = &l_imit
+            let l_sigma = net.sigma_fit(&out, &index(&t.stds, batch));
+            let mut loss = &l_imit
                 + &l_clst * hp.cluster_weight
                 + &l_sep * hp.separation_weight
-                + &l_orth * hp.orthogonality_weight
-                + &l_sigma * hp.sigma_weight;
+                + &l_orth * hp.orthogonality_weight;
+            if let Some(l) = &l_sigma {
+                loss += l * hp.sigma_weight;
+            }
             opt.step(&loss);
             gradient_steps += 1;
-            for (s, l) in sums.iter_mut().zip([&loss, &l_imit, &l_clst, &l_sep, &l_orth, &l_sigma]) {
+            for (s, l) in sums.iter_mut().zip([&loss, &l_imit, &l_clst, &l_sep, &l_orth]) {
                 *s += l.double_value(&[]);
             }
+            sums[5] += l_sigma.map(|l| l.double_value(&[])).unwrap_or(0.0);
             batches += 1;
         }
         let last = epoch + 1 == hp.epochs;
@@ -916,7 +1004,7 @@ pub fn distill(opts: &DistillOptions, on_epoch: &mut dyn FnMut(&EpochStats)) -> 
         stats.push(s);
     }
 
-    // Stage 2: the last layer (τ, μ, σ) with the slots fixed to their argmax and the
+    // Stage 2: the last layer (W, or τ, μ, σ) with the slots fixed to their argmax and the
     // prototypes and encoder frozen, so the exported prototypes stay projected (ProtoPNet).
     drop(opt);
     let q = net.assignment_matrix();
@@ -930,23 +1018,18 @@ pub fn distill(opts: &DistillOptions, on_epoch: &mut dyn FnMut(&EpochStats)) -> 
         let mut batches = 0usize;
         for batch in order.chunks(hp.batch_size) {
             let rows: Vec<usize> = batch.iter().map(|&i| t.train[i]).collect();
-            let out = mixture(
-                &index(&z_train, batch),
-                &protos,
-                &net.tau(),
-                &net.mu,
-                &net.sigma(),
-                net.sim_eps,
-                None,
-            );
+            let out = net.predict(&index(&z_train, batch), &protos);
             let l_imit = imitation_loss(&out.mean.tanh(), &index(&t.actions, &rows));
-            let l_sigma = sigma_loss(&out.weights, &net.sigma(), &index(&t.stds, &rows));
-            let loss = &l_imit + &l_sigma * hp.sigma_weight;
+            let l_sigma = net.sigma_fit(&out, &index(&t.stds, &rows));
+            let loss = match &l_sigma {
+                Some(l) => &l_imit + l * hp.sigma_weight,
+                None => l_imit.shallow_clone(),
+            };
             head.backward_step(&loss);
             gradient_steps += 1;
             sums[0] += loss.double_value(&[]);
             sums[1] += l_imit.double_value(&[]);
-            sums[5] += l_sigma.double_value(&[]);
+            sums[5] += l_sigma.map(|l| l.double_value(&[])).unwrap_or(0.0);
             batches += 1;
         }
         let s = epoch_stats("head", epoch, hp.head_epochs, None, &sums, batches, &net, &t, false);
@@ -1007,7 +1090,7 @@ fn epoch_stats(
         cluster: sums[2] / b,
         separation: sums[3] / b,
         orthogonality: sums[4] / b,
-        sigma: sums[5] / b,
+        sigma: (net.layer == PredictionLayer::Mixture).then(|| sums[5] / b),
         train_mse: hard_mse(net, t, &t.train),
         val_mse: (!t.val.is_empty()).then(|| hard_mse(net, t, &t.val)),
         distinct_prototypes: distinct(&net.assignment()),
@@ -1055,14 +1138,7 @@ fn export_tensors(
     let od = data.obs_dim;
     let assignment = net.assignment();
     let n_slots = assignment.len() as i64;
-    let (prototypes, tau, mu, sigma) = tch::no_grad(|| {
-        (
-            net.slot_prototypes(&net.assignment_matrix()),
-            net.tau().detach(),
-            net.mu.detach().copy(),
-            net.sigma().detach(),
-        )
-    });
+    let prototypes = tch::no_grad(|| net.slot_prototypes(&net.assignment_matrix()));
     let mut sources = Vec::with_capacity(assignment.len() * od);
     let mut source_steps = Vec::with_capacity(assignment.len());
     for &j in &assignment {
@@ -1081,9 +1157,16 @@ fn export_tensors(
     let (arg, drift) = net.nearest(&prototypes, &z);
     let nearest: Vec<f32> = arg.iter().flat_map(|&b| data.state(train[b as usize]).to_vec()).collect();
     out.push(("actor.prototypes".into(), prototypes));
-    out.push(("actor.tau".into(), tau));
-    out.push(("actor.mu".into(), mu));
-    out.push(("actor.sigma".into(), sigma));
+    match net.layer {
+        PredictionLayer::Linear => {
+            out.push(("actor.prediction.weight".into(), net.prediction.detach().copy()))
+        }
+        PredictionLayer::Mixture => {
+            out.push(("actor.tau".into(), net.tau().detach()));
+            out.push(("actor.mu".into(), net.mu.detach().copy()));
+            out.push(("actor.sigma".into(), net.sigma().detach()));
+        }
+    }
     out.push(("actor.source_states".into(), Tensor::from_slice(&sources).view([n_slots, od as i64])));
     out.push(("actor.source_steps".into(), Tensor::from_slice(&source_steps)));
     out.push(("actor.nearest_states".into(), Tensor::from_slice(&nearest).view([n_slots, od as i64])));
@@ -1105,7 +1188,7 @@ fn export_config(
     let tc = &teacher.config;
     CheckpointConfig {
         format_version: FORMAT_VERSION,
-        algo: "shared_pw_net".into(),
+        algo: hp.prediction_layer.algo().into(),
         env_id: tc.env_id.clone(),
         observation_space: tc.observation_space.clone(),
         action_space: tc.action_space.clone(),
@@ -1134,6 +1217,8 @@ fn export_config(
         distill: Some(info.clone()),
         observation_normalization: "none".into(),
         evaluation: None,
+        train_seconds: None,
+        train_cpu: None,
     }
 }
 

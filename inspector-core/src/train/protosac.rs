@@ -103,6 +103,8 @@ pub struct ProtoSacAgent {
     _actor_vs: nn::VarStore,
     pub actor: ProtoActor,
     actor_opt: FlatAdam,
+    /// τ̃ alone (see `new`).
+    tau_opt: FlatAdam,
     _critic_vs: nn::VarStore,
     critic: ProtoCritic,
     critic_opt: FlatAdam,
@@ -142,16 +144,17 @@ impl ProtoSacAgent {
                 actor_vs.root().var("sde_log_std", &[php.latent_dim, cols], nn::Init::Const(hp.log_std_init));
             (log_std, NoiseMatrix::new(php.latent_dim, act_dim, device))
         });
-        let mut actor_params = vec![
-            actor.prototypes.shallow_clone(),
-            actor.tau_raw.shallow_clone(),
-            actor.mu.shallow_clone(),
-            actor.log_sigma.shallow_clone(),
-        ];
+        let mut actor_params =
+            vec![actor.prototypes.shallow_clone(), actor.mu.shallow_clone(), actor.log_sigma.shallow_clone()];
         if let Some((log_std, _)) = &sde {
             actor_params.push(log_std.shallow_clone());
         }
         let actor_opt = FlatAdam::new(FlatParams::new(actor_params), hp.learning_rate);
+        // τ has its own Adam state because it learns during the warm-up while the rest of the
+        // actor waits: torch's Adam keeps state per parameter and skips those without a
+        // gradient, so the other actor parameters start their bias correction at step 1 when
+        // the actor phase begins, as they would under one torch optimiser.
+        let tau_opt = FlatAdam::new(FlatParams::new(vec![actor.tau_raw.shallow_clone()]), hp.learning_rate);
         let critic_vs = nn::VarStore::new(device);
         let critic = ProtoCritic::new(&critic_vs.root(), obs_dim, act_dim, hp, php, image);
         let critic_opt = FlatAdam::new(FlatParams::new(critic.parameters()), hp.learning_rate);
@@ -171,6 +174,7 @@ impl ProtoSacAgent {
             _actor_vs: actor_vs,
             actor,
             actor_opt,
+            tau_opt,
             _critic_vs: critic_vs,
             critic,
             critic_opt,
@@ -230,8 +234,8 @@ impl ProtoSacAgent {
     }
 
     /// Prototype `i` takes replay row `row` (latent `z`) as its source state. With a Gaussian
-    /// it is a new prototype (that μ, σ and a random τ from `tau_init`); without, a projection
-    /// that moves p_i only. Returns the change for the event log.
+    /// it is a new prototype (that μ, σ and, unless `keep_tau`, a random τ from `tau_init`);
+    /// without, a projection that moves p_i only. Returns the change for the event log.
     fn adopt(
         &mut self,
         i: usize,
@@ -239,12 +243,13 @@ impl ProtoSacAgent {
         row: usize,
         z: &Tensor,
         gaussian: Option<(&Tensor, &Tensor)>,
+        keep_tau: bool,
     ) -> PrototypeChange {
         let change = self.change(i, buffer, row);
         match gaussian {
             Some((mu, sigma)) => {
-                let [lo, hi] = self.php.tau_init;
-                self.actor.set_prototype(i as i64, z, mu, sigma, lo, hi);
+                let tau_range = (!keep_tau).then_some(self.php.tau_init);
+                self.actor.set_prototype(i as i64, z, mu, sigma, tau_range);
             }
             None => tch::no_grad(|| self.actor.prototypes.get(i as i64).copy_(z)),
         }
@@ -253,8 +258,9 @@ impl ProtoSacAgent {
         change
     }
 
-    /// Eq. 12 from an empty set: every prototype becomes an encoded replay state.
-    fn initialise(&mut self, ctx: &mut MaintainContext, reason: &str) -> AgentEvent {
+    /// Eq. 12 from an empty set: every prototype becomes an encoded replay state. `keep_tau`
+    /// keeps the τ learned so far (the warm-up's, when τ learns there).
+    fn initialise(&mut self, ctx: &mut MaintainContext, reason: &str, keep_tau: bool) -> AgentEvent {
         let (idx, _obs, z) = self.candidate_pool(ctx);
         let n = self.php.n_prototypes as usize;
         let picks = select_least_similar(&self.actor, &z, None, n);
@@ -262,7 +268,14 @@ impl ProtoSacAgent {
         for (i, &j) in picks.iter().enumerate() {
             let mu = self.actor.mu.get(i as i64).detach();
             let sigma = self.actor.sigma().get(i as i64).detach();
-            changes.push(self.adopt(i, ctx.buffer, idx[j as usize], &z.get(j), Some((&mu, &sigma))));
+            changes.push(self.adopt(
+                i,
+                ctx.buffer,
+                idx[j as usize],
+                &z.get(j),
+                Some((&mu, &sigma)),
+                keep_tau,
+            ));
         }
         AgentEvent::PrototypesInitialised { step: ctx.step, reason: reason.into(), changes }
     }
@@ -292,7 +305,7 @@ impl ProtoSacAgent {
         let mut changes = Vec::new();
         for (k, (&i, &j)) in low.iter().zip(&picks).enumerate() {
             let (mu, sigma) = (mixture.mean.get(k as i64), mixture.std.get(k as i64));
-            changes.push(self.adopt(i, ctx.buffer, idx[j as usize], &z.get(j), Some((&mu, &sigma))));
+            changes.push(self.adopt(i, ctx.buffer, idx[j as usize], &z.get(j), Some((&mu, &sigma)), false));
         }
         Some(AgentEvent::PrototypesReplaced {
             step: ctx.step,
@@ -335,7 +348,7 @@ impl ProtoSacAgent {
         let (arg, _) = self.nearest(&z);
         let mut changes = Vec::new();
         for (i, &j) in arg.iter().enumerate() {
-            changes.push(self.adopt(i, ctx.buffer, idx[j as usize], &z.get(j), None));
+            changes.push(self.adopt(i, ctx.buffer, idx[j as usize], &z.get(j), None, false));
         }
         AgentEvent::PrototypesProjected { step: ctx.step, changes }
     }
@@ -396,7 +409,9 @@ impl Agent for ProtoSacAgent {
             entropy: -mean_log_prob,
             ..Default::default()
         };
-        if actor_phase {
+        // During the warm-up only τ learns (paper, section 4), from the same objective.
+        let tau_phase = actor_phase || self.php.tau_in_warmup;
+        if tau_phase {
             let z_new = self.encode(&batch.obs);
             let min_q_pi = self.critic.q_values(&z_new, &actions_pi).amin(0, false);
             let policy_loss = (log_prob.unsqueeze(-1) * ent_coef - min_q_pi).mean(Kind::Float);
@@ -410,7 +425,23 @@ impl Agent for ProtoSacAgent {
             if self.php.orth_loss {
                 loss += self.php.reg_gamma * &orth_loss;
             }
-            self.actor_opt.backward_step(&loss);
+            if actor_phase {
+                // One backward pass for both groups, one Adam step each.
+                let n = self.actor_opt.group.params.len();
+                let params: Vec<Tensor> = self
+                    .actor_opt
+                    .group
+                    .params
+                    .iter()
+                    .chain(&self.tau_opt.group.params)
+                    .map(|p| p.shallow_clone())
+                    .collect();
+                let grads = Tensor::run_backward(&[&loss], &params, false, false);
+                self.actor_opt.step_with_grads(&grads[..n]);
+                self.tau_opt.step_with_grads(&grads[n..]);
+            } else {
+                self.tau_opt.backward_step(&loss);
+            }
             stats.actor_loss = policy_loss.double_value(&[]);
             stats.tau_loss = Some(tau_loss.double_value(&[]));
             stats.orth_loss = Some(orth_loss.double_value(&[]));
@@ -465,14 +496,14 @@ impl Agent for ProtoSacAgent {
         }
         if !self.initialised_at_start {
             self.initialised_at_start = true;
-            events.push(self.initialise(ctx, "start"));
+            events.push(self.initialise(ctx, "start", false));
         }
         // The warm-up reshaped f_s: choose the prototypes again in the latent space the actor
-        // will learn in.
+        // will learn in. τ keeps what it learned in the warm-up (μ_i, σ_i have not moved).
         if self.actor_phase() && !self.initialised_after_warmup {
             self.initialised_after_warmup = true;
             self.last_replacement_episodes = ctx.episodes;
-            events.push(self.initialise(ctx, "warm-up end"));
+            events.push(self.initialise(ctx, "warm-up end", self.php.tau_in_warmup));
         }
         let m = self.php.replace_every_episodes;
         if ctx.episode_ended
@@ -537,6 +568,7 @@ impl Agent for ProtoSacAgent {
             out.push(("actor.sde_log_std".into(), log_std.detach().copy()));
         }
         out.extend(self.actor_opt.state_dict("optimizer.actor"));
+        out.extend(self.tau_opt.state_dict("optimizer.tau"));
         out.extend(self.critic_opt.state_dict("optimizer.critic"));
         let n = self.php.n_prototypes;
         let od = self.obs_dim as usize;
@@ -562,6 +594,7 @@ impl Agent for ProtoSacAgent {
         self.critic.load_state_dict(t, "critic")?;
         self.critic_target.encoder.load_state_dict(t, "critic_target.encoder")?;
         self.actor_opt.load_state_dict(t, "optimizer.actor")?;
+        self.tau_opt.load_state_dict(t, "optimizer.tau")?;
         self.critic_opt.load_state_dict(t, "optimizer.critic")?;
         self.critic_target.load_state_dict(t, "critic_target")?;
         self.entropy.set_log_alpha(t.get("log_ent_coef")?.double_value(&[0]));

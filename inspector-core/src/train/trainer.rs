@@ -145,6 +145,9 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let mut agent = make_agent(opts, env.as_ref())?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5ac0_5ac0);
     let (mut num_timesteps, mut episodes) = (0u64, 0u64);
+    // Training time of the checkpoint resumed from (config.train_seconds).
+    let mut prior_train_seconds = 0.0f64;
+    let cpu = crate::runtime::cpu_model();
     // A resumed run has no replay buffer: learn only once it holds a batch again.
     let mut min_buffer = 1usize;
     if let Some(path) = &opts.resume {
@@ -164,6 +167,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         }
         agent.load_state_dict(&tensors)?;
         agent.set_n_updates(cfg.updates);
+        prior_train_seconds = cfg.train_seconds.unwrap_or(0.0);
         num_timesteps = cfg.step;
         episodes = cfg.episodes;
         min_buffer = hp.batch_size.max(hp.learning_starts);
@@ -190,18 +194,25 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let mut recorded_block = agent.n_updates().checked_div(record_every).unwrap_or(0);
     // Writes `agent.safetensors`, and `checkpoints/step_N.safetensors` when `keep`; returns
     // what it wrote, for an evaluation of that same model.
-    let save =
-        |agent: &dyn Agent, buffer: &ReplayBuffer, step: u64, episodes: u64, keep: bool| -> Result<Saved> {
-            let config = checkpoint_config(opts, agent, &obs_space, &act_space, step, episodes);
-            let tensors = agent.state_dict(Some(buffer));
-            let bytes = checkpoint::encode(&latest, &tensors, &config)?;
-            let step_path = keep.then(|| ckpt_dir.join(format!("step_{step}.safetensors")));
-            if let Some(p) = &step_path {
-                checkpoint::write_atomic(p, &bytes)?;
-            }
-            checkpoint::write_atomic(&latest, &bytes)?;
-            Ok(Saved { tensors, config, step_path })
-        };
+    let save = |agent: &dyn Agent,
+                buffer: &ReplayBuffer,
+                step: u64,
+                episodes: u64,
+                keep: bool,
+                train_seconds: f64|
+     -> Result<Saved> {
+        let mut config = checkpoint_config(opts, agent, &obs_space, &act_space, step, episodes);
+        config.train_seconds = Some(prior_train_seconds + train_seconds);
+        config.train_cpu = Some(cpu.clone());
+        let tensors = agent.state_dict(Some(buffer));
+        let bytes = checkpoint::encode(&latest, &tensors, &config)?;
+        let step_path = keep.then(|| ckpt_dir.join(format!("step_{step}.safetensors")));
+        if let Some(p) = &step_path {
+            checkpoint::write_atomic(p, &bytes)?;
+        }
+        checkpoint::write_atomic(&latest, &bytes)?;
+        Ok(Saved { tensors, config, step_path })
+    };
     let mut evaluator = (opts.eval_episodes > 0).then(|| {
         let seed = opts.seed + EVAL_SEED_OFFSET;
         Evaluator::new(&opts.out_dir, opts.eval_freq as u64, opts.eval_episodes, seed, opts.resume.is_some())
@@ -342,7 +353,8 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             opts.checkpoint_every > 0 && (run_step + 1).is_multiple_of(opts.checkpoint_every as u64);
         let eval_due = evaluator.as_ref().is_some_and(|e| e.due(num_timesteps));
         if checkpoint_due || eval_due {
-            let saved = save(agent.as_ref(), &buffer, num_timesteps, episodes, checkpoint_due)?;
+            let trained = started.elapsed().as_secs_f64() - evaluator.as_ref().map_or(0.0, |e| e.seconds);
+            let saved = save(agent.as_ref(), &buffer, num_timesteps, episodes, checkpoint_due, trained)?;
             if let Some(p) = &saved.step_path {
                 cb.on_checkpoint(p);
             }
@@ -363,7 +375,14 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let saved = match last_save {
         Some(s) if s.config.step == num_timesteps && s.step_path.is_some() => s,
         _ => {
-            let s = save(agent.as_ref(), &buffer, num_timesteps, episodes, true)?;
+            let s = save(
+                agent.as_ref(),
+                &buffer,
+                num_timesteps,
+                episodes,
+                true,
+                run_seconds - loop_eval_seconds,
+            )?;
             if let Some(p) = &s.step_path {
                 cb.on_checkpoint(p);
             }
@@ -508,6 +527,8 @@ pub fn checkpoint_config(
         distill: None,
         observation_normalization: "none".into(),
         evaluation: None,
+        train_seconds: None,
+        train_cpu: None,
     }
 }
 

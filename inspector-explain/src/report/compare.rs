@@ -177,6 +177,80 @@ impl ComparisonRow {
     }
 }
 
+/// The paper's Table 5 for one env: training time of ProtoSAC against SAC, from the runs'
+/// own `config.train_seconds` (evaluations during training left out), beside the paper's.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainingTimeRow {
+    pub env: String,
+    /// Minutes, mean ± std across the models (seeds) that record their training time.
+    pub sac_minutes: Option<MeanStd>,
+    pub protosac_minutes: Option<MeanStd>,
+    pub sac_models: usize,
+    pub protosac_models: usize,
+    /// Mean ProtoSAC minutes over mean SAC minutes.
+    pub ratio: Option<f64>,
+    /// Env steps of the timed runs (a range when they differ).
+    pub steps: String,
+    /// The CPUs the timed runs trained on (distinct, as the checkpoints name them).
+    pub cpus: Vec<String>,
+    /// Table 5, on its own machine ([`paper::TABLE5_MACHINE`]) and Table 4's timesteps.
+    pub paper_sac_minutes: Option<f64>,
+    pub paper_protosac_minutes: Option<f64>,
+    pub paper_ratio: Option<f64>,
+}
+
+/// One row per env that has a timed SAC or ProtoSAC model.
+pub fn training_times(models: &[ModelReport]) -> Vec<TrainingTimeRow> {
+    let mut envs: Vec<&str> = Vec::new();
+    for m in models {
+        if !envs.contains(&m.env.as_str())
+            && (m.algo == "sac" || m.algo == "protosac")
+            && m.train_seconds.is_some()
+        {
+            envs.push(&m.env);
+        }
+    }
+    envs.into_iter()
+        .map(|env| {
+            let timed = |algo: &str| -> Vec<&ModelReport> {
+                models
+                    .iter()
+                    .filter(|m| m.env == env && m.algo == algo && m.train_seconds.is_some())
+                    .collect()
+            };
+            let (sac, proto) = (timed("sac"), timed("protosac"));
+            let minutes =
+                |g: &[&ModelReport]| agg(g.iter().filter_map(|m| m.train_seconds).map(|s| s / 60.0));
+            let (sm, pm) = (minutes(&sac), minutes(&proto));
+            let mut steps: Vec<u64> = sac.iter().chain(&proto).map(|m| m.step).collect();
+            steps.sort_unstable();
+            steps.dedup();
+            let mut cpus: Vec<String> =
+                sac.iter().chain(&proto).filter_map(|m| m.train_cpu.clone()).collect();
+            cpus.sort();
+            cpus.dedup();
+            let p = paper::training_minutes(env);
+            TrainingTimeRow {
+                env: env.into(),
+                ratio: sm.zip(pm).map(|(s, p)| p.mean / s.mean),
+                sac_minutes: sm,
+                protosac_minutes: pm,
+                sac_models: sac.len(),
+                protosac_models: proto.len(),
+                steps: match (steps.first(), steps.last()) {
+                    (Some(a), Some(b)) if a != b => format!("{a}–{b}"),
+                    (Some(a), _) => a.to_string(),
+                    _ => "—".into(),
+                },
+                cpus,
+                paper_sac_minutes: p.map(|p| p.0),
+                paper_protosac_minutes: p.map(|p| p.1),
+                paper_ratio: p.map(|p| p.1 / p.0),
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,7 +1,7 @@
 //! report.html: one self-contained file (inline CSS, inline SVG figures, PNG source states as
 //! `data:` URIs, no scripts and no external resources), so it opens offline and can be mailed.
 
-use super::{fmt_f, fmt_ms, opt_ms, paper, ModelReport, ProtoSection, Report};
+use super::{card_facts, fmt_f, fmt_ms, opt_ms, paper, ModelReport, ProtoSection, Report};
 use crate::fidelity::MeanStd;
 use std::fmt::Write;
 
@@ -151,6 +151,26 @@ fn comparison(h: &mut String, r: &Report) {
             esc(paper::SOURCE)
         );
     }
+    if !r.training_times.is_empty() {
+        h.push_str("<h3 id=\"table5\">Training time (paper Table 5)</h3><table><tr>");
+        for (k, c) in super::TRAINING_TIME_HEADER.iter().enumerate() {
+            let _ = write!(h, "<th{}>{}</th>", if k == 0 || k == 8 { " class=\"l\"" } else { "" }, esc(c));
+        }
+        h.push_str("</tr>");
+        for t in &r.training_times {
+            h.push_str("<tr>");
+            for (k, c) in super::training_time_cells(t).iter().enumerate() {
+                let _ =
+                    write!(h, "<td{}>{}</td>", if k == 0 || k == 8 { " class=\"l\"" } else { "" }, esc(c));
+            }
+            h.push_str("</tr>");
+        }
+        let _ = write!(
+            h,
+            "</table><p class=\"note\">Ours: wall time of each run's training loop (config.train_seconds, evaluations during training left out) on the CPU named. The paper's: Table 5 on {}, at Table 4's timesteps. Compare the ratios, not the minutes: machines and step budgets differ.</p>",
+            esc(paper::TABLE5_MACHINE)
+        );
+    }
     h.push_str("</section>\n");
 }
 
@@ -200,10 +220,11 @@ fn proto(h: &mut String, m: &ModelReport, p: &ProtoSection) {
          <tr><th class=\"l\">States (visited by the deterministic policy)</th><td>{}</td></tr>\
          <tr><th class=\"l\">Deletion AUC (by weight / random order)</th><td>{} / {}</td></tr>\
          <tr><th class=\"l\">Insertion AUC (by weight / random order)</th><td>{} / {}</td></tr>\
-         <tr><th class=\"l\">Randomisation: mean TV of P with τ shuffled</th><td>{} (needs ≥ {})</td></tr>\
+         <tr><th class=\"l\">Randomisation: mean TV of the weights with {} shuffled</th><td>{} (needs ≥ {})</td></tr>\
          <tr><th class=\"l\">Randomisation: most active prototype changed</th><td>{:.1}% of states</td></tr>\
          <tr><th class=\"l\">Randomisation: action deviation</th><td>{}</td></tr>\
          <tr><th class=\"l\">Randomisation check</th><td class=\"{}\">{}</td></tr></table>",
+        if p.head == crate::breakdown::HeadKind::Linear { "the prototypes against W's columns" } else { "τ" },
         fmt_ms(&f.fidelity, 4),
         f.n_states,
         fmt_f(f.deletion.auc, 4),
@@ -264,7 +285,10 @@ fn proto(h: &mut String, m: &ModelReport, p: &ProtoSection) {
         }
     }
 
-    let _ = write!(h, "<h3>Top {} prototypes by τ (Figures 3, 4, 8)</h3><div class=\"cards\">", p.top.len());
+    let t = &p.importance;
+    let sym = t.symbol();
+    let _ =
+        write!(h, "<h3>Top {} prototypes by {sym} (Figures 3, 4, 8)</h3><div class=\"cards\">", p.top.len());
     for fig in &m.figures.prototypes {
         let Some(c) = p.prototypes.iter().find(|c| c.index == fig.index) else { continue };
         h.push_str("<div class=\"card\">");
@@ -279,26 +303,22 @@ fn proto(h: &mut String, m: &ModelReport, p: &ProtoSection) {
             }
             None => h.push_str("<div class=\"noimg\">no source state in this checkpoint</div>"),
         }
+        let _ = write!(h, "<div class=\"facts\"><b>Prototype {}</b>", c.index);
+        for (k, v) in card_facts(p, c) {
+            let _ = write!(h, "<br>{k} = {}", esc(&v));
+        }
         let _ = write!(
             h,
-            "<div class=\"facts\"><b>Prototype {}</b><br>τ = {:.4}<br>μ = {}<br>σ = {}<br>action mode = {}<br>drift = {}<br>source step = {}<br>source state = {}</div><div style=\"clear:both\"></div>{}</div>",
-            c.index,
-            c.tau,
-            vec_f(&c.mu, 3),
-            vec_f(&c.sigma, 3),
-            vec_f(&c.action_mode, 3),
-            c.drift.map(|d| format!("{d:.4}")).unwrap_or_else(|| "—".into()),
-            c.source_step.map(|s| s.to_string()).unwrap_or_else(|| "—".into()),
+            "<br>source state = {}</div><div style=\"clear:both\"></div>{}</div>",
             c.source_state.as_ref().map(|s| state_text(s)).unwrap_or_else(|| "—".into()),
-            fig.gaussian_svg
+            fig.gaussian_svg.as_deref().unwrap_or("")
         );
     }
     h.push_str("</div>");
 
-    let t = &p.tau;
     let _ = write!(
         h,
-        "<h3>τ distribution and drift</h3><p>τ: min {:.4}, mean {:.4}, max {:.4}; the top {} hold {:.1}% of Σ τ; effective number (Σ τ)²/Σ τ² = {:.2} of {}.{}</p><div class=\"figs\">",
+        "<h3>{sym} distribution and drift</h3><p>{sym}: min {:.4}, mean {:.4}, max {:.4}; the top {} hold {:.1}% of the sum; effective number (Σ v)²/Σ v² = {:.2} of {}.{}</p><div class=\"figs\">",
         t.min,
         t.mean,
         t.max,
@@ -317,19 +337,18 @@ fn proto(h: &mut String, m: &ModelReport, p: &ProtoSection) {
     if let Some(svg) = &m.figures.drift_svg {
         h.push_str(svg);
     }
-    h.push_str("</div><details><summary>Every prototype</summary><table><tr><th>Index</th><th>τ</th><th>Drift</th><th>Source step</th><th class=\"l\">Action mode</th><th class=\"l\">μ</th><th class=\"l\">σ</th></tr>");
+    h.push_str("</div><details><summary>Every prototype</summary><table><tr><th>Index</th>");
+    let header = p.prototypes.first().map(|c| card_facts(p, c)).unwrap_or_default();
+    for (k, _) in &header {
+        let _ = write!(h, "<th class=\"l\">{k}</th>");
+    }
+    h.push_str("</tr>");
     for c in &p.prototypes {
-        let _ = write!(
-            h,
-            "<tr><td>{}</td><td>{:.4}</td><td>{}</td><td>{}</td><td class=\"l\">{}</td><td class=\"l\">{}</td><td class=\"l\">{}</td></tr>",
-            c.index,
-            c.tau,
-            c.drift.map(|d| format!("{d:.4}")).unwrap_or_else(|| "—".into()),
-            c.source_step.map(|s| s.to_string()).unwrap_or_else(|| "—".into()),
-            vec_f(&c.action_mode, 3),
-            vec_f(&c.mu, 3),
-            vec_f(&c.sigma, 3)
-        );
+        let _ = write!(h, "<tr><td>{}</td>", c.index);
+        for (_, v) in card_facts(p, c) {
+            let _ = write!(h, "<td class=\"l\">{}</td>", esc(&v));
+        }
+        h.push_str("</tr>");
     }
     h.push_str("</table></details>");
 }

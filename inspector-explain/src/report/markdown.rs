@@ -1,7 +1,7 @@
 //! report.md: the same tables as the HTML in Markdown, with the figures as files under
 //! `assets/<model>/` (the HTML embeds them instead).
 
-use super::{fmt_f, fmt_ms, html::anchor, opt_ms, paper, ModelReport, Report};
+use super::{card_facts, fmt_f, fmt_ms, html::anchor, opt_ms, paper, ModelReport, Report};
 use crate::fidelity::MeanStd;
 use std::fmt::Write;
 
@@ -35,10 +35,9 @@ pub fn assets(r: &Report) -> Vec<(String, Vec<u8>)> {
             if let Some(png) = &p.state_png {
                 out.push((format!("{dir}/prototype-{}.png", p.index), png.clone()));
             }
-            out.push((
-                format!("{dir}/prototype-{}-gaussian.svg", p.index),
-                p.gaussian_svg.clone().into_bytes(),
-            ));
+            if let Some(svg) = &p.gaussian_svg {
+                out.push((format!("{dir}/prototype-{}-gaussian.svg", p.index), svg.clone().into_bytes()));
+            }
         }
     }
     out
@@ -98,6 +97,25 @@ pub fn render(r: &Report) -> String {
             );
         }
         let _ = writeln!(s, "\nSource: {}.", paper::SOURCE);
+    }
+    if !r.training_times.is_empty() {
+        let _ = writeln!(
+            s,
+            "\n### Training time (paper Table 5)\n\n| {} |\n|---|--:|--:|--:|--:|--:|--:|--:|---|",
+            super::TRAINING_TIME_HEADER.join(" | ")
+        );
+        for t in &r.training_times {
+            let _ = writeln!(
+                s,
+                "| {} |",
+                super::training_time_cells(t).iter().map(|c| cell(c)).collect::<Vec<_>>().join(" | ")
+            );
+        }
+        let _ = writeln!(
+            s,
+            "\nOurs: wall time of each run's training loop (config.train_seconds, evaluations during training left out) on the CPU named. The paper's: Table 5 on {}, at Table 4's timesteps. Compare the ratios, not the minutes: machines and step budgets differ.",
+            paper::TABLE5_MACHINE
+        );
     }
     for m in &r.models {
         model(&mut s, m);
@@ -175,32 +193,28 @@ fn model(s: &mut String, m: &ModelReport) {
             }
         }
     }
-    let _ = writeln!(s, "\n### Top {} prototypes by τ\n", p.top.len());
+    let t = &p.importance;
+    let sym = t.symbol();
+    let _ = writeln!(s, "\n### Top {} prototypes by {sym}\n", p.top.len());
     for fig in &m.figures.prototypes {
         let Some(c) = p.prototypes.iter().find(|c| c.index == fig.index) else { continue };
-        let _ = writeln!(
-            s,
-            "- **Prototype {}**: τ = {:.4}, action mode = {:?}, drift = {}, source step = {}",
-            c.index,
-            c.tau,
-            c.action_mode,
-            c.drift.map(|d| format!("{d:.4}")).unwrap_or_else(|| "—".into()),
-            c.source_step.map(|v| v.to_string()).unwrap_or_else(|| "—".into()),
-        );
+        let facts: Vec<String> = card_facts(p, c).into_iter().map(|(k, v)| format!("{k} = {v}")).collect();
+        let _ = writeln!(s, "- **Prototype {}**: {}", c.index, facts.join(", "));
         if fig.state_png.is_some() {
             let _ = write!(s, "\n  ![source state of prototype {i}]({dir}/prototype-{i}.png) ", i = c.index);
         }
-        let _ = write!(
-            s,
-            "![action distribution of prototype {i}]({dir}/prototype-{i}-gaussian.svg)",
-            i = c.index
-        );
+        if fig.gaussian_svg.is_some() {
+            let _ = write!(
+                s,
+                "![action distribution of prototype {i}]({dir}/prototype-{i}-gaussian.svg)",
+                i = c.index
+            );
+        }
         s.push_str("\n\n");
     }
-    let t = &p.tau;
     let _ = writeln!(
         s,
-        "### τ distribution and drift\n\nτ: min {:.4}, mean {:.4}, max {:.4}; the top {} hold {:.1}% of Σ τ; effective number {:.2} of {}.\n\n![tau]({dir}/tau.svg)\n",
+        "### {sym} distribution and drift\n\n{sym}: min {:.4}, mean {:.4}, max {:.4}; the top {} hold {:.1}% of the sum; effective number {:.2} of {}.\n\n![importance]({dir}/tau.svg)\n",
         t.min,
         t.mean,
         t.max,
@@ -216,13 +230,13 @@ fn model(s: &mut String, m: &ModelReport) {
             d.mean, d.std, d.max
         );
     }
-    s.push_str("| Index | τ | Drift | Source step |\n|--:|--:|--:|--:|\n");
+    let _ = writeln!(s, "| Index | {sym} | Drift | Source step |\n|--:|--:|--:|--:|");
     for c in &p.prototypes {
         let _ = writeln!(
             s,
             "| {} | {:.4} | {} | {} |",
             c.index,
-            c.tau,
+            c.importance,
             c.drift.map(|d| format!("{d:.4}")).unwrap_or_else(|| "—".into()),
             c.source_step.map(|v| v.to_string()).unwrap_or_else(|| "—".into())
         );

@@ -17,11 +17,12 @@ pub mod html;
 pub mod markdown;
 pub mod paper;
 
+use crate::breakdown::HeadKind;
 use crate::error::{ExplainError, Result};
 use crate::evaluate::{evaluate, EvalResult};
 use crate::fidelity::{fidelity, FidelityReport, MeanStd, MAX_EPISODES as MAX_FIDELITY_EPISODES};
 use crate::gallery::{gallery, state_png, PrototypeCard};
-use crate::model::Model;
+use crate::model::{Distribution, Head, Model};
 use crate::plots::{self, LineChart, Series};
 use crate::pruning::{pruning_sweep, PruningSweep, MAX_EPISODES as MAX_PRUNING_EPISODES};
 use serde::{Deserialize, Serialize};
@@ -86,23 +87,35 @@ pub struct Timing {
     pub total_s: f64,
 }
 
-/// τ over all prototypes.
+/// The prototypes' importance ([`crate::model::ProtoNet::importance`]): τ for ProtoSAC,
+/// ‖W_{·i}‖₂ for Shared-PW-Net.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TauSummary {
-    /// τ_i by prototype index.
+pub struct ImportanceSummary {
+    /// What the values are: `tau` (eq. 10) or `prediction_weight_norm` (eq. 9's columns).
+    pub of: String,
+    /// By prototype index.
     pub values: Vec<f32>,
     pub min: f64,
     pub max: f64,
     pub mean: f64,
     pub sum: f64,
-    /// Share of Σ τ held by the `top` largest.
+    /// Share of the sum held by the `top` largest.
     pub top_share: f64,
-    /// (Σ τ)² / Σ τ²: N when all τ are equal, 1 when one prototype holds all of it.
+    /// (Σ v)² / Σ v²: N when all are equal, 1 when one prototype holds all of it.
     pub effective_number: f64,
 }
 
-impl TauSummary {
-    pub fn of(tau: &[f32], top: usize) -> Self {
+impl ImportanceSummary {
+    /// The symbol reports print for it.
+    pub fn symbol(&self) -> &'static str {
+        if self.of == "tau" {
+            "τ"
+        } else {
+            "‖W·i‖₂"
+        }
+    }
+
+    pub fn of(of: &str, tau: &[f32], top: usize) -> Self {
         let v: Vec<f64> = tau.iter().map(|&t| t as f64).collect();
         let sum: f64 = v.iter().sum();
         let sq: f64 = v.iter().map(|t| t * t).sum();
@@ -110,6 +123,7 @@ impl TauSummary {
         sorted.sort_by(|a, b| b.total_cmp(a));
         let top_sum: f64 = sorted.iter().take(top).sum();
         Self {
+            of: of.to_string(),
             values: tau.to_vec(),
             min: v.iter().cloned().fold(f64::INFINITY, f64::min),
             max: v.iter().cloned().fold(f64::NEG_INFINITY, f64::max),
@@ -119,6 +133,40 @@ impl TauSummary {
             effective_number: if sq > 0.0 { sum * sum / sq } else { f64::NAN },
         }
     }
+}
+
+/// A prototype card's facts as (label, value) pairs for the reports, in the model's own terms:
+/// τ, μ, σ and action mode for the mixture (σ marked as not sampled under gSDE), ‖W·i‖₂ and
+/// W's column for the linear layer; then drift and source step for both.
+pub fn card_facts(p: &ProtoSection, c: &PrototypeCard) -> Vec<(&'static str, String)> {
+    let v = |x: &Option<Vec<f32>>| x.as_deref().map(|v| vec_text(v, 3)).unwrap_or_else(|| "—".into());
+    let mut out = match p.head {
+        HeadKind::Mixture => vec![
+            ("τ", format!("{:.4}", c.importance)),
+            ("μ", v(&c.mu)),
+            (
+                "σ",
+                if p.distribution == Distribution::Gsde {
+                    "not sampled (gSDE: the noise comes from the latent z)".into()
+                } else {
+                    v(&c.sigma)
+                },
+            ),
+            ("action mode", v(&c.action_mode)),
+        ],
+        HeadKind::Linear => {
+            vec![("‖W·i‖₂", format!("{:.4}", c.importance)), ("W·i (eq. 9)", v(&c.prediction_weight))]
+        }
+    };
+    out.push(("drift", c.drift.map(|d| format!("{d:.4}")).unwrap_or_else(|| "—".into())));
+    out.push(("source step", c.source_step.map(|s| s.to_string()).unwrap_or_else(|| "—".into())));
+    out
+}
+
+/// `[a, b, …]` with `d` decimals.
+pub fn vec_text(v: &[f32], d: usize) -> String {
+    let parts: Vec<String> = v.iter().map(|x| format!("{x:.d$}")).collect();
+    format!("[{}]", parts.join(", "))
 }
 
 /// Drift ‖p_i − f_s(nearest real state)‖₂ over the prototypes that record it.
@@ -149,11 +197,15 @@ pub struct ProtoSection {
     pub fidelity: FidelityReport,
     /// [`crate::pruning::pruning_sweep`] over k = 0 … N−1, as the server's pruning job returns it.
     pub pruning: Option<PruningSweep>,
-    pub tau: TauSummary,
+    /// The prediction layer: eq. 10–11's mixture or eq. 9's linear layer.
+    pub head: HeadKind,
+    /// How the model's stochastic policy samples (the per-prototype σ_i only under `gaussian`).
+    pub distribution: Distribution,
+    pub importance: ImportanceSummary,
     pub drift: Option<DriftSummary>,
-    /// The indices of the `top` prototypes by τ, descending.
+    /// The indices of the `top` prototypes by importance, descending.
     pub top: Vec<usize>,
-    /// Every prototype by τ descending (index on ties), as `GET /api/models/{id}/prototypes`.
+    /// Every prototype by importance descending (index on ties), as `GET /api/models/{id}/prototypes`.
     pub prototypes: Vec<PrototypeCard>,
 }
 
@@ -173,8 +225,9 @@ pub struct Figures {
 pub struct PrototypeFigure {
     pub index: usize,
     pub state_png: Option<Vec<u8>>,
-    /// [`plots::gaussian_svg`], as the server's `gaussian.svg`.
-    pub gaussian_svg: String,
+    /// [`plots::gaussian_svg`], as the server's `gaussian.svg` (none without per-prototype
+    /// Gaussians that the agent samples from).
+    pub gaussian_svg: Option<String>,
 }
 
 /// One checkpoint's report.
@@ -197,6 +250,11 @@ pub struct ModelReport {
     pub n_prototypes: usize,
     /// Deterministic return over the report's episodes ([`crate::evaluate::evaluate`]).
     pub evaluation: EvalResult,
+    /// Training wall time to this checkpoint (config.train_seconds) and its CPU.
+    #[serde(default)]
+    pub train_seconds: Option<f64>,
+    #[serde(default)]
+    pub train_cpu: Option<String>,
     /// Null for models without prototypes (SAC).
     pub protosac: Option<ProtoSection>,
     pub timing: Timing,
@@ -223,6 +281,9 @@ pub struct Report {
     pub comparison: Vec<ComparisonRow>,
     /// The paper's values for the envs in this report (Tables 2–3, Figure 5).
     pub paper: Vec<paper::PaperEnv>,
+    /// The paper's Table 5 from the runs' own training times.
+    #[serde(default)]
+    pub training_times: Vec<compare::TrainingTimeRow>,
     /// Wall time of computing everything (loading, metrics, figures), seconds.
     pub elapsed_s: f64,
 }
@@ -379,14 +440,23 @@ pub fn model_report(
                     gaussian_svg: plots::gaussian_svg(net, i, space),
                 });
             }
-            figures.tau_svg = Some(plots::tau_svg(&net.tau));
+            figures.tau_svg = Some(plots::importance_svg(net));
             figures.curves_svg = Some(plots::curves_svg(&fid));
             figures.pruning_svg = pruning.as_ref().map(plots::pruning_svg);
             figures.drift_svg = drift_svg(&prototypes);
             timing.figures_s = t.elapsed().as_secs_f64();
             progress.end();
             Some(ProtoSection {
-                tau: TauSummary::of(&net.tau, opts.top),
+                head: HeadKind::of(net),
+                distribution: net.distribution(),
+                importance: ImportanceSummary::of(
+                    match net.head {
+                        Head::Mixture { .. } => "tau",
+                        Head::Linear { .. } => "prediction_weight_norm",
+                    },
+                    &net.importance(),
+                    opts.top,
+                ),
                 drift: DriftSummary::of(&prototypes),
                 fidelity: fid,
                 pruning,
@@ -408,6 +478,8 @@ pub fn model_report(
         act_dim: model.act_dim(),
         n_prototypes: model.n_prototypes(),
         evaluation,
+        train_seconds: model.info.train_seconds,
+        train_cpu: model.info.train_cpu.clone(),
         protosac,
         timing,
         figures,
@@ -476,6 +548,7 @@ pub fn build(
         )));
     }
     let comparison = compare::compare(&models);
+    let training_times = compare::training_times(&models);
     let mut envs: Vec<&str> = Vec::new();
     for m in &models {
         if !envs.contains(&m.env.as_str()) {
@@ -491,6 +564,7 @@ pub fn build(
         skipped,
         comparison,
         paper,
+        training_times,
         elapsed_s: t0.elapsed().as_secs_f64(),
     })
 }
@@ -589,11 +663,11 @@ mod tests {
 
     #[test]
     fn tau_summary() {
-        let t = TauSummary::of(&[1.0, 1.0, 2.0], 1);
+        let t = ImportanceSummary::of("tau", &[1.0, 1.0, 2.0], 1);
         assert_eq!(t.sum, 4.0);
         assert_eq!(t.top_share, 0.5);
         assert!((t.effective_number - 16.0 / 6.0).abs() < 1e-12);
-        assert_eq!(TauSummary::of(&[3.0; 4], 2).effective_number, 4.0);
+        assert_eq!(ImportanceSummary::of("tau", &[3.0; 4], 2).effective_number, 4.0);
     }
 
     #[test]
@@ -608,3 +682,38 @@ mod tests {
         assert!(o.validate().is_err());
     }
 }
+
+/// The Table 5 rows as text cells (HTML and Markdown show the same values): env, steps, SAC
+/// minutes, ProtoSAC minutes, ratio, paper SAC, paper ProtoSAC, paper ratio, CPU.
+pub fn training_time_cells(t: &compare::TrainingTimeRow) -> Vec<String> {
+    let min = |m: &Option<MeanStd>, n: usize| match m {
+        Some(m) if n > 1 => format!("{:.1} ± {:.1} ({n} runs)", m.mean, m.std),
+        Some(m) => format!("{:.1}", m.mean),
+        None => "—".into(),
+    };
+    let f = |v: Option<f64>, d: usize| v.map(|v| format!("{v:.d$}")).unwrap_or_else(|| "—".into());
+    vec![
+        t.env.clone(),
+        t.steps.clone(),
+        min(&t.sac_minutes, t.sac_models),
+        min(&t.protosac_minutes, t.protosac_models),
+        f(t.ratio, 2),
+        f(t.paper_sac_minutes, 0),
+        f(t.paper_protosac_minutes, 0),
+        f(t.paper_ratio, 2),
+        if t.cpus.is_empty() { "—".into() } else { t.cpus.join("; ") },
+    ]
+}
+
+/// The header of [`training_time_cells`].
+pub const TRAINING_TIME_HEADER: [&str; 9] = [
+    "Env",
+    "Steps",
+    "SAC (min)",
+    "ProtoSAC (min)",
+    "ProtoSAC / SAC",
+    "Paper SAC (min)",
+    "Paper ProtoSAC (min)",
+    "Paper ratio",
+    "Our CPU",
+];

@@ -9,7 +9,7 @@ use crate::fidelity::MeanStd;
 use serde::{Deserialize, Serialize};
 
 /// Where the values come from, as shown in the reports.
-pub const SOURCE: &str = "ProtoSAC paper (\"This State Looks Like That\"), Tables 2–4 and Figure 5";
+pub const SOURCE: &str = "ProtoSAC paper (\"This State Looks Like That\"), Tables 2–5 and Figure 5";
 
 const fn ms(mean: f64, std: f64) -> MeanStd {
     MeanStd { mean, std }
@@ -47,6 +47,23 @@ pub const TABLE4_TIMESTEPS: [(&str, usize); 4] = [
     ("InvertedPendulum-v5", 1_000_000),
     ("LunarLanderContinuous-v3", 1_000_000),
 ];
+
+/// Table 5: average training time in minutes, (env id, SAC, ProtoSAC), on "an Intel(R)
+/// Xeon(R) CPU E5-2698 v4 @ 2.20GHz and a Tesla V100-SXM2-32GB" (Appendix).
+pub const TABLE5_MINUTES: [(&str, f64, f64); 4] = [
+    ("Pendulum-v1", 314.0, 490.0),
+    ("LunarLanderContinuous-v3", 378.0, 540.0),
+    ("MountainCarContinuous-v0", 157.0, 204.0),
+    ("InvertedPendulum-v5", 314.0, 426.0),
+];
+
+/// The machine behind Table 5.
+pub const TABLE5_MACHINE: &str = "Intel(R) Xeon(R) CPU E5-2698 v4 @ 2.20GHz + Tesla V100-SXM2-32GB";
+
+/// Table 5's (SAC, ProtoSAC) minutes for `env`.
+pub fn training_minutes(env: &str) -> Option<(f64, f64)> {
+    TABLE5_MINUTES.iter().find(|r| r.0 == env).map(|r| (r.1, r.2))
+}
 
 /// What the paper reports for one env.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -22,6 +22,11 @@ pub struct ModelSummary {
     pub step: u64,
     pub seed: u64,
     pub n_prototypes: usize,
+    /// The prediction layer of a prototype model: `mixture` (eq. 10–11) or `linear` (eq. 9);
+    /// null for SAC.
+    pub head: Option<inspector_explain::breakdown::HeadKind>,
+    /// How its stochastic policy samples: `gaussian`, `gsde` or `deterministic`.
+    pub distribution: inspector_explain::model::Distribution,
     pub obs_dim: usize,
     pub act_dim: usize,
     pub version: u64,
@@ -39,6 +44,8 @@ pub fn summary(l: &Loaded) -> ModelSummary {
         step: m.info.step,
         seed: m.info.seed,
         n_prototypes: m.n_prototypes(),
+        head: m.proto().map(inspector_explain::breakdown::HeadKind::of),
+        distribution: m.distribution(),
         obs_dim: m.obs_dim(),
         act_dim: m.act_dim(),
         version: l.version,
@@ -76,7 +83,9 @@ pub struct PrototypeEntry {
     pub card: gallery::PrototypeCard,
     /// The rendered source state (null when the checkpoint has no state for it).
     pub image_url: Option<String>,
-    pub gaussian_url: String,
+    /// The prototype's action Gaussian; null where the agent does not sample from per-prototype
+    /// Gaussians (gSDE, or Shared-PW-Net's linear layer).
+    pub gaussian_url: Option<String>,
 }
 
 pub async fn prototypes(
@@ -93,9 +102,11 @@ pub async fn prototypes(
         .into_iter()
         .map(|card| {
             let has_image = card.source_state.is_some() || card.nearest_state.is_some();
+            let has_gaussian = card.sigma.is_some();
             PrototypeEntry {
                 image_url: has_image.then(|| format!("/api/models/{id}/prototypes/{}/state.png", card.index)),
-                gaussian_url: format!("/api/models/{id}/prototypes/{}/gaussian.svg", card.index),
+                gaussian_url: has_gaussian
+                    .then(|| format!("/api/models/{id}/prototypes/{}/gaussian.svg", card.index)),
                 card,
             }
         })
@@ -155,7 +166,17 @@ pub async fn gaussian_svg(
     let l = proto_model(&state, &id)?;
     let i = prototype_index(&l, &i)?;
     let net = l.model.proto().expect("checked by proto_model");
-    Ok(svg(plots::gaussian_svg(net, i, &l.model.info.action_space)))
+    let plot = plots::gaussian_svg(net, i, &l.model.info.action_space).ok_or_else(|| {
+        ApiError::NotFound(format!(
+            "`{id}` has no per-prototype action Gaussians that it samples from ({}): see \
+             /api/models/{id}/prototypes for what its prototypes carry",
+            match net.head {
+                inspector_explain::model::Head::Linear { .. } => "a linear prediction layer, eq. 9",
+                inspector_explain::model::Head::Mixture { .. } => "gSDE draws its noise from the latent z",
+            }
+        ))
+    })?;
+    Ok(svg(plot))
 }
 
 pub async fn tau_svg(
@@ -165,5 +186,5 @@ pub async fn tau_svg(
 ) -> ApiResult<Response> {
     Params::parse(q.as_deref(), &[])?;
     let l = proto_model(&state, &id)?;
-    Ok(svg(plots::tau_svg(&l.model.proto().expect("checked by proto_model").tau)))
+    Ok(svg(plots::importance_svg(l.model.proto().expect("checked by proto_model"))))
 }
