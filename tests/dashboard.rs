@@ -41,11 +41,20 @@ impl Drop for Server {
 
 impl Server {
     fn start(token: Option<&str>) -> Server {
+        let files: Vec<PathBuf> = MODELS
+            .iter()
+            .map(|m| workspace().join("tests/fixtures/models").join(format!("{m}.safetensors")))
+            .collect();
+        Server::serving(token, &files)
+    }
+
+    /// A server on copies of `files` (named by their file names).
+    fn serving(token: Option<&str>, files: &[PathBuf]) -> Server {
         let models = tempfile::tempdir().expect("tempdir");
-        for m in MODELS {
-            let name = format!("{m}.safetensors");
-            std::fs::copy(workspace().join("tests/fixtures/models").join(&name), models.path().join(&name))
-                .unwrap_or_else(|e| panic!("copy fixture {name}: {e}"));
+        for f in files {
+            let name = f.file_name().expect("a file name");
+            std::fs::copy(f, models.path().join(name))
+                .unwrap_or_else(|e| panic!("copy {}: {e}", f.display()));
         }
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_protosac-serve"));
         cmd.arg("--models").arg(models.path()).args(["--addr", "127.0.0.1:0", "--poll-ms", "500"]);
@@ -145,10 +154,11 @@ fn require_browser_tools(root: &Path) {
     );
 }
 
-/// Runs node to completion (or kills it after `NODE_TIMEOUT`): (success, stdout + stderr).
-fn run_node(root: &Path, args: &[&str]) -> (bool, String) {
+/// Runs `node script args…` to completion (or kills it after `NODE_TIMEOUT`): (success,
+/// stdout + stderr).
+fn run_node(root: &Path, script: &str, args: &[&str]) -> (bool, String) {
     let mut child = Command::new("node")
-        .arg("tests/browser/dashboard.mjs")
+        .arg(script)
         .args(args)
         .current_dir(root)
         .stdin(Stdio::null())
@@ -194,6 +204,7 @@ fn dashboard_in_chromium() {
     let out_arg = out_dir.to_string_lossy().to_string();
     let (ok, output) = run_node(
         &root,
+        "tests/browser/dashboard.mjs",
         &[open.url.as_str(), "--auth-url", guarded.url.as_str(), "--token", TOKEN, "--out", out_arg.as_str()],
     );
     println!("{output}");
@@ -204,4 +215,31 @@ fn dashboard_in_chromium() {
         guarded.log()
     );
     assert!(output.contains("PASS: dashboard"), "node exited 0 without PASS:\n{output}");
+}
+
+/// The dashboard on a Shared-PW-Net (eq. 9) and a gSDE ProtoSAC. The fixtures were made with
+/// `protosac distill --teacher tests/fixtures/models/pendulum-sac-seed0.safetensors --states 2000
+/// --epochs 10 --prototypes 5 --hp head_epochs=5 --hp latent_dim=6` and `protosac train --env
+/// MountainCarContinuous-v0 --algo protosac --steps 400 --hp batch_size=64 --hp
+/// warmup_updates=50 --hp n_prototypes=6 --hp latent_dim=8 --hp encoder_arch=[32] --hp
+/// "policy_kwargs=dict(net_arch=[32, 32])"`.
+#[test]
+fn shared_pw_net_and_gsde_models_in_chromium() {
+    let root = workspace();
+    require_browser_tools(&root);
+    let heads = root.join("tests/fixtures/heads");
+    let server = Server::serving(
+        None,
+        &[
+            heads.join("pendulum-shared_pw_net.safetensors"),
+            heads.join("mountaincar-protosac-gsde.safetensors"),
+        ],
+    );
+    let (ok, output) = run_node(
+        &root,
+        "tests/browser/prototype_heads.mjs",
+        &[server.url.as_str(), "pendulum-shared_pw_net", "mountaincar-protosac-gsde"],
+    );
+    println!("{output}");
+    assert!(ok && output.contains("PASS: prototype heads"), "{output}\n--- server stderr:\n{}", server.log());
 }

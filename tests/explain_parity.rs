@@ -241,7 +241,7 @@ fn gsde_sac_is_explained_with_the_clipped_mean_it_acts_with() {
     let beyond = raw.iter().filter(|m| m.abs() > 2.0 + 1e-3).count();
     assert!(beyond > n / 5 && beyond < n, "{beyond} of {n} means beyond ±2");
     // The std the agent samples with: gSDE's over the last hidden layer.
-    let want = gsde_std_tch(&tch_model.latent(&x), &t.get("actor.log_std").unwrap(), 1);
+    let want = gsde_std_tch(&tch_model.latent(&x), t.get("actor.log_std").unwrap(), 1);
     for i in 0..n {
         let e = explain(&model, "m", &obs[2 * i..2 * i + 2], None).unwrap();
         assert!(e.mean[0].abs() <= 2.0, "the mean is clipped");
@@ -296,7 +296,7 @@ fn gsde_protosac_is_explained_with_the_noise_it_samples() {
     assert!(mean.iter().any(|m| m.abs() > 2.0), "μ_z exceeds ±2 and is not clipped");
     close(&model.deterministic_actions(&obs, n), &tch_model.deterministic_actions(&obs, n), 1e-5, "action");
     let (_, t) = checkpoint::load(&path).unwrap();
-    let want = gsde_std_tch(&tch_model.encode(&x), &t.get("actor.sde_log_std").unwrap(), 1);
+    let want = gsde_std_tch(&tch_model.encode(&x), t.get("actor.sde_log_std").unwrap(), 1);
     for i in 0..n {
         let e = explain(&model, "m", &obs[2 * i..2 * i + 2], None).unwrap();
         close(&e.mean, &mean[i..i + 1], 1e-5, "μ_z");

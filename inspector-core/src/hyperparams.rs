@@ -75,7 +75,9 @@ impl Default for SacHyperparams {
 
 impl SacHyperparams {
     /// Per-env defaults for an algorithm: ProtoSAC takes the paper's Table 4 where it differs
-    /// from rl-zoo3 (Pendulum-v1: learning_starts 200).
+    /// from rl-zoo3 (Pendulum-v1: learning_starts 200; SAC keeps rl-zoo3's 100, the anchor
+    /// configuration). Step budgets are rl-zoo3's, shorter than Table 4's on Pendulum,
+    /// MountainCar and LunarLander (`--steps paper`); docs/protosac.md lists every difference.
     pub fn for_env_algo(env_id: &str, algo: &str) -> Self {
         let mut hp = Self::for_env(env_id);
         let base = env_id.strip_prefix("gym:").unwrap_or(env_id);

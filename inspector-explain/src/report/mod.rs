@@ -642,6 +642,41 @@ pub fn fmt_f(v: f64, d: usize) -> String {
     }
 }
 
+/// The Table 5 rows as text cells (HTML and Markdown show the same values): env, steps, SAC
+/// minutes, ProtoSAC minutes, ratio, paper SAC, paper ProtoSAC, paper ratio, CPU.
+pub fn training_time_cells(t: &compare::TrainingTimeRow) -> Vec<String> {
+    let min = |m: &Option<MeanStd>, n: usize| match m {
+        Some(m) if n > 1 => format!("{:.1} ± {:.1} ({n} runs)", m.mean, m.std),
+        Some(m) => format!("{:.1}", m.mean),
+        None => "—".into(),
+    };
+    let f = |v: Option<f64>, d: usize| v.map(|v| format!("{v:.d$}")).unwrap_or_else(|| "—".into());
+    vec![
+        t.env.clone(),
+        t.steps.clone(),
+        min(&t.sac_minutes, t.sac_models),
+        min(&t.protosac_minutes, t.protosac_models),
+        f(t.ratio, 2),
+        f(t.paper_sac_minutes, 0),
+        f(t.paper_protosac_minutes, 0),
+        f(t.paper_ratio, 2),
+        if t.cpus.is_empty() { "—".into() } else { t.cpus.join("; ") },
+    ]
+}
+
+/// The header of [`training_time_cells`].
+pub const TRAINING_TIME_HEADER: [&str; 9] = [
+    "Env",
+    "Steps",
+    "SAC (min)",
+    "ProtoSAC (min)",
+    "ProtoSAC / SAC",
+    "Paper SAC (min)",
+    "Paper ProtoSAC (min)",
+    "Paper ratio",
+    "Our CPU",
+];
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -682,38 +717,3 @@ mod tests {
         assert!(o.validate().is_err());
     }
 }
-
-/// The Table 5 rows as text cells (HTML and Markdown show the same values): env, steps, SAC
-/// minutes, ProtoSAC minutes, ratio, paper SAC, paper ProtoSAC, paper ratio, CPU.
-pub fn training_time_cells(t: &compare::TrainingTimeRow) -> Vec<String> {
-    let min = |m: &Option<MeanStd>, n: usize| match m {
-        Some(m) if n > 1 => format!("{:.1} ± {:.1} ({n} runs)", m.mean, m.std),
-        Some(m) => format!("{:.1}", m.mean),
-        None => "—".into(),
-    };
-    let f = |v: Option<f64>, d: usize| v.map(|v| format!("{v:.d$}")).unwrap_or_else(|| "—".into());
-    vec![
-        t.env.clone(),
-        t.steps.clone(),
-        min(&t.sac_minutes, t.sac_models),
-        min(&t.protosac_minutes, t.protosac_models),
-        f(t.ratio, 2),
-        f(t.paper_sac_minutes, 0),
-        f(t.paper_protosac_minutes, 0),
-        f(t.paper_ratio, 2),
-        if t.cpus.is_empty() { "—".into() } else { t.cpus.join("; ") },
-    ]
-}
-
-/// The header of [`training_time_cells`].
-pub const TRAINING_TIME_HEADER: [&str; 9] = [
-    "Env",
-    "Steps",
-    "SAC (min)",
-    "ProtoSAC (min)",
-    "ProtoSAC / SAC",
-    "Paper SAC (min)",
-    "Paper ProtoSAC (min)",
-    "Paper ratio",
-    "Our CPU",
-];
