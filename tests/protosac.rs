@@ -161,3 +161,119 @@ fn training_run_logs_initialisation_and_replacement_and_evaluates() {
     let again = evaluate(&policy, "Pendulum-v1", 2, 1 + 1_000_000).unwrap();
     assert_eq!(again, eval);
 }
+
+/// A replay buffer of Pendulum transitions under a fixed action pattern, and the agent's
+/// prototypes initialised on it.
+fn warm_buffer(agent: &mut ProtoSacAgent, rng: &mut rand_chacha::ChaCha8Rng) -> ReplayBuffer {
+    let mut rb = ReplayBuffer::new(1000, 3, 1);
+    let mut env = inspector_core::envs::make_env("Pendulum-v1").unwrap();
+    let mut obs = env.reset(Some(0));
+    for k in 0..200u64 {
+        let a = [((k as f32) * 0.1).sin()];
+        let s = env.step(&[a[0] * 2.0]);
+        rb.add(&obs, &s.obs, &a, s.reward, s.terminated, k);
+        obs = if s.truncated { env.reset(None) } else { s.obs };
+    }
+    let mut ctx = MaintainContext { buffer: &rb, step: 200, episodes: 1, episode_ended: false, rng };
+    agent.maintain(&mut ctx);
+    rb
+}
+
+fn values(t: &Tensor) -> Vec<f32> {
+    Vec::<f32>::try_from(t.detach().flatten(0, -1)).unwrap()
+}
+
+/// The paper's warm-up (section 4): τ learns, the prototypes and Gaussians wait; with
+/// `tau_in_warmup = false` τ waits too.
+#[test]
+fn tau_learns_in_the_warm_up_and_the_rest_of_the_actor_waits() {
+    for tau_in_warmup in [true, false] {
+        tch::manual_seed(3);
+        let (hp, mut proto) = small();
+        proto.tau_in_warmup = tau_in_warmup;
+        let mut agent = ProtoSacAgent::new(3, 1, &hp, &proto, None, Device::Cpu).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let rb = warm_buffer(&mut agent, &mut rng);
+        let before = (values(&agent.actor.tau()), values(&agent.actor.prototypes), values(&agent.actor.mu));
+        for _ in 0..40 {
+            let s = agent.update(&rb.sample(32, &mut rng, Device::Cpu));
+            assert!(!s.actor_updated, "still in the warm-up");
+            assert_eq!(s.tau_loss.is_some(), tau_in_warmup);
+        }
+        let after = (values(&agent.actor.tau()), values(&agent.actor.prototypes), values(&agent.actor.mu));
+        assert_eq!(before.1, after.1, "prototypes moved in the warm-up");
+        assert_eq!(before.2, after.2, "μ moved in the warm-up");
+        let moved = before.0.iter().zip(&after.0).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+        if tau_in_warmup {
+            assert!(moved > 1e-3, "τ did not learn in the warm-up ({moved})");
+        } else {
+            assert_eq!(moved, 0.0, "τ learned with tau_in_warmup = false");
+        }
+    }
+}
+
+/// `--resume` of a checkpoint written before τ had its own Adam state (its moments inside
+/// `optimizer.actor`, after the prototypes) continues the optimiser exactly.
+#[test]
+fn resume_reads_the_actor_optimiser_of_older_checkpoints() {
+    tch::manual_seed(4);
+    let (hp, proto) = small();
+    let mut agent = ProtoSacAgent::new(3, 1, &hp, &proto, None, Device::Cpu).unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let rb = warm_buffer(&mut agent, &mut rng);
+    for _ in 0..60 {
+        agent.update(&rb.sample(32, &mut rng, Device::Cpu)); // past the warm-up of 50
+    }
+    let now: std::collections::HashMap<String, Tensor> = agent.state_dict(None).into_iter().collect();
+    let nh = 6 * 8;
+    // The old layout: τ̃'s moments spliced in after the prototypes'; no optimizer.tau.
+    let mut old: Vec<(String, Tensor)> = Vec::new();
+    for (k, v) in &now {
+        if k.starts_with("optimizer.tau.") {
+            continue;
+        }
+        let merged = match k.strip_prefix("optimizer.actor.") {
+            Some(m @ ("exp_avg" | "exp_avg_sq")) => {
+                let tau = &now[&format!("optimizer.tau.{m}")];
+                Tensor::cat(&[v.narrow(0, 0, nh), tau.shallow_clone(), v.narrow(0, nh, v.size()[0] - nh)], 0)
+            }
+            _ => v.shallow_clone(),
+        };
+        old.push((k.clone(), merged));
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("old.safetensors");
+    let env = inspector_core::envs::make_env("Pendulum-v1").unwrap();
+    let opts = TrainOptions {
+        env_id: "Pendulum-v1".into(),
+        algo: "protosac".into(),
+        steps: 0,
+        seed: 0,
+        out_dir: dir.path().into(),
+        hyperparams: hp.clone(),
+        proto: proto.clone(),
+        device: Device::Cpu,
+        checkpoint_every: 0,
+        eval_freq: 0,
+        eval_episodes: 0,
+        resume: None,
+        stop: Arc::new(AtomicBool::new(false)),
+        record: RecordSpec::none(),
+    };
+    let config = checkpoint_config(&opts, &agent, env.observation_space(), env.action_space(), 260, 1);
+    checkpoint::save(&path, &old, &config).unwrap();
+    let (_, t) = checkpoint::load(&path).unwrap();
+    let mut other = ProtoSacAgent::new(3, 1, &hp, &proto, None, Device::Cpu).unwrap();
+    other.load_state_dict(&t).unwrap();
+    let restored: std::collections::HashMap<String, Tensor> = other.state_dict(None).into_iter().collect();
+    for k in [
+        "optimizer.actor.exp_avg",
+        "optimizer.actor.exp_avg_sq",
+        "optimizer.tau.exp_avg",
+        "optimizer.tau.exp_avg_sq",
+    ] {
+        assert!(restored[k].equal(&now[k]), "{k}");
+    }
+    // One step counter in the old layout: τ stepped with the actor then.
+    assert!(restored["optimizer.tau.step"].equal(&now["optimizer.actor.step"]));
+}

@@ -168,9 +168,10 @@ fn protosac_recordings_hold_what_the_trainer_reported() {
     assert!(updates
         .iter()
         .all(|u| u["critic_loss"].as_f64().unwrap().is_finite() && u["ent_coef"].as_f64().unwrap() > 0.0));
-    // τ learns from the first (warm-up) update on, from the actor's objective, so its losses
-    // are recorded from the start; the actor phase has all of ProtoSAC's losses.
+    // The warm-up steps τ alone (from the actor's objective): its losses are recorded from the
+    // first update, the actor loss only once the actor steps; the actor phase has them all.
     assert!(updates.first().unwrap()["tau_loss"].as_f64().is_some(), "{}", updates[0]);
+    assert!(updates.first().unwrap()["actor_loss"].is_null(), "{}", updates[0]);
     let last_update = updates.last().unwrap();
     for k in ["actor_loss", "tau_loss", "orth_loss", "ent_loss", "entropy"] {
         assert!(last_update[k].as_f64().is_some(), "{k}: {last_update}");

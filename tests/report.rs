@@ -311,7 +311,9 @@ fn reproduce_trains_each_seed_and_reports_beside_the_paper() {
     assert_eq!(algos, ["sac", "protosac", "shared_pw_net"]);
     for row in cmp {
         assert_eq!(row["seeds"], serde_json::json!([0, 1]));
-        assert_eq!(row["steps"], serde_json::json!([200, 200]));
+        // A Shared-PW-Net's steps: its teacher's plus the 300 states it collected.
+        let steps = if row["algo"] == "shared_pw_net" { 500 } else { 200 };
+        assert_eq!(row["steps"], serde_json::json!([steps, steps]));
         // Two seeds: mean ± std across the seeds' means.
         let means: Vec<f64> = row["models"]
             .as_array()

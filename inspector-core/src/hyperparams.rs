@@ -352,7 +352,8 @@ pub struct ProtoHyperparams {
     pub warmup_updates: u64,
     /// τ learns during the warm-up (paper, section 4 "Training": "In this phase, the
     /// importance weights τ are updated"); `false` freezes τ with the rest of the actor.
-    #[serde(default = "yes")]
+    /// Checkpoints written before the option existed froze it, hence the serde default.
+    #[serde(default = "legacy_tau_in_warmup")]
     pub tau_in_warmup: bool,
     /// M: replace prototypes every M episodes (paper: 20; 0 disables).
     pub replace_every_episodes: u64,
@@ -485,6 +486,10 @@ impl ProtoHyperparams {
 
 fn default_tau_init() -> [f64; 2] {
     [0.5, 1.5]
+}
+
+fn legacy_tau_in_warmup() -> bool {
+    false
 }
 
 fn yes() -> bool {

@@ -315,7 +315,7 @@ pub fn pruning_svg(sweep: &PruningSweep) -> String {
     let markers =
         sweep.smallest_kept_95.map(|k| vec![(k as f64, format!("95%: {k} kept"))]).unwrap_or_default();
     LineChart {
-        title: format!("Pruning the least-τ prototypes ({} episodes each)", sweep.episodes),
+        title: format!("Pruning the least important prototypes ({} episodes each)", sweep.episodes),
         x_label: "prototypes kept".into(),
         y_label: "return".into(),
         series: vec![Series { label: "mean ± std".into(), points, band: Some(band), dashed: false }],

@@ -54,7 +54,7 @@ fn build() -> Value {
             "securitySchemes": { "bearer": { "type": "http", "scheme": "bearer" } },
             "schemas": {
                 "Error": { "type": "object", "required": ["error"], "properties": { "error": { "type": "string" } } },
-                "ModelSummary": { "type": "object", "required": ["id", "env", "algo", "step", "n_prototypes", "obs_dim", "act_dim", "version"],
+                "ModelSummary": { "type": "object", "required": ["id", "env", "algo", "step", "n_prototypes", "head", "distribution", "obs_dim", "act_dim", "version"],
                     "properties": { "id": {"type": "string"}, "file": {"type": "string"}, "env": {"type": "string"}, "algo": {"type": "string", "enum": ["sac", "protosac", "shared_pw_net", "mixture_imitation"]},
                         "head": {"type": ["string", "null"], "enum": ["mixture", "linear", null]}, "distribution": {"type": "string", "enum": ["gaussian", "gsde", "deterministic"]},
                         "step": {"type": "integer"}, "seed": {"type": "integer"}, "n_prototypes": {"type": "integer"}, "obs_dim": {"type": "integer"}, "act_dim": {"type": "integer"}, "version": {"type": "integer"},
@@ -91,8 +91,8 @@ fn build() -> Value {
             "/api/models/{id}/prototypes": { "get": op("Prototypes by importance descending (τ, or ‖W·i‖₂ for a linear head): importance, tau, mu, sigma, action mode or prediction_weight, source state and step, drift, image URL, gaussian URL (null without sampled per-prototype Gaussians)", vec![id_param(),
                 json!({ "name": "top", "in": "query", "required": false, "description": "At most K prototypes (more than N: all)", "schema": { "type": "integer", "minimum": 1, "maximum": 1048576 } })], json_ok("Prototypes", json!({"type": "array", "items": {"type": "object"}}))) },
             "/api/models/{id}/prototypes/{i}/state.png": { "get": op("The prototype's source state, rendered", vec![id_param(), index_param()], json!({ "description": "PNG", "content": { "image/png": { "schema": { "type": "string", "format": "binary" } } } })) },
-            "/api/models/{id}/prototypes/{i}/gaussian.svg": { "get": op("The prototype's action distribution (paper Figures 3, 4, 8)", vec![id_param(), index_param()], svg.clone()) },
-            "/api/models/{id}/tau.svg": { "get": op("τ of every prototype", vec![id_param()], svg.clone()) },
+            "/api/models/{id}/prototypes/{i}/gaussian.svg": { "get": op("The prototype's action Gaussian N(mu_i, sigma_i) (paper Figures 3, 4, 8); 404 for models that do not sample from per-prototype Gaussians (Shared-PW-Net, gSDE ProtoSAC)", vec![id_param(), index_param()], svg.clone()) },
+            "/api/models/{id}/tau.svg": { "get": op("Every prototype's importance, sorted: τ, or ‖W·i‖₂ for a Shared-PW-Net", vec![id_param()], svg.clone()) },
             "/api/models/{id}/explain": { "post": {
                 "summary": "Explain up to 1024 states",
                 "parameters": [id_param()],
@@ -106,7 +106,7 @@ fn build() -> Value {
                 json!({ "name": "seed", "in": "query", "required": false, "schema": { "type": "integer", "minimum": 0, "maximum": 4294967295u64, "default": 0 } })],
                 json_ok("Fidelity report", json!({"type": "object"}))) },
             "/api/models/{id}/pruning": { "get": op("The latest finished sweep of the model's current version: points [{removed, kept, mean, std}], removal_order, smallest_kept_95", vec![id_param()], json_ok("Sweep", json!({"type": "object"}))), "post": {
-                "summary": "Start a pruning sweep (paper Figure 5): remove the k least-τ prototypes, evaluate E episodes each",
+                "summary": "Start a pruning sweep (paper Figure 5): remove the k least important prototypes (smallest τ, or ‖W·i‖₂ for a Shared-PW-Net), evaluate E episodes each",
                 "parameters": [id_param()],
                 "requestBody": { "required": true, "content": { "application/json": { "schema": { "type": "object", "additionalProperties": false,
                     "properties": { "episodes": { "type": "integer", "minimum": 1, "maximum": 100, "default": 30 }, "seed": { "type": "integer", "minimum": 0, "maximum": 4294967295u64 },

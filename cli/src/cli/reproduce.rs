@@ -13,7 +13,7 @@ use inspector_core::device::parse_device;
 use inspector_core::explain::report::{paper, ModelSource, ReportOptions};
 use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
 use inspector_core::record::RecordSpec;
-use inspector_core::train::distill::{distill, DistillHyperparams, DistillOptions};
+use inspector_core::train::distill::{distill, DistillHyperparams, DistillOptions, PredictionLayer};
 use inspector_core::train::{train, TrainCallback, TrainOptions, TrainProgress};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -112,6 +112,11 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
         let mut hp = DistillHyperparams::default();
         hp.apply_overrides(&a.distill_overrides)?;
         hp.validate()?;
+        anyhow::ensure!(
+            hp.prediction_layer == PredictionLayer::Linear,
+            "--distill-hp prediction_layer: reproduce compares against the paper's Shared-PW-Net (eq. 9, \
+             `linear`); distil a mixture with `protosac distill --prediction-layer mixture`"
+        );
         hp
     };
     let device = parse_device(&a.device)?;
@@ -174,6 +179,8 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     }
 
     let mut sources = Vec::new();
+    // Seeds whose SAC this call trained: their Shared-PW-Net is distilled again.
+    let mut retrained_sac: Vec<u64> = Vec::new();
     for (k, (name, opts)) in runs.iter().enumerate() {
         let ckpt = opts.out_dir.join("agent.safetensors");
         if !a.retrain && already_trained(&ckpt, opts) {
@@ -198,6 +205,9 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             let mut cb = Bar(bar);
             let s = train(opts, &mut cb)?;
             cb.0.finish_and_clear();
+            if opts.algo == "sac" {
+                retrained_sac.push(opts.seed);
+            }
             anyhow::ensure!(
                 !s.stopped_early,
                 "stopped at step {} of {name}; run the same command again to retrain it and report",
@@ -251,7 +261,8 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             let name = format!("{}-shared_pw_net-seed{seed}", a.env);
             let dir = out.join(&name);
             let ckpt = dir.join("agent.safetensors");
-            if !a.retrain && already_distilled(&ckpt, &teacher, seed, &distill_hp) {
+            let fresh_teacher = retrained_sac.contains(&seed);
+            if !a.retrain && !fresh_teacher && already_distilled(&ckpt, &teacher, seed, &distill_hp) {
                 eprintln!("{name}: already distilled from {}, reusing {}", teacher.display(), ckpt.display());
             } else {
                 let bar = ProgressBar::new((distill_hp.epochs + distill_hp.head_epochs) as u64);
@@ -287,7 +298,8 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
 }
 
 /// Whether `path` already holds the Shared-PW-Net these settings would distil from `teacher`
-/// (the same teacher file at the same step, seed and settings).
+/// (the same teacher file at the same step, updates, seed and hyperparameters, and the same
+/// distillation settings). A teacher this call trained is always distilled again.
 fn already_distilled(path: &Path, teacher: &Path, seed: u64, hp: &DistillHyperparams) -> bool {
     let (Ok(c), Ok(t)) = (checkpoint::read_config(path), checkpoint::read_config(teacher)) else {
         return false;
@@ -298,5 +310,7 @@ fn already_distilled(path: &Path, teacher: &Path, seed: u64, hp: &DistillHyperpa
         && Path::new(&d.teacher) == teacher
         && d.teacher_step == t.step
         && d.teacher_seed == t.seed
+        && c.hyperparams == t.hyperparams
+        && c.step == t.step + d.collected_states as u64
         && &d.hyperparams == hp
 }

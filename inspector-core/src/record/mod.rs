@@ -160,21 +160,21 @@ pub struct UpdateRecord {
     pub ent_coef: f64,
     /// −mean log π over the batch.
     pub entropy: f64,
-    /// ProtoSAC: L_τ, L_orth, L_ent (eq. 13–15) when the actor was updated.
+    /// ProtoSAC: L_τ, L_orth, L_ent (eq. 13–15) when τ or the actor was updated (from the
+    /// first update on, unless `tau_in_warmup` is off).
     pub tau_loss: Option<f64>,
     pub orth_loss: Option<f64>,
     pub ent_loss: Option<f64>,
 }
 
 impl UpdateRecord {
-    /// From the trainer's [`UpdateStats`]; `has_actor_phase` says whether the algorithm skips
-    /// actor updates during a warm-up (ProtoSAC), which its missing L_τ then shows.
-    pub fn new(updates: u64, s: &UpdateStats, has_actor_phase: bool) -> Self {
-        let actor_updated = !has_actor_phase || s.tau_loss.is_some();
+    /// From the trainer's [`UpdateStats`]: the actor loss only when the actor stepped (not in
+    /// ProtoSAC's warm-up, where τ alone learns and L_τ, L_orth, L_ent are still recorded).
+    pub fn new(updates: u64, s: &UpdateStats) -> Self {
         Self {
             updates,
             critic_loss: s.critic_loss,
-            actor_loss: actor_updated.then_some(s.actor_loss),
+            actor_loss: s.actor_updated.then_some(s.actor_loss),
             ent_coef: s.ent_coef,
             entropy: s.entropy,
             tau_loss: s.tau_loss,

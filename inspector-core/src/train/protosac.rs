@@ -214,6 +214,34 @@ impl ProtoSacAgent {
         self.n_updates >= self.php.warmup_updates
     }
 
+    /// A checkpoint written before τ had its own Adam state keeps τ̃'s moments inside
+    /// `optimizer.actor` (order: prototypes, τ̃, μ, log σ, gSDE's log std): the same tensors
+    /// with those moments moved to `optimizer.tau`, so `--resume` continues the optimiser
+    /// exactly. `None` when the file has the current layout (or no optimiser state).
+    fn split_legacy_actor_moments(&self, t: &TensorMap) -> Result<Option<TensorMap>> {
+        if t.tensors.contains_key("optimizer.tau.exp_avg")
+            || !t.tensors.contains_key("optimizer.actor.exp_avg")
+        {
+            return Ok(None);
+        }
+        let (nh, n) = (self.actor.prototypes.numel() as i64, self.actor.tau_raw.numel() as i64);
+        let old_len = t.get("optimizer.actor.exp_avg")?.numel() as i64;
+        if old_len != self.actor_opt.group.numel() + n {
+            return Ok(None); // Another model: the regular load says so.
+        }
+        let tensors = t.tensors.iter().map(|(k, v)| (k.clone(), v.shallow_clone())).collect();
+        let mut out = TensorMap { path: t.path.clone(), tensors };
+        for key in ["exp_avg", "exp_avg_sq"] {
+            let old = t.get(&format!("optimizer.actor.{key}"))?;
+            let actor = Tensor::cat(&[old.narrow(0, 0, nh), old.narrow(0, nh + n, old_len - nh - n)], 0);
+            out.tensors.insert(format!("optimizer.actor.{key}"), actor);
+            out.tensors.insert(format!("optimizer.tau.{key}"), old.narrow(0, nh, n).copy());
+        }
+        let step = t.get("optimizer.actor.step")?.shallow_clone();
+        out.tensors.insert("optimizer.tau.step".into(), step);
+        Ok(Some(out))
+    }
+
     /// A pool of distinct replay rows with their encoded latents.
     fn candidate_pool(&self, ctx: &mut MaintainContext) -> (Vec<usize>, Tensor, Tensor) {
         let idx = ctx.buffer.distinct_indices(self.php.candidate_pool, ctx.rng);
@@ -443,6 +471,7 @@ impl Agent for ProtoSacAgent {
                 self.tau_opt.backward_step(&loss);
             }
             stats.actor_loss = policy_loss.double_value(&[]);
+            stats.actor_updated = actor_phase;
             stats.tau_loss = Some(tau_loss.double_value(&[]));
             stats.orth_loss = Some(orth_loss.double_value(&[]));
             stats.ent_loss = Some(ent_loss.double_value(&[]));
@@ -593,6 +622,8 @@ impl Agent for ProtoSacAgent {
         self.actor.load_state_dict(t)?;
         self.critic.load_state_dict(t, "critic")?;
         self.critic_target.encoder.load_state_dict(t, "critic_target.encoder")?;
+        let split = self.split_legacy_actor_moments(t)?;
+        let t = split.as_ref().unwrap_or(t);
         self.actor_opt.load_state_dict(t, "optimizer.actor")?;
         self.tau_opt.load_state_dict(t, "optimizer.tau")?;
         self.critic_opt.load_state_dict(t, "optimizer.critic")?;

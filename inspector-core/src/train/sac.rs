@@ -42,6 +42,9 @@ mod parallel_update;
 pub struct UpdateStats {
     pub critic_loss: f64,
     pub actor_loss: f64,
+    /// Whether the actor's parameters stepped (false in ProtoSAC's warm-up, where τ alone
+    /// learns from `actor_loss`).
+    pub actor_updated: bool,
     pub ent_coef: f64,
     pub ent_coef_loss: f64,
     /// −mean log π over the batch: SB3's entropy estimate.
@@ -205,6 +208,7 @@ impl SacAgent {
         UpdateStats {
             critic_loss: critic_loss.double_value(&[]),
             actor_loss: actor_loss.double_value(&[]),
+            actor_updated: true,
             ent_coef,
             ent_coef_loss,
             entropy: -mean_log_prob,

@@ -145,8 +145,9 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let mut agent = make_agent(opts, env.as_ref())?;
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5ac0_5ac0);
     let (mut num_timesteps, mut episodes) = (0u64, 0u64);
-    // Training time of the checkpoint resumed from (config.train_seconds).
-    let mut prior_train_seconds = 0.0f64;
+    // Training time of the checkpoint resumed from (config.train_seconds); `None` when it
+    // was trained without recording it, so the total is unknown rather than too small.
+    let mut prior_train_seconds = Some(0.0f64);
     let cpu = crate::runtime::cpu_model();
     // A resumed run has no replay buffer: learn only once it holds a batch again.
     let mut min_buffer = 1usize;
@@ -167,7 +168,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         }
         agent.load_state_dict(&tensors)?;
         agent.set_n_updates(cfg.updates);
-        prior_train_seconds = cfg.train_seconds.unwrap_or(0.0);
+        prior_train_seconds = if cfg.step == 0 { Some(0.0) } else { cfg.train_seconds };
         num_timesteps = cfg.step;
         episodes = cfg.episodes;
         min_buffer = hp.batch_size.max(hp.learning_starts);
@@ -202,7 +203,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
                 train_seconds: f64|
      -> Result<Saved> {
         let mut config = checkpoint_config(opts, agent, &obs_space, &act_space, step, episodes);
-        config.train_seconds = Some(prior_train_seconds + train_seconds);
+        config.train_seconds = prior_train_seconds.map(|s| s + train_seconds);
         config.train_cpu = Some(cpu.clone());
         let tensors = agent.state_dict(Some(buffer));
         let bytes = checkpoint::encode(&latest, &tensors, &config)?;
@@ -440,8 +441,7 @@ fn record_state(
     act_space: &BoxSpace,
 ) {
     if let Some(s) = &progress.last_update {
-        let has_warmup = agent.algo() == "protosac";
-        let _ = recorder.update(progress.step, &UpdateRecord::new(progress.updates, s, has_warmup));
+        let _ = recorder.update(progress.step, &UpdateRecord::new(progress.updates, s));
     }
     if let Some(p) = one_thread(|| agent.prototype_snapshot(buffer, act_space)) {
         let _ = recorder.prototypes(progress.step, &p);

@@ -199,24 +199,32 @@ pub struct TrainingTimeRow {
     pub paper_ratio: Option<f64>,
 }
 
-/// One row per env that has a timed SAC or ProtoSAC model.
+/// One row per env that has a timed SAC or ProtoSAC model. Only a run's latest checkpoint
+/// counts (not its `best.safetensors`, whose time stops at the best step, nor a model listed
+/// twice): per (env, algo, seed) the timed model with the most steps.
 pub fn training_times(models: &[ModelReport]) -> Vec<TrainingTimeRow> {
-    let mut envs: Vec<&str> = Vec::new();
+    let mut runs: Vec<&ModelReport> = Vec::new();
     for m in models {
-        if !envs.contains(&m.env.as_str())
-            && (m.algo == "sac" || m.algo == "protosac")
-            && m.train_seconds.is_some()
-        {
+        let timed = (m.algo == "sac" || m.algo == "protosac") && m.train_seconds.is_some() && !m.is_best();
+        if !timed {
+            continue;
+        }
+        match runs.iter_mut().find(|r| r.env == m.env && r.algo == m.algo && r.seed == m.seed) {
+            Some(r) if r.step < m.step => *r = m,
+            Some(_) => {}
+            None => runs.push(m),
+        }
+    }
+    let mut envs: Vec<&str> = Vec::new();
+    for m in &runs {
+        if !envs.contains(&m.env.as_str()) {
             envs.push(&m.env);
         }
     }
     envs.into_iter()
         .map(|env| {
             let timed = |algo: &str| -> Vec<&ModelReport> {
-                models
-                    .iter()
-                    .filter(|m| m.env == env && m.algo == algo && m.train_seconds.is_some())
-                    .collect()
+                runs.iter().copied().filter(|m| m.env == env && m.algo == algo).collect()
             };
             let (sac, proto) = (timed("sac"), timed("protosac"));
             let minutes =

@@ -63,7 +63,7 @@ pub fn render(r: &Report) -> String {
     );
     let _ = write!(
         h,
-        "<header><h1>{}</h1><p class=\"note\">{} model(s); evaluation and fidelity over {} deterministic episodes (episode i reset with seed {} + i); {}; top {} prototypes by τ. Every number is in report.json; docs/report.md says how each is computed.</p><p>",
+        "<header><h1>{}</h1><p class=\"note\">{} model(s); evaluation and fidelity over {} deterministic episodes (episode i reset with seed {} + i); {}; top {} prototypes by importance (τ, or ‖W·i‖₂ for a Shared-PW-Net). Every number is in report.json; docs/report.md says how each is computed.</p><p>",
         esc(&o.title),
         r.models.len(),
         o.episodes,
@@ -128,7 +128,7 @@ fn comparison(h: &mut String, r: &Report) {
             c.steps_cell(),
         );
     }
-    h.push_str("</table></div><p class=\"note\">Across seeds: mean ± std (population) over the group's models of each model's mean. All episodes / all states: mean ± std pooled over every episode (return) or visited state (fidelity) of the group — for a single model exactly its own mean ± std, the form of the paper's Tables 2 and 3. AUCs: deletion/insertion curves over prototypes by per-state weight, random order in parentheses. Prototypes kept for 95%: the smallest number kept (least-τ removed first) whose return is ≥ R₀ − 0.05·|R₀|.</p>");
+    h.push_str("</table></div><p class=\"note\">Across seeds: mean ± std (population) over the group's models of each model's mean. All episodes / all states: mean ± std pooled over every episode (return) or visited state (fidelity) of the group — for a single model exactly its own mean ± std, the form of the paper's Tables 2 and 3. AUCs: deletion/insertion curves over prototypes by per-state weight, random order in parentheses. Prototypes kept for 95%: the smallest number kept (least important removed first: smallest τ, or ‖W·i‖₂) whose return is ≥ R₀ − 0.05·|R₀|.</p>");
     if !r.paper.is_empty() {
         h.push_str("<h3>The paper's values</h3><table><tr><th class=\"l\">Env</th><th>SAC</th><th>Shared-PW-Net</th><th>ProtoSAC</th><th>Fidelity Shared-PW-Net</th><th>Fidelity ProtoSAC</th><th>Prototypes sufficient</th><th>Training timesteps</th></tr>");
         for p in &r.paper {

@@ -50,7 +50,7 @@ pub fn render(r: &Report) -> String {
     let _ = writeln!(s, "# {}\n", o.title);
     let _ = writeln!(
         s,
-        "{} model(s); evaluation and fidelity over {} deterministic episodes (episode i reset with seed {} + i); {}; top {} prototypes by τ. Every number is in `report.json`; `docs/report.md` says how each is computed.\n",
+        "{} model(s); evaluation and fidelity over {} deterministic episodes (episode i reset with seed {} + i); {}; top {} prototypes by importance (τ, or ‖W·i‖₂ for a Shared-PW-Net). Every number is in `report.json`; `docs/report.md` says how each is computed.\n",
         r.models.len(),
         o.episodes,
         o.seed,
@@ -79,7 +79,7 @@ pub fn render(r: &Report) -> String {
             c.value_cells().join(" | "),
         );
     }
-    s.push_str("\nAcross seeds: mean ± std (population) over the group's models of each model's mean. All episodes / all states: pooled over every episode or visited state of the group (for one model, its own mean ± std as in the paper's tables). Kept for 95%: smallest number of prototypes kept (least τ removed first) with return ≥ R₀ − 0.05·|R₀|.\n");
+    s.push_str("\nAcross seeds: mean ± std (population) over the group's models of each model's mean. All episodes / all states: pooled over every episode or visited state of the group (for one model, its own mean ± std as in the paper's tables). Kept for 95%: smallest number of prototypes kept (least important removed first: smallest τ, or ‖W·i‖₂) with return ≥ R₀ − 0.05·|R₀|.\n");
     if !r.paper.is_empty() {
         s.push_str("\n### The paper's values\n\n| Env | SAC | Shared-PW-Net | ProtoSAC | Fidelity Shared-PW-Net | Fidelity ProtoSAC | Prototypes sufficient | Training timesteps |\n|---|--:|--:|--:|--:|--:|--:|--:|\n");
         for p in &r.paper {

@@ -486,6 +486,16 @@ pub fn model_report(
     })
 }
 
+/// How [`which_model`] starts for a run's `best.safetensors`.
+const BEST_MODEL: &str = "best model of its run";
+
+impl ModelReport {
+    /// Whether this is a run's best evaluated model (`best.safetensors`), not its final one.
+    pub fn is_best(&self) -> bool {
+        self.which.starts_with(BEST_MODEL)
+    }
+}
+
 /// What a report says a checkpoint is, so a best model is never taken for the final one:
 /// `best.safetensors` carries the evaluation that chose it, `agent.safetensors` is the run's
 /// latest (its final model once training ended), `step_N` an intermediate checkpoint.
@@ -493,7 +503,7 @@ pub fn which_model(path: &Path, info: &crate::model::ModelInfo) -> String {
     let file = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     match &info.evaluation {
         Some(e) => format!(
-            "best model of its run ({file}): chosen by the evaluation at step {} during training, {:.2} ± {:.2} over {} episodes",
+            "{BEST_MODEL} ({file}): chosen by the evaluation at step {} during training, {:.2} ± {:.2} over {} episodes",
             e.step, e.mean, e.std, e.episodes
         ),
         None if file == "agent.safetensors" => format!("final model of its run ({file}, step {})", info.step),
@@ -646,8 +656,8 @@ pub fn fmt_f(v: f64, d: usize) -> String {
 /// minutes, ProtoSAC minutes, ratio, paper SAC, paper ProtoSAC, paper ratio, CPU.
 pub fn training_time_cells(t: &compare::TrainingTimeRow) -> Vec<String> {
     let min = |m: &Option<MeanStd>, n: usize| match m {
-        Some(m) if n > 1 => format!("{:.1} ± {:.1} ({n} runs)", m.mean, m.std),
-        Some(m) => format!("{:.1}", m.mean),
+        Some(m) if n > 1 => format!("{:.2} ± {:.2} ({n} runs)", m.mean, m.std),
+        Some(m) => format!("{:.2}", m.mean),
         None => "—".into(),
     };
     let f = |v: Option<f64>, d: usize| v.map(|v| format!("{v:.d$}")).unwrap_or_else(|| "—".into());

@@ -295,6 +295,7 @@ impl SacAgent {
         UpdateStats {
             critic_loss: l0 + l1,
             actor_loss,
+            actor_updated: true,
             ent_coef,
             ent_coef_loss,
             entropy: -mean_log_prob,
