@@ -7,9 +7,9 @@
 
 use crate::envs::BoxSpace;
 use crate::error::{CoreError, Result};
+use crate::explain::distill_config::DistillInfo;
 use crate::explain::model_file;
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
-use crate::train::distill::DistillInfo;
 use safetensors::tensor::{Dtype, TensorView};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};

@@ -14,7 +14,7 @@
 //! `.bias`.
 
 use crate::error::{ExplainError, Result};
-use crate::model::{dot, Activation, Dense};
+use crate::model::dense::{dot, Activation, Dense};
 use crate::model_file::ModelFile;
 use inspector_envs::{BoxSpace, Env, RgbImage};
 use serde::{Deserialize, Serialize};

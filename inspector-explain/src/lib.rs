@@ -5,6 +5,7 @@
 //!
 //! - [`model_file`]: the safetensors reader and the format-version check;
 //! - [`cnn`]: the CNN encoder of image observations (spec and forward);
+//! - [`distill_config`]: the distillation schema of a distilled checkpoint's config;
 //! - [`model`]: a pure-Rust forward over the checkpoint's interpretable tensors (eq. 8–11);
 //! - [`evaluate`]: batched deterministic evaluation;
 //! - [`breakdown`]: the explanation of one state ([`breakdown_json`]: the same as JSON, fast);
@@ -17,6 +18,7 @@
 pub mod breakdown;
 pub mod breakdown_json;
 pub mod cnn;
+pub mod distill_config;
 pub mod error;
 pub mod evaluate;
 pub mod fidelity;

@@ -2,7 +2,6 @@
 //! loop (`trainer.rs`) collects experience and calls it, never knowing which one it drives.
 
 use super::replay_buffer::{Batch, ReplayBuffer};
-use super::sac::UpdateStats;
 use crate::checkpoint::{Architecture, TensorMap};
 use crate::envs::BoxSpace;
 use crate::error::Result;
@@ -76,4 +75,22 @@ pub trait Agent {
     /// Every tensor to checkpoint; with the replay buffer, also per-prototype drift.
     fn state_dict(&self, buffer: Option<&ReplayBuffer>) -> Vec<(String, Tensor)>;
     fn load_state_dict(&mut self, t: &TensorMap) -> Result<()>;
+}
+
+/// Losses and coefficients of one gradient step.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct UpdateStats {
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    /// Whether the actor's parameters stepped (false in ProtoSAC's warm-up, where τ alone
+    /// learns from `actor_loss`).
+    pub actor_updated: bool,
+    pub ent_coef: f64,
+    pub ent_coef_loss: f64,
+    /// −mean log π over the batch: SB3's entropy estimate.
+    pub entropy: f64,
+    /// ProtoSAC: L_τ, L_orth and L_ent (eq. 13–15) when τ or the actor was updated.
+    pub tau_loss: Option<f64>,
+    pub orth_loss: Option<f64>,
+    pub ent_loss: Option<f64>,
 }

@@ -14,11 +14,11 @@ pub mod replay_buffer;
 pub mod sac;
 pub mod trainer;
 
-pub use agent::{Agent, AgentEvent, MaintainContext, PrototypeChange};
+pub use agent::{Agent, AgentEvent, MaintainContext, PrototypeChange, UpdateStats};
 pub use distill::{distill, DistillHyperparams, DistillOptions, DistillSummary};
 pub use protosac::ProtoSacAgent;
 pub use replay_buffer::{Batch, ReplayBuffer};
-pub use sac::{SacAgent, UpdateStats};
+pub use sac::SacAgent;
 pub use trainer::{
     checkpoint_config, make_agent, train, TrainCallback, TrainOptions, TrainProgress, TrainSummary,
     EVAL_SEED_OFFSET,

@@ -16,13 +16,13 @@
 //! own gradient, replacement and (optionally) projection. Target networks: f_s, f_a and the
 //! twin MLP all have Polyak-averaged copies; the Bellman target uses the target f_s.
 
+use super::agent::UpdateStats;
 use super::agent::{Agent, AgentEvent, MaintainContext, PrototypeChange};
 use super::bellman::{critic_loss, soft_target};
 use super::entropy::EntropyCoef;
 use super::flat_adam::{FlatAdam, FlatParams};
 use super::prototypes::{below_quantile, select_least_similar};
 use super::replay_buffer::{Batch, ReplayBuffer};
-use super::sac::UpdateStats;
 use crate::checkpoint::{Architecture, TensorMap};
 use crate::envs::BoxSpace;
 use crate::error::{CoreError, Result};

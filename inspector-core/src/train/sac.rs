@@ -37,23 +37,7 @@ use tch::{Device, Kind, Tensor};
 
 mod parallel_update;
 
-/// Losses and coefficients of one gradient step.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct UpdateStats {
-    pub critic_loss: f64,
-    pub actor_loss: f64,
-    /// Whether the actor's parameters stepped (false in ProtoSAC's warm-up, where τ alone
-    /// learns from `actor_loss`).
-    pub actor_updated: bool,
-    pub ent_coef: f64,
-    pub ent_coef_loss: f64,
-    /// −mean log π over the batch: SB3's entropy estimate.
-    pub entropy: f64,
-    /// ProtoSAC: L_τ, L_orth and L_ent (eq. 13–15) when the actor was updated.
-    pub tau_loss: Option<f64>,
-    pub orth_loss: Option<f64>,
-    pub ent_loss: Option<f64>,
-}
+pub use super::agent::UpdateStats;
 
 pub struct SacAgent {
     pub device: Device,

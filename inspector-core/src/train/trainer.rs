@@ -15,11 +15,12 @@
 //!   the evaluation. Recording reads the agent only (no random draws), so it leaves training
 //!   unchanged, and a failing sink stops with a warning while training goes on.
 
+use super::agent::UpdateStats;
 use super::agent::{Agent, AgentEvent, MaintainContext};
 use super::evaluation::Evaluator;
 use super::protosac::ProtoSacAgent;
 use super::replay_buffer::ReplayBuffer;
-use super::sac::{SacAgent, UpdateStats};
+use super::sac::SacAgent;
 use crate::checkpoint::{self, CheckpointConfig, Evaluation, FORMAT_VERSION};
 use crate::envs::{make_env, BoxSpace, Env};
 use crate::error::{CoreError, Result};

@@ -24,11 +24,12 @@
 //! to two torch threads) every op runs single-threaded, so the result does not depend on the
 //! threads' timing; with more, each op's own intra-op split is torch's, as in autograd.
 
-use super::{SacAgent, UpdateStats};
+use super::SacAgent;
 use crate::policy::actor::SacActor;
 use crate::policy::critic::TwinCritic;
 use crate::policy::dense_stack::{DenseStack, Trace};
 use crate::policy::squashed_gaussian::SquashedGaussian;
+use crate::train::agent::UpdateStats;
 use crate::train::bellman::{critic_member_loss_and_grad, soft_target};
 use crate::train::flat_adam::{AdamSlice, FlatParams};
 use crate::train::replay_buffer::Batch;

@@ -1,0 +1,416 @@
+//! A loaded model for inference without libtorch: the checkpoint's interpretable tensors
+//! (prototype models) or its actor (SAC) as plain f32 arrays, and a forward pass over them.
+//! [`dense`]: layers and MLPs; [`sac`]: the SAC actor; [`proto`]: f_s, eq. 8 and the
+//! prediction layers. This file: the loader and the [`Policy`] implementations.
+//!
+//! Why not tch: one forward for one state through tch costs ~40 µs of dispatch and autograd
+//! bookkeeping, while the arithmetic (3 → 256 → 32 plus 30 prototypes on Pendulum) is ~85k
+//! multiply-adds, a few µs; and a process that links libtorch starts at ~400 MB RSS. The
+//! explanation server and the reports run on this; a test keeps it equal to the tch model to
+//! 1e-5.
+
+pub mod dense;
+pub mod proto;
+pub mod sac;
+
+pub use dense::{dot, Activation, Dense, Mlp, LAYERNORM_EPS};
+pub use proto::{Distribution, Head, HeadOutput, ProtoNet, SdeLogStd, Similarities};
+pub use sac::{SacNet, SacOutput, SDE_CLIP_MEAN};
+
+use crate::cnn::{Cnn, ImageEncoderSpec};
+use crate::error::{ExplainError, Result};
+use crate::evaluate::Policy;
+use crate::model_file::ModelFile;
+use inspector_envs::BoxSpace;
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// What a model is, from its checkpoint config.
+#[derive(Clone, Debug)]
+pub struct ModelInfo {
+    pub path: PathBuf,
+    pub algo: String,
+    pub env_id: String,
+    pub observation_space: BoxSpace,
+    pub action_space: BoxSpace,
+    pub step: u64,
+    pub seed: u64,
+    /// `best.safetensors` of a run: the evaluation that made it the best model.
+    pub evaluation: Option<crate::evaluate::Evaluation>,
+    /// Training wall time to this checkpoint, evaluations left out, and the CPU it ran on.
+    pub train_seconds: Option<f64>,
+    pub train_cpu: Option<String>,
+}
+
+/// The part of the checkpoint config that inference needs (serde ignores the rest).
+#[derive(Deserialize)]
+struct InferenceConfig {
+    algo: String,
+    env_id: String,
+    observation_space: BoxSpace,
+    action_space: BoxSpace,
+    architecture: ArchitectureView,
+    step: u64,
+    seed: u64,
+    #[serde(default)]
+    sim_eps: Option<f64>,
+    #[serde(default)]
+    hyperparams: Option<HyperparamsView>,
+    #[serde(default = "no_normalization")]
+    observation_normalization: String,
+    #[serde(default)]
+    evaluation: Option<crate::evaluate::Evaluation>,
+    #[serde(default)]
+    train_seconds: Option<f64>,
+    #[serde(default)]
+    train_cpu: Option<String>,
+}
+
+fn no_normalization() -> String {
+    "none".into()
+}
+
+#[derive(Deserialize)]
+struct ArchitectureView {
+    actor_net_arch: Vec<usize>,
+    #[serde(default)]
+    encoder: Option<Vec<LayerView>>,
+    /// Image observations: the CNN before the actor's MLP (SAC) or before f_s (ProtoSAC).
+    #[serde(default)]
+    image_encoder: Option<ImageEncoderSpec>,
+}
+
+#[derive(Deserialize)]
+struct LayerView {
+    input: usize,
+    output: usize,
+    activation: String,
+}
+
+#[derive(Deserialize)]
+struct HyperparamsView {
+    #[serde(default)]
+    use_sde: bool,
+}
+
+/// What kind of network a model is.
+#[derive(Clone, Debug)]
+pub enum Net {
+    Sac(SacNet),
+    Proto(ProtoNet),
+}
+
+/// A checkpoint loaded for inference.
+#[derive(Clone, Debug)]
+pub struct Model {
+    pub info: ModelInfo,
+    /// The checkpoint's whole config, as written.
+    pub config: serde_json::Value,
+    pub net: Net,
+}
+
+impl Model {
+    /// Loads the tensors inference needs from a SAC or ProtoSAC checkpoint.
+    pub fn load(path: &Path) -> Result<Self> {
+        let needed = |name: &str| {
+            name.starts_with("actor.latent_pi.")
+                || name.starts_with("actor.features_extractor.")
+                || name.starts_with("actor.mu")
+                || name.starts_with("actor.log_std")
+                || name.starts_with("encoder.")
+                || matches!(
+                    name,
+                    "actor.prototypes"
+                        | "actor.prediction.weight"
+                        | "actor.sde_log_std"
+                        | "actor.tau"
+                        | "actor.sigma"
+                        | "actor.source_states"
+                        | "actor.source_steps"
+                        | "actor.drift"
+                        | "actor.nearest_states"
+                )
+        };
+        let file = ModelFile::read(path, needed)?;
+        Self::from_file(file)
+    }
+
+    pub fn from_file(mut file: ModelFile) -> Result<Self> {
+        let path = file.path.clone();
+        let bad = |m: String| ExplainError::checkpoint(&path, m);
+        let cfg: InferenceConfig =
+            serde_json::from_value(file.config.clone()).map_err(|e| bad(format!("config: {e}")))?;
+        if cfg.observation_normalization != "none" {
+            return Err(bad(format!(
+                "unsupported observation_normalization `{}`",
+                cfg.observation_normalization
+            )));
+        }
+        let (od, ad) = (cfg.observation_space.dim(), cfg.action_space.dim());
+        if od == 0 || ad == 0 {
+            return Err(bad("observation and action spaces must have at least one dimension".into()));
+        }
+        let image = cfg.architecture.image_encoder.as_ref();
+        if let Some(spec) = image {
+            if spec.obs_dim() != od {
+                return Err(bad(format!(
+                    "architecture.image_encoder is {}×{}×{} = {} values, the observations have {od}",
+                    spec.height,
+                    spec.width,
+                    spec.channels,
+                    spec.obs_dim()
+                )));
+            }
+        }
+        // The MLPs start from the CNN's features for image observations.
+        let mlp_in = image.map(|s| s.features_dim).unwrap_or(od);
+        let net = match cfg.algo.as_str() {
+            "sac" => {
+                let features =
+                    image.map(|spec| Cnn::read(&mut file, "actor.features_extractor", spec)).transpose()?;
+                let mut layers = Vec::new();
+                let mut n_in = mlp_in;
+                for (k, &h) in cfg.architecture.actor_net_arch.iter().enumerate() {
+                    layers.push(Dense::read(
+                        &mut file,
+                        &format!("actor.latent_pi.{}", 2 * k),
+                        n_in,
+                        h,
+                        Activation::Relu,
+                    )?);
+                    n_in = h;
+                }
+                let mu = Dense::read(&mut file, "actor.mu", n_in, ad, Activation::Identity)?;
+                let use_sde = cfg.hyperparams.as_ref().is_some_and(|h| h.use_sde);
+                let (log_std, sde_log_std) = if use_sde {
+                    let sde = SdeLogStd::read(&mut file, "actor.log_std", n_in, ad)?
+                        .ok_or_else(|| bad("a gSDE SAC model needs `actor.log_std` [H, A]".into()))?;
+                    (None, Some(sde))
+                } else {
+                    (Some(Dense::read(&mut file, "actor.log_std", n_in, ad, Activation::Identity)?), None)
+                };
+                Net::Sac(SacNet { features, latent_pi: Mlp { layers }, mu, log_std, sde_log_std })
+            }
+            algo @ ("protosac" | "shared_pw_net" | "mixture_imitation") => {
+                let specs = cfg
+                    .architecture
+                    .encoder
+                    .as_ref()
+                    .ok_or_else(|| bad("config has no architecture.encoder".into()))?;
+                let sim_eps = cfg.sim_eps.ok_or_else(|| bad("config has no sim_eps".into()))? as f32;
+                let cnn =
+                    image.map(|spec| Cnn::read(&mut file, "encoder.features_extractor", spec)).transpose()?;
+                let mut layers = Vec::new();
+                let mut n_in = mlp_in;
+                for (k, l) in specs.iter().enumerate() {
+                    let act = match l.activation.as_str() {
+                        "relu" => Activation::Relu,
+                        "layernorm_tanh" => Activation::LayerNormTanh,
+                        "identity" | "none" => Activation::Identity,
+                        other => return Err(bad(format!("encoder layer {k}: unknown activation `{other}`"))),
+                    };
+                    if l.input != n_in {
+                        return Err(bad(format!(
+                            "encoder layer {k} takes {} inputs, the previous layer gives {n_in}",
+                            l.input
+                        )));
+                    }
+                    layers.push(Dense::read(&mut file, &format!("encoder.{k}"), l.input, l.output, act)?);
+                    n_in = l.output;
+                }
+                if layers.is_empty() {
+                    return Err(bad("architecture.encoder is empty".into()));
+                }
+                let h = n_in;
+                let n = file
+                    .tensors
+                    .get("actor.prototypes")
+                    .map(|t| t.shape.first().copied().unwrap_or(0))
+                    .ok_or_else(|| bad("missing tensor `actor.prototypes`".into()))?;
+                if n == 0 {
+                    return Err(bad("the model has no prototypes".into()));
+                }
+                let prototypes = file.take("actor.prototypes", &[n, h])?;
+                let head = if algo == "shared_pw_net" {
+                    if !file.tensors.contains_key("actor.prediction.weight")
+                        && file.tensors.contains_key("actor.tau")
+                    {
+                        return Err(bad(
+                            "a `shared_pw_net` checkpoint with a mixture head (τ, μ, σ) from an \
+                             older `protosac distill`: distil it again (eq. 9's `actor.prediction.weight`), \
+                             or set its config's algo to `mixture_imitation`"
+                                .into(),
+                        ));
+                    }
+                    let weight = file.take("actor.prediction.weight", &[ad, n])?;
+                    if weight.iter().any(|w| !w.is_finite()) {
+                        return Err(bad("actor.prediction.weight must be finite".into()));
+                    }
+                    Head::Linear { weight }
+                } else {
+                    let tau = file.take("actor.tau", &[n])?;
+                    let mu = file.take("actor.mu", &[n, ad])?;
+                    let sigma = file.take("actor.sigma", &[n, ad])?;
+                    if tau.iter().any(|t| !t.is_finite() || *t < 0.0)
+                        || sigma.iter().any(|s| !s.is_finite() || *s <= 0.0)
+                    {
+                        return Err(bad(
+                            "actor.tau must be finite and ≥ 0 and actor.sigma finite and > 0".into()
+                        ));
+                    }
+                    Head::Mixture { tau, mu, sigma }
+                };
+                let use_sde = cfg.hyperparams.as_ref().is_some_and(|h| h.use_sde);
+                // A distilled model acts deterministically: its teacher's gSDE is not its own.
+                let sde_log_std = if use_sde && algo == "protosac" {
+                    Some(SdeLogStd::read(&mut file, "actor.sde_log_std", h, ad)?.ok_or_else(|| {
+                        bad("a gSDE ProtoSAC model needs `actor.sde_log_std` [H, A]".into())
+                    })?)
+                } else {
+                    None
+                };
+                Net::Proto(ProtoNet {
+                    cnn,
+                    encoder: Mlp { layers },
+                    n,
+                    latent_dim: h,
+                    act_dim: ad,
+                    prototypes,
+                    head,
+                    sde_log_std,
+                    sim_eps,
+                    source_states: file.take_optional("actor.source_states", &[n, od])?,
+                    source_steps: file.take_optional("actor.source_steps", &[n])?,
+                    drift: file.take_optional("actor.drift", &[n])?,
+                    nearest_states: file.take_optional("actor.nearest_states", &[n, od])?,
+                })
+            }
+            other => return Err(bad(format!("unsupported algo `{other}`"))),
+        };
+        let info = ModelInfo {
+            path: path.clone(),
+            algo: cfg.algo,
+            env_id: cfg.env_id,
+            observation_space: cfg.observation_space,
+            action_space: cfg.action_space,
+            step: cfg.step,
+            seed: cfg.seed,
+            evaluation: cfg.evaluation.clone(),
+            train_seconds: cfg.train_seconds,
+            train_cpu: cfg.train_cpu.clone(),
+        };
+        Ok(Self { info, config: file.config, net })
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.info.observation_space.dim()
+    }
+
+    pub fn act_dim(&self) -> usize {
+        self.info.action_space.dim()
+    }
+
+    /// The CNN's description for image observations.
+    pub fn image_encoder(&self) -> Option<&ImageEncoderSpec> {
+        match &self.net {
+            Net::Sac(s) => s.features.as_ref().map(|c| &c.spec),
+            Net::Proto(p) => p.cnn.as_ref().map(|c| &c.spec),
+        }
+    }
+
+    pub fn proto(&self) -> Option<&ProtoNet> {
+        match &self.net {
+            Net::Proto(p) => Some(p),
+            Net::Sac(_) => None,
+        }
+    }
+
+    /// The prototype network, or an error saying that `what` needs prototypes.
+    pub fn require_proto(&self, what: &str) -> Result<&ProtoNet> {
+        self.proto().ok_or_else(|| {
+            ExplainError::invalid(format!(
+                "{} is a {} model; {what} needs prototypes",
+                self.info.path.display(),
+                self.info.algo
+            ))
+        })
+    }
+
+    pub fn n_prototypes(&self) -> usize {
+        self.proto().map(|p| p.n).unwrap_or(0)
+    }
+
+    /// How the model's stochastic policy samples.
+    pub fn distribution(&self) -> Distribution {
+        match &self.net {
+            Net::Sac(s) => s.distribution(),
+            Net::Proto(p) => p.distribution(),
+        }
+    }
+
+    /// Checks that `state` is an observation this model takes: the right length, finite.
+    pub fn check_state(&self, state: &[f32]) -> Result<()> {
+        if state.len() != self.obs_dim() {
+            return Err(ExplainError::invalid(format!(
+                "state has {} values, {} observations have {}",
+                state.len(),
+                self.info.env_id,
+                self.obs_dim()
+            )));
+        }
+        if let Some(i) = state.iter().position(|v| !v.is_finite()) {
+            return Err(ExplainError::invalid(format!(
+                "state value {i} is {}, not a finite number",
+                state[i]
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// A prototype policy restricted to some prototypes (pruning).
+pub struct Masked<'a> {
+    pub net: &'a ProtoNet,
+    pub keep: &'a [bool],
+    pub obs_dim: usize,
+}
+
+impl Policy for Masked<'_> {
+    fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+    fn act_dim(&self) -> usize {
+        self.net.act_dim
+    }
+    fn deterministic_actions(&self, obs: &[f32], n: usize) -> Vec<f32> {
+        let mut out = Vec::with_capacity(n * self.net.act_dim);
+        for s in obs.chunks_exact(self.obs_dim).take(n) {
+            let sims = self.net.similarities(&self.net.latent(s));
+            out.extend(self.net.action(&sims, Some(self.keep)));
+        }
+        out
+    }
+}
+
+impl Policy for Model {
+    fn obs_dim(&self) -> usize {
+        Model::obs_dim(self)
+    }
+    fn act_dim(&self) -> usize {
+        Model::act_dim(self)
+    }
+    fn deterministic_actions(&self, obs: &[f32], n: usize) -> Vec<f32> {
+        let od = self.obs_dim();
+        let mut out = Vec::with_capacity(n * self.act_dim());
+        for s in obs.chunks_exact(od).take(n) {
+            match &self.net {
+                Net::Sac(net) => out.extend(net.forward(s).mean.iter().map(|m| m.tanh())),
+                Net::Proto(net) => {
+                    let sims = net.similarities(&net.latent(s));
+                    out.extend(net.action(&sims, None));
+                }
+            }
+        }
+        out
+    }
+}
