@@ -36,7 +36,8 @@ pub struct LineChart {
     pub markers: Vec<(f64, String)>,
 }
 
-fn esc(s: &str) -> String {
+/// Escapes text for HTML and SVG content and attribute values.
+pub fn esc(s: &str) -> String {
     s.replace('&', "&amp;").replace('<', "&lt;").replace('>', "&gt;").replace('"', "&quot;")
 }
 
