@@ -33,6 +33,26 @@ fn small() -> (SacHyperparams, ProtoHyperparams) {
     (hp, proto)
 }
 
+/// The options `checkpoint_config` needs to describe a Pendulum ProtoSAC agent saved in `dir`.
+fn checkpoint_options(dir: &std::path::Path, hp: &SacHyperparams, proto: &ProtoHyperparams) -> TrainOptions {
+    TrainOptions {
+        env_id: "Pendulum-v1".into(),
+        algo: "protosac".into(),
+        steps: 0,
+        seed: 0,
+        out_dir: dir.into(),
+        hyperparams: hp.clone(),
+        proto: proto.clone(),
+        device: Device::Cpu,
+        checkpoint_every: 0,
+        eval_freq: 0,
+        eval_episodes: 0,
+        resume: None,
+        stop: Arc::new(AtomicBool::new(false)),
+        record: RecordSpec::none(),
+    }
+}
+
 #[test]
 fn interpretable_tensors_reproduce_the_trained_actor() {
     tch::manual_seed(0);
@@ -60,22 +80,7 @@ fn interpretable_tensors_reproduce_the_trained_actor() {
 
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("p.safetensors");
-    let opts = TrainOptions {
-        env_id: "Pendulum-v1".into(),
-        algo: "protosac".into(),
-        steps: 0,
-        seed: 0,
-        out_dir: dir.path().into(),
-        hyperparams: hp.clone(),
-        proto: proto.clone(),
-        device: Device::Cpu,
-        checkpoint_every: 0,
-        eval_freq: 0,
-        eval_episodes: 0,
-        resume: None,
-        stop: Arc::new(AtomicBool::new(false)),
-        record: RecordSpec::none(),
-    };
+    let opts = checkpoint_options(dir.path(), &hp, &proto);
     let config = checkpoint_config(&opts, &agent, env.observation_space(), env.action_space(), 300, 1);
     checkpoint::save(&path, &agent.state_dict(Some(&rb)), &config).unwrap();
 
@@ -244,22 +249,7 @@ fn resume_reads_the_actor_optimiser_of_older_checkpoints() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("old.safetensors");
     let env = inspector_core::envs::make_env("Pendulum-v1").unwrap();
-    let opts = TrainOptions {
-        env_id: "Pendulum-v1".into(),
-        algo: "protosac".into(),
-        steps: 0,
-        seed: 0,
-        out_dir: dir.path().into(),
-        hyperparams: hp.clone(),
-        proto: proto.clone(),
-        device: Device::Cpu,
-        checkpoint_every: 0,
-        eval_freq: 0,
-        eval_episodes: 0,
-        resume: None,
-        stop: Arc::new(AtomicBool::new(false)),
-        record: RecordSpec::none(),
-    };
+    let opts = checkpoint_options(dir.path(), &hp, &proto);
     let config = checkpoint_config(&opts, &agent, env.observation_space(), env.action_space(), 260, 1);
     checkpoint::save(&path, &old, &config).unwrap();
     let (_, t) = checkpoint::load(&path).unwrap();
