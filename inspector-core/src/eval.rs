@@ -131,10 +131,7 @@ impl ProtoPolicy {
         let a = config.action_space.dim() as i64;
         let head = if config.algo == "shared_pw_net" {
             if !t.tensors.contains_key("actor.prediction.weight") && t.tensors.contains_key("actor.tau") {
-                return Err(bad(
-                    "a `shared_pw_net` checkpoint with a mixture head (τ, μ, σ) from an older `protosac distill`: \
-                     distil it again (eq. 9's `actor.prediction.weight`), or set its config's algo to `mixture_imitation`",
-                ));
+                return Err(bad(crate::explain::model::LEGACY_SHARED_PW_NET));
             }
             let weight = get("actor.prediction.weight")?;
             if weight.size() != [a, n] {

@@ -50,7 +50,7 @@ pub fn card(model: &Model, net: &ProtoNet, i: usize) -> PrototypeCard {
     let source_state = finite_row(&net.source_states, i, od);
     PrototypeCard {
         index: i,
-        importance: net.importance()[i],
+        importance: net.importance_of(i),
         tau,
         mu,
         sigma,

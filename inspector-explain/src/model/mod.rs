@@ -93,6 +93,12 @@ struct HyperparamsView {
     use_sde: bool,
 }
 
+/// Why a `shared_pw_net` file with τ, μ, σ and no `actor.prediction.weight` is refused (the
+/// tch loader says the same).
+pub const LEGACY_SHARED_PW_NET: &str = "a `shared_pw_net` checkpoint with a mixture head (τ, μ, σ) from an \
+     older `protosac distill`: distil it again (eq. 9's `actor.prediction.weight`), or set its \
+     config's algo to `mixture_imitation`";
+
 /// What kind of network a model is.
 #[derive(Clone, Debug)]
 pub enum Net {
@@ -235,12 +241,7 @@ impl Model {
                     if !file.tensors.contains_key("actor.prediction.weight")
                         && file.tensors.contains_key("actor.tau")
                     {
-                        return Err(bad(
-                            "a `shared_pw_net` checkpoint with a mixture head (τ, μ, σ) from an \
-                             older `protosac distill`: distil it again (eq. 9's `actor.prediction.weight`), \
-                             or set its config's algo to `mixture_imitation`"
-                                .into(),
-                        ));
+                        return Err(bad(LEGACY_SHARED_PW_NET.into()));
                     }
                     let weight = file.take("actor.prediction.weight", &[ad, n])?;
                     if weight.iter().any(|w| !w.is_finite()) {

@@ -106,11 +106,16 @@ impl ProtoNet {
     /// ‖W_{·i}‖₂, the size of prototype i's column of the prediction layer (linear). Pruning
     /// removes the smallest first and the gallery lists the largest first.
     pub fn importance(&self) -> Vec<f32> {
+        (0..self.n).map(|i| self.importance_of(i)).collect()
+    }
+
+    /// [`Self::importance`] of prototype `i` alone.
+    pub fn importance_of(&self, i: usize) -> f32 {
         match &self.head {
-            Head::Mixture { tau, .. } => tau.clone(),
-            Head::Linear { weight } => (0..self.n)
-                .map(|i| (0..self.act_dim).map(|j| weight[j * self.n + i].powi(2)).sum::<f32>().sqrt())
-                .collect(),
+            Head::Mixture { tau, .. } => tau[i],
+            Head::Linear { weight } => {
+                (0..self.act_dim).map(|j| weight[j * self.n + i].powi(2)).sum::<f32>().sqrt()
+            }
         }
     }
 
