@@ -1,5 +1,5 @@
 """Reads a protosac training recording back with each format's own reader; prints one JSON
-document on stdout (tests/recordings.rs checks it against what the trainer reported).
+document on stdout (cli/tests/integration/recordings.rs checks it against what the trainer reported).
 
     python read_recording.py mcap run.mcap   # Python `mcap` (pip mcap==1.6.0)
     python read_recording.py rrd run.rrd     # rerun-sdk==0.36.3: rerun.experimental.RrdReader

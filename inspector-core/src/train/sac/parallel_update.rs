@@ -10,7 +10,7 @@
 //! networks or whole GEMMs are the unit of parallel work.
 //!
 //! The math is the autograd update's (`SacAgent::update_autograd`), in SB3's order;
-//! `tests/sac_parallel_update.rs` checks that the two give the same parameters. Each phase is a
+//! `inspector-core/tests/integration/sac_parallel_update.rs` checks that the two give the same parameters. Each phase is a
 //! `rayon::join` of two halves:
 //! 1. π on s (kept for the actor step) | π on s' (for the target);
 //! 2. Q̄_1(s', a') | Q̄_2(s', a'), then y (eq. 4);

@@ -1,63 +1,22 @@
 //! The real server process: a run that is still training shows up live (new checkpoints are
 //! loaded while serving, versions increase), and SIGTERM shuts it down gracefully.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
-
-struct Kill(Child);
-
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn server_bin() -> PathBuf {
-    let p = Path::new(env!("CARGO_BIN_EXE_protosac")).with_file_name("protosac-serve");
-    assert!(p.exists(), "{} is missing: `cargo build --release` builds it", p.display());
-    p
-}
-
-fn get(url: &str) -> (u16, String) {
-    let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
-    match agent.get(url).call() {
-        Ok(mut r) => (r.status().as_u16(), r.body_mut().read_to_string().unwrap_or_default()),
-        Err(_) => (0, String::new()),
-    }
-}
+use crate::common::{get, protosac_command, wait_until, Server};
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
 #[test]
 fn training_run_shows_up_live_and_sigterm_drains() {
     let dir = tempfile::tempdir().unwrap();
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let base = format!("http://127.0.0.1:{port}");
-    let stderr_path = dir.path().join("server.log");
     let models = dir.path().join("models");
     std::fs::create_dir_all(&models).unwrap();
-    let server = Command::new(server_bin())
-        .args([
-            "--models",
-            models.to_str().unwrap(),
-            "--addr",
-            &format!("127.0.0.1:{port}"),
-            "--poll-ms",
-            "100",
-        ])
-        .stderr(std::fs::File::create(&stderr_path).unwrap())
-        .spawn()
-        .unwrap();
-    let mut server = Kill(server);
-    let deadline = Instant::now() + Duration::from_secs(20);
-    while get(&format!("{base}/readyz")).0 != 200 {
-        assert!(Instant::now() < deadline, "server not ready");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let mut server = Server::start(&models, &["--poll-ms", "100"]);
+    let base = server.base.clone();
+    wait_until("server ready", Duration::from_secs(60), || get(&format!("{base}/readyz")).0 == 200);
     assert_eq!(get(&format!("{base}/api/models")).1, "[]");
 
     let run = models.join("live");
-    let mut train = Command::new(env!("CARGO_BIN_EXE_protosac"))
+    let mut train = protosac_command()
         .args(["train", "--algo", "protosac", "--env", "Pendulum-v1", "--steps", "1200", "--seed", "1"])
         .args([
             "--out",
@@ -92,10 +51,11 @@ fn training_run_shows_up_live_and_sigterm_drains() {
         std::thread::sleep(Duration::from_millis(50));
     };
     assert!(status.success(), "training failed");
-    std::thread::sleep(Duration::from_millis(400)); // one more poll of the directory
-    let (_, body) = get(&format!("{base}/api/models/live:agent"));
-    let last: serde_json::Value = serde_json::from_str(&body).unwrap();
-    assert_eq!(last["step"], 1200, "the final checkpoint is served");
+    // The final checkpoint is served once the watcher has polled the directory again.
+    wait_until("the final checkpoint (step 1200) served", Duration::from_secs(60), || {
+        let (_, body) = get(&format!("{base}/api/models/live:agent"));
+        serde_json::from_str::<serde_json::Value>(&body).is_ok_and(|v| v["step"] == 1200)
+    });
     assert!(
         seen.iter().any(|&(_, step)| step < 1200),
         "a checkpoint written while the run was still training was served: {seen:?}"
@@ -114,17 +74,10 @@ fn training_run_shows_up_live_and_sigterm_drains() {
     assert!(e.contains("\"n_prototypes\":6"), "{e}");
 
     // SIGTERM: the server stops accepting, finishes, exits 0.
-    let t = Instant::now();
-    let ok = Command::new("kill").args(["-TERM", &server.0.id().to_string()]).status().unwrap().success();
+    let ok = Command::new("kill").args(["-TERM", &server.process.0.id().to_string()]).status().unwrap().success();
     assert!(ok);
-    let code = loop {
-        if let Some(s) = server.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(t.elapsed() < Duration::from_secs(10), "the server did not exit within 10 s of SIGTERM");
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let code = server.process.wait_exit("the server after SIGTERM", Duration::from_secs(10));
     assert!(code.success(), "exit status {code}");
-    let log = std::fs::read_to_string(&stderr_path).unwrap();
-    assert!(log.contains("shutting down"), "{log}");
+    // The log reader thread sees the last lines once the pipe closes.
+    wait_until("the shutdown line in the log", Duration::from_secs(10), || server.log().contains("shutting down"));
 }

@@ -1,28 +1,8 @@
 //! End-to-end tests of the `protosac` binary: a tiny training run into a checkpoint, its
 //! evaluation, resuming, `rollout`, and the one-line errors of bad input.
 
+use crate::common::{fails, ok, protosac, protosac_command};
 use std::path::Path;
-use std::process::{Command, Output};
-
-fn protosac(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_protosac")).args(args).output().expect("run protosac")
-}
-
-fn ok(args: &[&str]) -> String {
-    let out = protosac(args);
-    assert!(out.status.success(), "protosac {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
-    String::from_utf8(out.stdout).unwrap()
-}
-
-/// Runs a command that must fail; returns its stderr, which must be one `error:` line.
-fn fails(args: &[&str]) -> String {
-    let out = protosac(args);
-    assert!(!out.status.success(), "protosac {args:?} should fail");
-    let err = String::from_utf8(out.stderr).unwrap();
-    assert!(err.starts_with("error"), "{err}");
-    assert_eq!(err.trim_end().lines().count(), 1, "one clear line expected, got: {err}");
-    err
-}
 
 fn tiny_train(out: &Path, steps: &str, extra: &[&str]) -> String {
     let out = out.to_str().unwrap();
@@ -104,7 +84,7 @@ fn evaluations_during_training_and_the_best_model() {
         "--eval-freq", "100", "--eval-episodes", "3", "--record", "none"];
     // Read best.safetensors as often as possible while the run writes it: every read must be
     // a whole file (atomic rename), never a torn one.
-    let mut child = Command::new(env!("CARGO_BIN_EXE_protosac"))
+    let mut child = protosac_command()
         .args(args)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())

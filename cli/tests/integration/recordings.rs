@@ -5,23 +5,11 @@
 //! checkpoint and the printed evaluation. Also: a killed run leaves readable files, Ctrl-C
 //! finishes them, a failing sink never stops training, and recording leaves training unchanged.
 
+use crate::common::{protosac_command, script, venv_command};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
-
-fn venv() -> PathBuf {
-    std::env::var_os("PROTOSAC_VENV")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/protosac/torch-2.13.0"))
-}
-
-/// A command from the venv; `CI` keeps the rerun CLI's usage analytics off.
-fn venv_command(program: &str) -> Command {
-    let mut c = Command::new(venv().join("bin").join(program));
-    c.env("CI", "1");
-    c
-}
 
 /// The tiny ProtoSAC configuration: 6 prototypes, a short warm-up, a replacement every
 /// episode.
@@ -36,7 +24,7 @@ const TINY_PROTOSAC: &[&str] = &[
 /// `protosac --threads 1 train`; updates and prototypes are recorded every 20 updates unless
 /// `extra` says otherwise.
 fn train_command(out: &Path, steps: &str, config: &[&str], extra: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_protosac"));
+    let mut c = protosac_command();
     c.args(["--threads", "1", "train", "--steps", steps, "--out", out.to_str().unwrap()]);
     c.args(config).args(extra);
     if !config.contains(&"--record-every") && !extra.contains(&"--record-every") {
@@ -53,9 +41,9 @@ fn train(out: &Path, steps: &str, config: &[&str], extra: &[&str]) -> Output {
 
 /// `scripts/read_recording.py KIND FILE`: the file as its own reader sees it.
 fn read(kind: &str, file: &Path) -> Value {
-    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/read_recording.py");
+    let script = script("read_recording.py");
     let o = venv_command("python")
-        .args([script, kind, file.to_str().unwrap()])
+        .arg(&script).args([kind, file.to_str().unwrap()])
         .output()
         .expect("run the venv's python (make setup-test installs mcap and rerun-sdk)");
     assert!(o.status.success(), "read_recording.py {kind}: {}", String::from_utf8_lossy(&o.stderr));

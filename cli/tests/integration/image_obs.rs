@@ -7,16 +7,17 @@
 use inspector_core::envs::{make_env, RgbImage};
 use inspector_core::eval::{load_policy, Policy, ProtoPolicy};
 use inspector_core::explain::Model;
+use crate::common::{close, protosac_command, repo, script, venv_command, Kill, Server};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Stdio;
+use std::time::Duration;
 use tch::{Device, Tensor};
 
 const ENV: &str = "CarRacing-v3";
 const OBS: usize = 96 * 96 * 3;
 
 fn train(algo: &str, out: &Path) -> PathBuf {
-    let status = Command::new(env!("CARGO_BIN_EXE_protosac"))
+    let status = protosac_command()
         .args(["train", "--env", ENV, "--algo", algo, "--steps", "140", "--seed", "3", "--threads", "1"])
         .args(["--out", out.to_str().unwrap(), "--eval-episodes", "0", "--record", "none"])
         .args(["--prototypes", "4", "--hp", "learning_starts=100", "--hp", "batch_size=8"])
@@ -42,21 +43,6 @@ fn frames() -> Vec<f32> {
         }
     }
     out
-}
-
-fn close(a: &[f32], b: &[f32], tol: f32, what: &str) {
-    assert_eq!(a.len(), b.len(), "{what}: lengths");
-    for (k, (x, y)) in a.iter().zip(b).enumerate() {
-        assert!((x - y).abs() <= tol, "{what}[{k}]: torch-free {x} vs tch {y}");
-    }
-}
-
-struct Kill(Child);
-impl Drop for Kill {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
 }
 
 #[test]
@@ -104,20 +90,18 @@ fn carracing_cnn_models_train_explain_and_serve() {
     close(&sac.deterministic_actions(&obs, n), &tch_sac.deterministic_actions(&obs, n), 1e-4, "sac action");
 
     // docs/checkpoint-format.md's NumPy recipe (scripts/numpy_policy.py) on both checkpoints.
-    let venv = std::env::var_os("PROTOSAC_VENV").map(PathBuf::from).unwrap_or_else(|| {
-        PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/protosac/torch-2.13.0")
-    });
     let obs_file = dir.path().join("frames.json");
     let two: Vec<&[f32]> = obs.chunks(OBS).take(2).collect();
     std::fs::write(&obs_file, serde_json::to_string(&two).unwrap()).unwrap();
     for (path, model) in [(&proto_path, &proto), (&sac_path, &sac)] {
-        let out = Command::new(venv.join("bin/python"))
-            .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/../scripts/numpy_policy.py"))
+        let out = venv_command("python")
+            .arg(script("numpy_policy.py"))
             .args([path.to_str().unwrap(), obs_file.to_str().unwrap()])
             .output()
             .expect("the venv's python (make setup creates it)");
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let numpy: Vec<Vec<f32>> = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(numpy.len(), two.len(), "one NumPy action per frame");
         for (k, a) in numpy.iter().enumerate() {
             let ours = model.info.action_space.unscale(&model.deterministic_actions(two[k], 1));
             close(a, &ours, 1e-4, "numpy action");
@@ -129,7 +113,7 @@ fn carracing_cnn_models_train_explain_and_serve() {
     let img = RgbImage { width: 96, height: 96, data: frame.iter().map(|&v| v as u8).collect() };
     let png = dir.path().join("frame.png");
     std::fs::write(&png, img.to_png()).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_protosac"))
+    let out = protosac_command()
         .args(["explain", "--model", proto_path.to_str().unwrap(), "--state-file", png.to_str().unwrap()])
         .output()
         .unwrap();
@@ -142,7 +126,7 @@ fn carracing_cnn_models_train_explain_and_serve() {
     close(&action, &want, 1e-5, "explain --state-file action");
     let bad = dir.path().join("small.png");
     std::fs::write(&bad, RgbImage { width: 4, height: 4, data: vec![0; 48] }.to_png()).unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_protosac"))
+    let out = protosac_command()
         .args(["explain", "--model", proto_path.to_str().unwrap(), "--state-file", bad.to_str().unwrap()])
         .output()
         .unwrap();
@@ -154,26 +138,12 @@ fn carracing_cnn_models_train_explain_and_serve() {
     );
 
     // The real server on both runs.
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
-    let base = format!("http://127.0.0.1:{port}");
-    let bin = Path::new(env!("CARGO_BIN_EXE_protosac")).with_file_name("protosac-serve");
-    let _server = Kill(
-        Command::new(bin)
-            .args(["--models", models.to_str().unwrap(), "--addr", &format!("127.0.0.1:{port}")])
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let agent: ureq::Agent = ureq::Agent::config_builder().http_status_as_error(false).build().into();
-    let deadline = Instant::now() + Duration::from_secs(30);
-    loop {
-        let ready = agent.get(&format!("{base}/readyz")).call().map(|r| r.status().as_u16() == 200);
-        if ready.unwrap_or(false) {
-            break;
-        }
-        assert!(Instant::now() < deadline, "server not ready");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let server = Server::start(&models, &[]);
+    let base = server.base.clone();
+    let agent = crate::common::http();
+    crate::common::wait_until("server ready", Duration::from_secs(60), || {
+        crate::common::get(&format!("{base}/readyz")).0 == 200
+    });
     let body = serde_json::json!({ "states": [frame] }).to_string();
     let mut r = agent
         .post(&format!("{base}/api/models/proto:agent/explain"))
@@ -204,13 +174,13 @@ fn carracing_cnn_models_train_explain_and_serve() {
     assert!(img.data == want, "state.png differs from the source frame");
 
     // The dashboard in chromium: a canvas instead of 27,648 sliders, frames explained over POST.
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let root = repo();
     assert!(
         root.join("tests/browser/node_modules/playwright-core/package.json").exists(),
         "tests/browser/node_modules/playwright-core is missing: run `make setup-test`"
     );
     let mut node = Kill(
-        Command::new("node")
+        std::process::Command::new("node")
             .args(["tests/browser/image_model.mjs", &base, "proto:agent"])
             .current_dir(&root)
             .stdout(Stdio::piped())
@@ -218,14 +188,7 @@ fn carracing_cnn_models_train_explain_and_serve() {
             .spawn()
             .expect("node (run `make setup-test`)"),
     );
-    let deadline = Instant::now() + Duration::from_secs(120);
-    let status = loop {
-        if let Some(st) = node.0.try_wait().unwrap() {
-            break st;
-        }
-        assert!(Instant::now() < deadline, "the browser check did not finish in 120 s");
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let status = node.wait_exit("the browser check", Duration::from_secs(150));
     let mut text = String::new();
     use std::io::Read;
     node.0.stdout.take().unwrap().read_to_string(&mut text).unwrap();

@@ -4,21 +4,15 @@
 //! std the agent samples with and actions to 1e-5; and the eq. 8–11 breakdown against a direct
 //! computation.
 
+use crate::common::{close, fixture_model, torch_rng, train_options};
 use inspector_core::checkpoint;
 use inspector_core::eval::{Policy, ProtoPolicy, SacPolicy};
 use inspector_core::explain::model::Distribution;
 use inspector_core::explain::{explain, Model};
 use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
-use inspector_core::record::RecordSpec;
 use inspector_core::train::{checkpoint_config, Agent, ProtoSacAgent, SacAgent, TrainOptions};
-use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
+use std::path::Path;
 use tch::{Device, Tensor};
-
-fn fixture(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/models").join(name)
-}
 
 /// Observations spread over Pendulum's observation box (cos θ, sin θ, θ̇) and a bit beyond.
 fn states(n: usize) -> Vec<f32> {
@@ -31,16 +25,11 @@ fn states(n: usize) -> Vec<f32> {
         .collect()
 }
 
-fn close(a: &[f32], b: &[f32], tol: f32, what: &str) {
-    assert_eq!(a.len(), b.len(), "{what}: lengths");
-    for (k, (x, y)) in a.iter().zip(b).enumerate() {
-        assert!((x - y).abs() <= tol, "{what}[{k}]: torch-free {x} vs tch {y}");
-    }
-}
 
 #[test]
 fn protosac_forward_matches_tch_to_1e5() {
-    let path = fixture("pendulum-protosac-seed0.safetensors");
+    let _torch = torch_rng();
+    let path = fixture_model("pendulum-protosac-seed0.safetensors");
     let tch_model = ProtoPolicy::load(&path, Device::Cpu).unwrap();
     let model = Model::load(&path).unwrap();
     let net = model.proto().unwrap();
@@ -82,7 +71,8 @@ fn protosac_forward_matches_tch_to_1e5() {
 
 #[test]
 fn sac_forward_matches_tch_to_1e5() {
-    let path = fixture("pendulum-sac-seed0.safetensors");
+    let _torch = torch_rng();
+    let path = fixture_model("pendulum-sac-seed0.safetensors");
     let tch_model = SacPolicy::load(&path, Device::Cpu).unwrap();
     let model = Model::load(&path).unwrap();
     let obs = states(300);
@@ -96,7 +86,8 @@ fn sac_forward_matches_tch_to_1e5() {
 
 #[test]
 fn breakdown_follows_equations_8_to_11() {
-    let model = Model::load(&fixture("pendulum-protosac-seed0.safetensors")).unwrap();
+    let _torch = torch_rng();
+    let model = Model::load(&fixture_model("pendulum-protosac-seed0.safetensors")).unwrap();
     let net = model.proto().unwrap();
     let s = [0.3f32, -0.95, 2.5];
     let e = explain(&model, "m", &s, None).unwrap();
@@ -157,22 +148,7 @@ fn car_states(n: usize) -> Vec<f32> {
 }
 
 fn options(algo: &str, dir: &Path, hp: &SacHyperparams, proto: &ProtoHyperparams) -> TrainOptions {
-    TrainOptions {
-        env_id: "MountainCarContinuous-v0".into(),
-        algo: algo.into(),
-        steps: 0,
-        seed: 0,
-        out_dir: dir.into(),
-        hyperparams: hp.clone(),
-        proto: proto.clone(),
-        device: Device::Cpu,
-        checkpoint_every: 0,
-        eval_freq: 0,
-        eval_episodes: 0,
-        resume: None,
-        stop: Arc::new(AtomicBool::new(false)),
-        record: RecordSpec::none(),
-    }
+    train_options("MountainCarContinuous-v0", algo, dir, hp, proto)
 }
 
 /// Saves `agent`, with the tensors named in `replace` replaced.
@@ -200,6 +176,7 @@ fn gsde_std_tch(phi: &Tensor, log_std: &Tensor, act_dim: i64) -> Vec<f32> {
 
 #[test]
 fn gsde_sac_is_explained_with_the_clipped_mean_it_acts_with() {
+    let _torch = torch_rng();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("sac-gsde.safetensors");
     tch::manual_seed(1);
@@ -257,6 +234,7 @@ fn gsde_sac_is_explained_with_the_clipped_mean_it_acts_with() {
 
 #[test]
 fn gsde_protosac_is_explained_with_the_noise_it_samples() {
+    let _torch = torch_rng();
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("proto-gsde.safetensors");
     tch::manual_seed(2);

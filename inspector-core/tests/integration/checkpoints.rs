@@ -1,6 +1,7 @@
 //! Checkpoint contract: save → load gives identical actions; damaged, foreign, wrong-version
 //! and wrong-algo files give an error that names the file and the problem.
 
+use crate::common::torch_rng;
 use inspector_core::checkpoint::{self, Architecture, CheckpointConfig, FORMAT_VERSION};
 use inspector_core::envs::make_env;
 use inspector_core::eval::{load_policy, Policy, SacPolicy};
@@ -57,6 +58,7 @@ fn save(dir: &Path, name: &str, agent: &SacAgent, config: &CheckpointConfig) -> 
 
 #[test]
 fn round_trip_gives_identical_actions() {
+    let _torch = torch_rng();
     let dir = tempfile::tempdir().unwrap();
     let (agent, config) = agent_and_config();
     let path = save(dir.path(), "a.safetensors", &agent, &config);
@@ -102,6 +104,7 @@ fn load_err(path: &Path) -> String {
 
 #[test]
 fn damaged_and_foreign_files_give_clear_errors() {
+    let _torch = torch_rng();
     let dir = tempfile::tempdir().unwrap();
     let (agent, config) = agent_and_config();
     let good = save(dir.path(), "good.safetensors", &agent, &config);
@@ -162,6 +165,7 @@ fn damaged_and_foreign_files_give_clear_errors() {
 
 #[test]
 fn atomic_write_leaves_no_temp_files() {
+    let _torch = torch_rng();
     let dir = tempfile::tempdir().unwrap();
     let (agent, config) = agent_and_config();
     save(dir.path(), "x.safetensors", &agent, &config);

@@ -1,6 +1,7 @@
 //! ProtoSAC end to end at tiny scale: the pipeline (not the learning curve). A few hundred
 //! steps with a short warm-up and frequent replacement, then the checkpoint contract.
 
+use crate::common::{torch_rng, train_options, values};
 use inspector_core::checkpoint;
 use inspector_core::eval::{evaluate, Policy, ProtoPolicy};
 use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
@@ -33,28 +34,9 @@ fn small() -> (SacHyperparams, ProtoHyperparams) {
     (hp, proto)
 }
 
-/// The options `checkpoint_config` needs to describe a Pendulum ProtoSAC agent saved in `dir`.
-fn checkpoint_options(dir: &std::path::Path, hp: &SacHyperparams, proto: &ProtoHyperparams) -> TrainOptions {
-    TrainOptions {
-        env_id: "Pendulum-v1".into(),
-        algo: "protosac".into(),
-        steps: 0,
-        seed: 0,
-        out_dir: dir.into(),
-        hyperparams: hp.clone(),
-        proto: proto.clone(),
-        device: Device::Cpu,
-        checkpoint_every: 0,
-        eval_freq: 0,
-        eval_episodes: 0,
-        resume: None,
-        stop: Arc::new(AtomicBool::new(false)),
-        record: RecordSpec::none(),
-    }
-}
-
 #[test]
 fn interpretable_tensors_reproduce_the_trained_actor() {
+    let _torch = torch_rng();
     tch::manual_seed(0);
     let (hp, proto) = small();
     let mut agent = ProtoSacAgent::new(3, 1, &hp, &proto, None, Device::Cpu).unwrap();
@@ -80,7 +62,7 @@ fn interpretable_tensors_reproduce_the_trained_actor() {
 
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("p.safetensors");
-    let opts = checkpoint_options(dir.path(), &hp, &proto);
+    let opts = train_options("Pendulum-v1", "protosac", dir.path(), &hp, &proto);
     let config = checkpoint_config(&opts, &agent, env.observation_space(), env.action_space(), 300, 1);
     checkpoint::save(&path, &agent.state_dict(Some(&rb)), &config).unwrap();
 
@@ -124,6 +106,7 @@ fn interpretable_tensors_reproduce_the_trained_actor() {
 
 #[test]
 fn training_run_logs_initialisation_and_replacement_and_evaluates() {
+    let _torch = torch_rng();
     let dir = tempfile::tempdir().unwrap();
     let (hp, proto) = small();
     let opts = TrainOptions {
@@ -184,14 +167,12 @@ fn warm_buffer(agent: &mut ProtoSacAgent, rng: &mut rand_chacha::ChaCha8Rng) -> 
     rb
 }
 
-fn values(t: &Tensor) -> Vec<f32> {
-    Vec::<f32>::try_from(t.detach().flatten(0, -1)).unwrap()
-}
 
 /// The paper's warm-up (section 4): τ learns, the prototypes and Gaussians wait; with
 /// `tau_in_warmup = false` τ waits too.
 #[test]
 fn tau_learns_in_the_warm_up_and_the_rest_of_the_actor_waits() {
+    let _torch = torch_rng();
     for tau_in_warmup in [true, false] {
         tch::manual_seed(3);
         let (hp, mut proto) = small();
@@ -221,6 +202,7 @@ fn tau_learns_in_the_warm_up_and_the_rest_of_the_actor_waits() {
 /// `optimizer.actor`, after the prototypes) continues the optimiser exactly.
 #[test]
 fn resume_reads_the_actor_optimiser_of_older_checkpoints() {
+    let _torch = torch_rng();
     tch::manual_seed(4);
     let (hp, proto) = small();
     let mut agent = ProtoSacAgent::new(3, 1, &hp, &proto, None, Device::Cpu).unwrap();
@@ -249,7 +231,7 @@ fn resume_reads_the_actor_optimiser_of_older_checkpoints() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("old.safetensors");
     let env = inspector_core::envs::make_env("Pendulum-v1").unwrap();
-    let opts = checkpoint_options(dir.path(), &hp, &proto);
+    let opts = train_options("Pendulum-v1", "protosac", dir.path(), &hp, &proto);
     let config = checkpoint_config(&opts, &agent, env.observation_space(), env.action_space(), 260, 1);
     checkpoint::save(&path, &old, &config).unwrap();
     let (_, t) = checkpoint::load(&path).unwrap();

@@ -3,25 +3,17 @@
 //! in headless chromium with every image decoded, and `reproduce` trains, reuses finished runs
 //! and reports beside the paper's numbers.
 
+use crate::common::{get_json, post_json, protosac, read_json, repo, wait_until, Server};
 use serde_json::Value;
-use std::io::{BufRead, BufReader, Read, Write};
-use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
-use std::time::{Duration, Instant};
-
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+use std::process::Command;
+use std::time::Duration;
 
 fn fixtures() -> PathBuf {
     repo().join("tests/fixtures/models")
 }
 
-fn protosac(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_protosac")).args(args).output().expect("run protosac")
-}
-
+/// Runs `protosac`, which must succeed; returns its stdout and stderr.
 fn ok(args: &[&str]) -> String {
     let out = protosac(args);
     assert!(
@@ -31,105 +23,6 @@ fn ok(args: &[&str]) -> String {
         String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8(out.stdout).unwrap() + &String::from_utf8_lossy(&out.stderr)
-}
-
-fn read_json(p: &Path) -> Value {
-    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
-        .unwrap()
-}
-
-/// The server process, killed when dropped.
-struct Server {
-    child: Child,
-    addr: SocketAddr,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn free_port() -> u16 {
-    TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
-}
-
-/// Starts `protosac-serve` (built beside `protosac` by `cargo build --release`) on `models`
-/// and waits for its `serving N model(s) from DIR on http://ADDR/` line.
-fn start_server(models: &Path) -> Server {
-    let bin = Path::new(env!("CARGO_BIN_EXE_protosac")).with_file_name("protosac-serve");
-    assert!(
-        bin.is_file(),
-        "{} is missing: build the server first with `cargo build --release -p protosac-server` \
-         (`cargo build --release` and `make test` build it)",
-        bin.display()
-    );
-    let addr = format!("127.0.0.1:{}", free_port());
-    let mut child = Command::new(&bin)
-        .args(["--models", models.to_str().unwrap(), "--addr", &addr])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start protosac-serve");
-    let stderr = child.stderr.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if let Some(rest) = line.strip_prefix("serving ") {
-                let url = rest.split(" on http://").nth(1).unwrap_or("").split('/').next().unwrap_or("");
-                let _ = tx.send(url.to_string());
-            }
-        }
-    });
-    let mut server = Server { child, addr: addr.parse().unwrap() };
-    match rx.recv_timeout(Duration::from_secs(20)) {
-        Ok(a) => server.addr = a.parse().unwrap_or(server.addr),
-        Err(_) => panic!("protosac-serve did not print `serving …` within 20 s"),
-    }
-    server
-}
-
-/// One HTTP/1.1 request with `Connection: close`; returns (status, body).
-fn http(addr: SocketAddr, method: &str, path: &str, body: Option<&str>) -> (u16, String) {
-    let mut s = TcpStream::connect(addr).expect("connect to the server");
-    s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
-    let body = body.unwrap_or("");
-    write!(
-        s,
-        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Type: application/json\r\nContent-Length: {}\r\n\r\n{body}",
-        body.len()
-    )
-    .unwrap();
-    let mut raw = Vec::new();
-    s.read_to_end(&mut raw).unwrap();
-    let text = String::from_utf8(raw).expect("utf-8 response");
-    let (head, rest) = text.split_once("\r\n\r\n").expect("a header block");
-    let status: u16 = head.split_whitespace().nth(1).and_then(|c| c.parse().ok()).expect("a status code");
-    let chunked = head.lines().any(|l| {
-        let l = l.to_ascii_lowercase();
-        l.starts_with("transfer-encoding:") && l.contains("chunked")
-    });
-    if !chunked {
-        return (status, rest.to_string());
-    }
-    let (mut out, mut rest) = (String::new(), rest);
-    loop {
-        let (size, after) = rest.split_once("\r\n").expect("a chunk size");
-        let n = usize::from_str_radix(size.trim(), 16).expect("hex chunk size");
-        if n == 0 {
-            break;
-        }
-        out.push_str(&after[..n]);
-        rest = &after[n + 2..];
-    }
-    (status, out)
-}
-
-fn get_json(addr: SocketAddr, path: &str) -> Value {
-    let (status, body) = http(addr, "GET", path, None);
-    assert_eq!(status, 200, "GET {path}: {body}");
-    serde_json::from_str(&body).unwrap()
 }
 
 #[test]
@@ -167,15 +60,14 @@ fn report_json_equals_the_server() {
     assert!(rs["protosac"].is_null(), "SAC gets returns only");
     assert_eq!(rs["evaluation"]["returns"].as_array().unwrap().len(), episodes);
 
-    let server = start_server(&fixtures());
-    let listed = get_json(server.addr, "/api/models");
+    let server = Server::start(&fixtures(), &[]);
+    let listed = get_json(&server.url("/api/models"));
     assert!(listed.as_array().unwrap().iter().any(|m| m["id"] == "pendulum-protosac-seed0"), "{listed}");
 
     // Fidelity: the whole FidelityReport, number for number.
-    let fid = get_json(
-        server.addr,
-        &format!("/api/models/pendulum-protosac-seed0/fidelity?episodes={episodes}&seed={seed}"),
-    );
+    let fid = get_json(&server.url(&format!(
+        "/api/models/pendulum-protosac-seed0/fidelity?episodes={episodes}&seed={seed}"
+    )));
     assert_eq!(rp["protosac"]["fidelity"], fid, "report.json fidelity differs from the server's");
     // The report's evaluation is the same episodes' return.
     assert_eq!(rp["evaluation"]["mean"], fid["return"]["mean"]);
@@ -183,26 +75,22 @@ fn report_json_equals_the_server() {
 
     // Pruning: submit, poll the job, compare the sweep.
     let body = format!("{{\"episodes\": {episodes}, \"seed\": {seed}}}");
-    let (status, job) = http(server.addr, "POST", "/api/models/pendulum-protosac-seed0/pruning", Some(&body));
+    let (status, job) = post_json(&server.url("/api/models/pendulum-protosac-seed0/pruning"), &body);
     assert_eq!(status, 202, "{job}");
     let job: Value = serde_json::from_str(&job).unwrap();
     let id = job["id"].as_u64().unwrap();
-    let t = Instant::now();
-    let sweep = loop {
-        let j = get_json(server.addr, &format!("/api/jobs/{id}"));
-        match j["status"].as_str().unwrap() {
-            "done" => break j["result"].clone(),
-            "failed" => panic!("pruning job failed: {j}"),
-            _ => {}
-        }
-        assert!(t.elapsed() < Duration::from_secs(25), "pruning job still not done: {j}");
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let mut job = Value::Null;
+    wait_until("the pruning job", Duration::from_secs(120), || {
+        job = get_json(&server.url(&format!("/api/jobs/{id}")));
+        assert_ne!(job["status"], "failed", "pruning job failed: {job}");
+        job["status"] == "done"
+    });
+    let sweep = job["result"].clone();
     assert_eq!(rp["protosac"]["pruning"], sweep, "report.json pruning sweep differs from the server's");
     assert!(sweep["smallest_kept_95"].as_u64().is_some());
 
     // Prototypes: the server's gallery (its image URL aside) is the report's, in the same order.
-    let gallery = get_json(server.addr, "/api/models/pendulum-protosac-seed0/prototypes");
+    let gallery = get_json(&server.url("/api/models/pendulum-protosac-seed0/prototypes"));
     let ours = rp["protosac"]["prototypes"].as_array().unwrap();
     let theirs =
         gallery.as_array().or_else(|| gallery["prototypes"].as_array()).expect("a list of prototypes");

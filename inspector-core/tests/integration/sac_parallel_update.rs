@@ -2,19 +2,14 @@
 //! `train/sac/parallel_update.rs`) against the autograd update: from the same weights, on the
 //! same batches, with the same noise, they must keep the same parameters, optimiser moments,
 //! α and losses; and one thread must give exactly what two give.
-//!
-//! Its own test binary: both tests seed torch's global generator, which tests running beside
-//! them in the same process would also draw from.
+//! The tests seed torch's global generator, so they hold `common::torch_rng` while they run.
 
+use crate::common::torch_rng;
 use inspector_core::checkpoint::TensorMap;
 use inspector_core::hyperparams::SacHyperparams;
 use inspector_core::train::{ReplayBuffer, SacAgent};
 use rand::{Rng, SeedableRng};
-use std::sync::Mutex;
 use tch::Device;
-
-/// The tests here take turns with torch's global generator.
-static TORCH_RNG: Mutex<()> = Mutex::new(());
 
 fn buffer(obs_dim: usize, act_dim: usize, n: usize, rng: &mut impl Rng) -> ReplayBuffer {
     let mut rb = ReplayBuffer::new(n, obs_dim, act_dim);
@@ -43,7 +38,7 @@ fn assert_first_moments_close(a: &SacAgent, b: &SacAgent) {
 
 #[test]
 fn parallel_update_matches_autograd() {
-    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _torch = torch_rng();
     // Polyak every second step, so both branches of the target update run.
     let hp = SacHyperparams {
         net_arch: vec![64, 64],
@@ -120,7 +115,7 @@ fn parallel_update_matches_autograd() {
 
 #[test]
 fn one_thread_equals_two() {
-    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _torch = torch_rng();
     let hp = SacHyperparams { net_arch: vec![32, 32], batch_size: 16, ..SacHyperparams::default() };
     let run = |threads: i32| {
         // The update's pool takes its size from this thread's torch setting.
@@ -144,7 +139,7 @@ fn one_thread_equals_two() {
 /// backward), not counted twice. They get identical gradients, so they stay tied.
 #[test]
 fn tied_critics_share_the_actor_gradient() {
-    let _turn = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _torch = torch_rng();
     let hp = SacHyperparams { net_arch: vec![32, 32], batch_size: 16, ..SacHyperparams::default() };
     tch::manual_seed(21);
     let template = SacAgent::new(3, 1, &hp, None, Device::Cpu).unwrap().state_dict();

@@ -1,7 +1,9 @@
 //! Shared-PW-Net distillation (`inspector_core::train::distill`, `protosac distill`): the losses
 //! against hand computations, the Gumbel-softmax slot assignment, the projection step, and a
 //! tiny distillation of the fixture SAC teacher read back by the torch-free explanation code.
+//! (`protosac distill` itself is tested with the binary's tests, cli/tests/integration.)
 
+use crate::common::{fixture_model, torch_rng, values};
 use inspector_core::checkpoint;
 use inspector_core::eval::{evaluate, load_policy};
 use inspector_core::explain::{self, fidelity, Model};
@@ -12,14 +14,11 @@ use inspector_core::train::distill::{
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::PathBuf;
 use tch::{Device, Kind, Tensor};
 
-const TEACHER: &str = "tests/fixtures/models/pendulum-sac-seed0.safetensors";
-
 fn teacher_path() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(TEACHER)
+    fixture_model("pendulum-sac-seed0.safetensors")
 }
 
 fn t2(v: &[f32], rows: i64, cols: i64) -> Tensor {
@@ -28,10 +27,6 @@ fn t2(v: &[f32], rows: i64, cols: i64) -> Tensor {
 
 fn close(a: f64, b: f64, tol: f64) {
     assert!((a - b).abs() < tol, "{a} vs {b}");
-}
-
-fn values(t: &Tensor) -> Vec<f32> {
-    Vec::<f32>::try_from(t.detach().flatten(0, -1)).unwrap()
 }
 
 fn tiny() -> DistillHyperparams {
@@ -50,6 +45,7 @@ fn tiny() -> DistillHyperparams {
 
 #[test]
 fn losses_match_hand_computations() {
+    let _torch = torch_rng();
     // Imitation: ((0.5 − 0.1)² + (−0.2 − 0.3)²) / 2.
     let l = imitation_loss(&t2(&[0.5, -0.2], 2, 1), &t2(&[0.1, 0.3], 2, 1));
     close(l.double_value(&[]), (0.16 + 0.25) / 2.0, 1e-7);
@@ -94,6 +90,7 @@ fn losses_match_hand_computations() {
 
 #[test]
 fn gumbel_slot_assignment() {
+    let _torch = torch_rng();
     let logits =
         t2(&[0.3, -0.2, 0.1, 0.0, 1.0, 0.5, -1.0, 0.2, 0.0, 0.0, 0.4, -0.3], 3, 4).set_requires_grad(true);
     // Deterministic with a seed; another seed gives other noise.
@@ -174,6 +171,7 @@ fn gumbel_slot_assignment() {
 
 #[test]
 fn projection_puts_prototypes_on_distinct_training_latents() {
+    let _torch = torch_rng();
     tch::manual_seed(0);
     let hp =
         DistillHyperparams { n_prototypes: 3, pool_size: 6, latent_dim: 4, ..DistillHyperparams::default() };
@@ -221,6 +219,7 @@ fn projection_puts_prototypes_on_distinct_training_latents() {
 
 #[test]
 fn collection_is_labelled_by_the_teacher_and_deterministic() {
+    let _torch = torch_rng();
     let teacher = Teacher::load(&teacher_path(), Device::Cpu).unwrap();
     let hp = DistillHyperparams { states: 300, ..DistillHyperparams::default() };
     let a = collect(&teacher, "Pendulum-v1", &hp, 1).unwrap();
@@ -240,6 +239,7 @@ fn collection_is_labelled_by_the_teacher_and_deterministic() {
 
 #[test]
 fn tiny_distillation_explains_like_protosac() {
+    let _torch = torch_rng();
     let dir = tempfile::tempdir().unwrap();
     let hp = tiny();
     let opts = DistillOptions {
@@ -362,73 +362,8 @@ fn tiny_distillation_explains_like_protosac() {
 }
 
 #[test]
-fn cli_distill_then_eval_and_inspect() {
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("spw");
-    let bin = env!("CARGO_BIN_EXE_protosac");
-    let teacher = teacher_path();
-    #[rustfmt::skip]
-    let run = Command::new(bin)
-        .args(["distill", "--teacher", teacher.to_str().unwrap(), "--out", out.to_str().unwrap(),
-               "--states", "300", "--epochs", "2", "--prototypes", "3", "--seed", "1",
-               "--hp", "head_epochs=1", "--hp", "latent_dim=4", "--eval-episodes", "1"])
-        .output()
-        .unwrap();
-    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    let stdout = String::from_utf8_lossy(&run.stdout);
-    assert!(stdout.contains("imitation MSE") && stdout.contains("fidelity"), "{stdout}");
-    let model = out.join("agent.safetensors");
-    let eval = Command::new(bin)
-        .args(["eval", "--model", model.to_str().unwrap(), "--episodes", "1"])
-        .output()
-        .unwrap();
-    assert!(eval.status.success(), "{}", String::from_utf8_lossy(&eval.stderr));
-    assert!(String::from_utf8_lossy(&eval.stdout).contains("shared_pw_net"));
-    let inspect = Command::new(bin).args(["inspect", "--model", model.to_str().unwrap()]).output().unwrap();
-    let json: serde_json::Value = serde_json::from_slice(&inspect.stdout).unwrap();
-    assert_eq!(json["config"]["distill"]["hyperparams"]["pool_size"], 6);
-    assert_eq!(json["tensors"]["actor.prototypes"], serde_json::json!([3, 4]));
-
-    // Bad settings: one clear line.
-    let bad = Command::new(bin)
-        .args([
-            "distill",
-            "--teacher",
-            teacher.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--hp",
-            "nope=1",
-        ])
-        .output()
-        .unwrap();
-    assert!(!bad.status.success());
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("unknown distillation key `nope`"));
-    // A ProtoSAC checkpoint is no teacher.
-    let proto = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../tests/fixtures/models/pendulum-protosac-seed0.safetensors");
-    let bad = Command::new(bin)
-        .args([
-            "distill",
-            "--teacher",
-            proto.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-            "--states",
-            "300",
-        ])
-        .output()
-        .unwrap();
-    assert!(!bad.status.success());
-    assert!(
-        String::from_utf8_lossy(&bad.stderr).contains("expected sac"),
-        "{}",
-        String::from_utf8_lossy(&bad.stderr)
-    );
-}
-
-#[test]
 fn the_mixture_variant_is_exported_under_its_own_name() {
+    let _torch = torch_rng();
     let dir = tempfile::tempdir().unwrap();
     let hp = DistillHyperparams {
         prediction_layer: inspector_core::train::distill::PredictionLayer::Mixture,

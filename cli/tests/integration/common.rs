@@ -1,0 +1,212 @@
+//! Helpers shared by the `protosac` binary's integration tests: running the binary, the
+//! workspace's fixtures and scripts, the managed venv, one HTTP client (ureq), and a real
+//! `protosac-serve` that binds `127.0.0.1:0` and says in its log which port it got.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::sync::{mpsc, Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// The workspace root (fixtures, scripts and browser checks live there).
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// A checkpoint of tests/fixtures/models.
+pub fn fixture_model(file: &str) -> PathBuf {
+    repo().join("tests/fixtures/models").join(file)
+}
+
+/// A file of scripts/.
+pub fn script(file: &str) -> PathBuf {
+    repo().join("scripts").join(file)
+}
+
+/// The managed venv (`make setup-test` provisions it; tests only read it).
+pub fn venv() -> PathBuf {
+    std::env::var_os("PROTOSAC_VENV")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/protosac/torch-2.13.0"))
+}
+
+/// A program of the venv; `CI` keeps the rerun CLI's usage analytics off.
+pub fn venv_command(program: &str) -> Command {
+    let path = venv().join("bin").join(program);
+    assert!(path.exists(), "{} is missing: run `make setup-test`", path.display());
+    let mut c = Command::new(path);
+    c.env("CI", "1");
+    c
+}
+
+/// The `protosac` binary under test.
+pub fn protosac_command() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_protosac"))
+}
+
+pub fn protosac(args: &[&str]) -> Output {
+    protosac_command().args(args).output().expect("run protosac")
+}
+
+/// Runs a command that must succeed; returns its stdout.
+pub fn ok(args: &[&str]) -> String {
+    let out = protosac(args);
+    assert!(
+        out.status.success(),
+        "protosac {args:?} failed:\n{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// Runs a command that must fail; returns its stderr, which must be one `error:` line.
+pub fn fails(args: &[&str]) -> String {
+    let out = protosac(args);
+    assert!(!out.status.success(), "protosac {args:?} should fail");
+    let err = String::from_utf8(out.stderr).unwrap();
+    assert!(err.starts_with("error"), "{err}");
+    assert_eq!(err.trim_end().lines().count(), 1, "one clear line expected, got: {err}");
+    err
+}
+
+pub fn read_json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
+        .unwrap()
+}
+
+/// Element-wise |a − b| ≤ tol, lengths equal.
+pub fn close(a: &[f32], b: &[f32], tol: f32, what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    for (k, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!((x - y).abs() <= tol, "{what}[{k}]: {x} vs {y}");
+    }
+}
+
+/// Waits for `done` with a generous deadline (2 shared cores: never a fixed sleep).
+pub fn wait_until(what: &str, deadline: Duration, mut done: impl FnMut() -> bool) {
+    let t = Instant::now();
+    while !done() {
+        assert!(t.elapsed() < deadline, "{what}: not within {deadline:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// A child process, killed when dropped.
+pub struct Kill(pub Child);
+
+impl Drop for Kill {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+impl Kill {
+    /// Waits for the process to exit on its own, failing after `deadline`.
+    pub fn wait_exit(&mut self, what: &str, deadline: Duration) -> ExitStatus {
+        let t = Instant::now();
+        loop {
+            if let Some(s) = self.0.try_wait().unwrap() {
+                return s;
+            }
+            assert!(t.elapsed() < deadline, "{what}: did not exit within {deadline:?}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+/// One HTTP client for every test: statuses are values, not errors.
+pub fn http() -> ureq::Agent {
+    ureq::Agent::config_builder().http_status_as_error(false).build().into()
+}
+
+/// GET `url`: (status, body); (0, "") when the server cannot be reached.
+pub fn get(url: &str) -> (u16, String) {
+    match http().get(url).call() {
+        Ok(mut r) => (r.status().as_u16(), r.body_mut().read_to_string().unwrap_or_default()),
+        Err(_) => (0, String::new()),
+    }
+}
+
+/// POST a JSON body to `url`: (status, body).
+pub fn post_json(url: &str, body: &str) -> (u16, String) {
+    let mut r = http()
+        .post(url)
+        .header("content-type", "application/json")
+        .send(body.as_bytes())
+        .unwrap_or_else(|e| panic!("POST {url}: {e}"));
+    (r.status().as_u16(), r.body_mut().read_to_string().unwrap_or_default())
+}
+
+/// GET `url`, which must answer 200 with JSON.
+pub fn get_json(url: &str) -> serde_json::Value {
+    let (status, body) = get(url);
+    assert_eq!(status, 200, "GET {url}: {body}");
+    serde_json::from_str(&body).unwrap()
+}
+
+/// A real `protosac-serve` (built beside `protosac`), killed when dropped. It binds
+/// `127.0.0.1:0`; the port comes from its `serving … on http://ADDR/` line, so no port number
+/// is ever guessed and reused.
+pub struct Server {
+    pub process: Kill,
+    /// `http://127.0.0.1:PORT`
+    pub base: String,
+    log: Arc<Mutex<String>>,
+}
+
+impl Server {
+    pub fn start(models: &Path, extra: &[&str]) -> Server {
+        let bin = Path::new(env!("CARGO_BIN_EXE_protosac")).with_file_name("protosac-serve");
+        assert!(
+            bin.is_file(),
+            "{} is missing: `cargo build --release` (and `make test`) build it",
+            bin.display()
+        );
+        let mut child = Command::new(&bin)
+            .args(["--models", models.to_str().unwrap(), "--addr", "127.0.0.1:0"])
+            .args(extra)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("start protosac-serve");
+        let stderr = child.stderr.take().unwrap();
+        let log = Arc::new(Mutex::new(String::new()));
+        let (tx, rx) = mpsc::channel();
+        let sink = log.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+                if let Some(addr) = served_addr(&line) {
+                    let _ = tx.send(addr);
+                }
+                let mut log = sink.lock().unwrap();
+                log.push_str(&line);
+                log.push('\n');
+            }
+        });
+        let process = Kill(child);
+        let addr = match rx.recv_timeout(Duration::from_secs(60)) {
+            Ok(a) => a,
+            Err(_) => panic!("protosac-serve did not print `serving … on http://…` within 60 s:\n{}", log.lock().unwrap()),
+        };
+        Server { process, base: format!("http://{addr}"), log }
+    }
+
+    /// `base` + `path`.
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    /// Everything the server wrote to stderr so far.
+    pub fn log(&self) -> String {
+        self.log.lock().unwrap().clone()
+    }
+}
+
+/// `serving N model(s) from DIR on http://ADDR/ (…)` → `ADDR`.
+fn served_addr(line: &str) -> Option<String> {
+    let rest = line.strip_prefix("serving ")?;
+    let url = rest.split(" on http://").nth(1)?;
+    Some(url.split('/').next()?.to_string())
+}

@@ -1,0 +1,13 @@
+//! The `protosac` binary's integration tests, one test binary (as ripgrep does): each module
+//! drives the real binary (and, where it says so, a real `protosac-serve`), and `common` holds
+//! the helpers they share.
+
+mod common;
+
+mod cli;
+mod distill;
+mod image_obs;
+mod numpy_reference;
+mod recordings;
+mod report;
+mod server_live;
