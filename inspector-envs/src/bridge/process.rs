@@ -112,7 +112,10 @@ impl Worker {
         if kill {
             let _ = self.child.kill();
         }
-        let deadline = Instant::now() + Duration::from_millis(1000);
+        // Deadlines, not delays: a dead process is reaped and its stderr drained within
+        // milliseconds; the margins are for a loaded machine, so the message keeps the exit
+        // status and the traceback there too.
+        let deadline = Instant::now() + Duration::from_secs(5);
         let status = loop {
             match self.child.try_wait() {
                 Ok(Some(s)) => break Some(s),
@@ -121,7 +124,7 @@ impl Worker {
             }
         };
         // Let the stderr reader drain what the process wrote before it went.
-        let deadline = Instant::now() + Duration::from_millis(500);
+        let deadline = Instant::now() + Duration::from_secs(5);
         while !self.stderr_done.load(Ordering::SeqCst) && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(5));
         }

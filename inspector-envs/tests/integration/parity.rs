@@ -2,9 +2,9 @@
 //! `make_env` + `set_state` + `step`, and observations and rewards must agree within 1e-5 and
 //! the terminated/truncated flags exactly, at every step.
 
-mod common;
-
 use inspector_envs::make_env;
+
+use crate::common::{self, max_abs_diff};
 
 const TOL: f64 = 1e-5;
 
@@ -84,9 +84,4 @@ fn fixture_covers_the_edge_cases() {
     assert!(by_env(mc).any(|c| c.obs.iter().any(|o| o[0] == -1.2 && o[1] == 0.0)));
     assert!(by_env(mc).any(|c| c.obs.iter().any(|o| o[0] == 0.6)));
     assert!(by_env(mc).any(|c| c.obs.iter().any(|o| o[1] == 0.07)));
-}
-
-fn max_abs_diff(a: &[f32], b: &[f32]) -> f64 {
-    assert_eq!(a.len(), b.len(), "observation lengths differ");
-    a.iter().zip(b).map(|(&x, &y)| (x as f64 - y as f64).abs()).fold(0.0, f64::max)
 }

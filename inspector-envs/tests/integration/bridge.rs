@@ -2,7 +2,6 @@
 //! managed venv with `gymnasium[mujoco,box2d]==1.4.0`; without it they fail and say so (run
 //! `make setup-test`), they are never skipped.
 
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use inspector_envs::bridge::{venv_dir, without_build_shim, BridgeOptions, GymBridge, GymEnv};
@@ -10,34 +9,9 @@ use inspector_envs::{make_env, Env, EnvError};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+use crate::common::{max_abs_diff, process_gone, require_bridge, wait_until};
+
 const TOL: f64 = 1e-5;
-
-/// Fails (once, clearly) when the venv cannot run the bridge's envs.
-fn require_bridge() {
-    static CHECK: OnceLock<Result<(), String>> = OnceLock::new();
-    let r = CHECK.get_or_init(|| {
-        let py = BridgeOptions::default().python;
-        let out = std::process::Command::new(&py)
-            .args(["-c", "import gymnasium, mujoco, Box2D; assert gymnasium.__version__ == '1.4.0'"])
-            .output();
-        match out {
-            Ok(o) if o.status.success() => Ok(()),
-            Ok(o) => Err(String::from_utf8_lossy(&o.stderr).into_owned()),
-            Err(e) => Err(format!("{}: {e}", py.display())),
-        }
-    });
-    if let Err(e) = r {
-        panic!(
-            "the Gymnasium bridge needs gymnasium[mujoco,box2d]==1.4.0 in {}: run `make setup-test`\n{e}",
-            venv_dir().display()
-        );
-    }
-}
-
-fn max_abs_diff(a: &[f32], b: &[f32]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (*x as f64 - *y as f64).abs()).fold(0.0, f64::max)
-}
 
 #[test]
 fn native_and_bridged_pendulum_agree() {
@@ -120,14 +94,15 @@ fn a_raising_worker_gives_its_traceback_and_stays_usable() {
 #[test]
 fn a_crashed_worker_gives_a_clear_error_never_a_hang() {
     require_bridge();
-    // Killed from outside.
-    let mut b = GymBridge::spawn("Pendulum-v1", 1).unwrap();
+    // Killed from outside. The timeout is long, so an error that waited for it (a hang) reads
+    // "did not answer" and fails here whatever the machine's speed.
+    let opts = BridgeOptions { timeout: Duration::from_secs(600), ..BridgeOptions::default() };
+    let mut b = GymBridge::spawn_with("Pendulum-v1", 1, &opts).unwrap();
     b.reset(&[Some(0)]).unwrap();
     let pid = b.worker_pid();
     assert!(std::process::Command::new("kill").args(["-9", &pid.to_string()]).status().unwrap().success());
-    let t = Instant::now();
     let e = b.step(&[vec![0.0]]).unwrap_err().to_string();
-    assert!(t.elapsed() < Duration::from_secs(5));
+    assert!(!e.contains("did not answer"), "the death was seen only at the timeout: {e}");
     assert!(e.contains(&format!("pid {pid}")) && (e.contains("exited") || e.contains("signal")), "{e}");
     assert!(e.contains("Gymnasium bridge (Pendulum-v1)"), "{e}");
     println!("killed worker: {e}");
@@ -165,34 +140,25 @@ fn a_hanging_worker_times_out_and_is_killed() {
     let t = Instant::now();
     let e = b.debug(1).unwrap_err().to_string();
     let waited = t.elapsed();
-    println!("hung worker: {e}");
-    assert!(waited >= Duration::from_secs(2) && waited < Duration::from_secs(6), "{waited:?}");
+    println!("hung worker: {e} (after {waited:?})");
+    // At least the timeout; the upper bound only says it did not hang on (the kill and the
+    // reaping after it take well under a second on an idle machine).
+    assert!(waited >= Duration::from_secs(2) && waited < Duration::from_secs(60), "{waited:?}");
     assert!(e.contains("did not answer `debug` within 2.0 s") && e.contains("killed"), "{e}");
-    let alive = std::process::Command::new("kill")
-        .args(["-0", &pid.to_string()])
-        .stderr(std::process::Stdio::null())
-        .status()
-        .unwrap()
-        .success();
-    assert!(!alive, "the hung worker was killed");
+    assert!(
+        wait_until(Duration::from_secs(30), || process_gone(pid)),
+        "the hung worker {pid} was not killed"
+    );
 }
 
 #[test]
 fn the_worker_exits_when_its_parent_lets_go() {
     require_bridge();
     let b = GymBridge::spawn("Pendulum-v1", 1).unwrap();
-    let pid = b.worker_pid().to_string();
+    let pid = b.worker_pid();
     drop(b);
-    let gone = (0..100).any(|_| {
-        std::thread::sleep(Duration::from_millis(20));
-        !std::process::Command::new("kill")
-            .args(["-0", &pid])
-            .stderr(std::process::Stdio::null())
-            .status()
-            .unwrap()
-            .success()
-    });
-    assert!(gone, "worker {pid} still running after its bridge was dropped");
+    let gone = wait_until(Duration::from_secs(30), || process_gone(pid));
+    assert!(gone, "worker {pid} still running 30 s after its bridge was dropped");
 }
 
 #[test]
@@ -281,35 +247,44 @@ fn mujoco_and_box2d_state_restoration() {
 #[test]
 fn the_worker_exits_when_its_parent_process_dies() {
     require_bridge();
-    // The worker's parent is a shell that exits after 0.3 s while the worker's stdin (this
-    // test's pipe) stays open: only the worker's parent watch can end it.
+    // The worker's parent is a shell that exits once the test creates `go`, while the worker's
+    // stdin (this test's pipe) stays open: only the worker's parent watch can end it. `go`
+    // comes after the worker has answered a request, so its watch is running by then (a shell
+    // that died earlier would leave the worker nothing to notice).
     let opts = BridgeOptions::default();
+    let dir = tempfile::tempdir().unwrap();
+    let go = dir.path().join("go");
     let mut sh = std::process::Command::new("sh")
         .arg("-c")
-        .arg(format!("\"{}\" -u \"{}\" & echo $!; sleep 0.3", opts.python.display(), opts.script.display()))
+        .arg(format!(
+            // Non-interactive sh gives a background job /dev/null as stdin unless told.
+            "exec 3<&0; \"{}\" -u \"{}\" <&3 3<&- & echo $!; i=0; while [ ! -e \"{}\" ] && [ $i -lt 3000 ]; do sleep 0.02; i=$((i+1)); done",
+            opts.python.display(),
+            opts.script.display(),
+            go.display()
+        ))
         .stdin(std::process::Stdio::piped())
         .stdout(std::process::Stdio::piped())
         .spawn()
         .unwrap();
+    let mut out = std::io::BufReader::new(sh.stdout.take().unwrap());
     let mut line = String::new();
-    std::io::BufRead::read_line(&mut std::io::BufReader::new(sh.stdout.take().unwrap()), &mut line).unwrap();
-    let pid = line.trim().to_string();
-    assert!(pid.parse::<u32>().is_ok(), "{line}");
+    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
+    let pid: u32 = line.trim().parse().unwrap_or_else(|_| panic!("not a pid: {line:?}"));
+    // Any one-byte request gets an answer ("hello must come first") from the request loop.
+    let mut stdin = sh.stdin.take().unwrap();
+    std::io::Write::write_all(&mut stdin, &[1, 0, 0, 0, 0]).unwrap();
+    let mut head = [0u8; 4];
+    std::io::Read::read_exact(&mut out, &mut head).unwrap();
+    let mut reply = vec![0u8; u32::from_le_bytes(head) as usize];
+    std::io::Read::read_exact(&mut out, &mut reply).unwrap();
+    assert_eq!(reply.first(), Some(&1), "an error reply to an empty request");
+    std::fs::write(&go, b"").unwrap();
     sh.wait().unwrap();
-    let alive = |pid: &str| {
-        std::process::Command::new("kill")
-            .args(["-0", pid])
-            .stderr(std::process::Stdio::null())
-            .status()
-            .unwrap()
-            .success()
-    };
-    let gone = (0..150).any(|_| {
-        std::thread::sleep(Duration::from_millis(20));
-        !alive(&pid)
-    });
-    assert!(gone, "worker {pid} outlived its parent by 3 s");
-    drop(sh.stdin.take());
+    // The watch looks once a second.
+    let gone = wait_until(Duration::from_secs(30), || process_gone(pid));
+    assert!(gone, "worker {pid} outlived its parent by 30 s");
+    drop(stdin);
 }
 
 /// The README's setup installs the bridge from scripts/requirements (Gymnasium's declared

@@ -120,22 +120,37 @@ fn bad_states_and_observations_are_errors() {
         assert!(env.set_state(&[1.0]).unwrap_err().to_string().contains(id));
     }
     // Non-native ids go to the Gymnasium bridge: an id Gymnasium lacks is still unknown
-    // (CartPole-v1 exists there but has Discrete actions: see tests/bridge.rs).
+    // (CartPole-v1 exists there but has Discrete actions: see bridge.rs).
     assert!(matches!(make_env("CartPole-v9"), Err(EnvError::UnknownEnv(_))));
 }
 
 #[test]
 fn step_never_panics_on_odd_actions() {
     for id in NATIVE_ENV_IDS {
+        // Each odd action moves the env exactly as the well-formed action it stands for moves
+        // a twin from the same start: a missing component is 0, extra ones are ignored, and
+        // out-of-bounds values (even infinite ones) clip to the bounds.
         let mut env = make_env(id).unwrap();
-        env.reset(Some(0));
-        env.step(&[]);
-        env.step(&[0.1, 5.0, -3.0]);
-        env.step(&[f32::MAX]);
-        env.step(&[f32::NEG_INFINITY]);
-        // Extreme but finite states render without panicking.
-        env.render_state(&[1e300, -1e300]).unwrap();
-        env.render_state(&[-1e6, 0.0]).unwrap();
+        let mut twin = make_env(id).unwrap();
+        assert_eq!(env.reset(Some(0)), twin.reset(Some(0)), "{id}");
+        let (low, high) = (env.action_space().low[0], env.action_space().high[0]);
+        let cases: [(&[f32], f32); 4] =
+            [(&[], 0.0), (&[0.1, 5.0, -3.0], 0.1), (&[f32::MAX], high), (&[f32::NEG_INFINITY], low)];
+        for (odd, same) in cases {
+            let (s, want) = (env.step(odd), twin.step(&[same]));
+            assert_eq!(s.obs, want.obs, "{id}: {odd:?} vs [{same}]");
+            assert_eq!((s.terminated, s.truncated), (want.terminated, want.truncated), "{id}: {odd:?}");
+            assert!(s.obs.iter().all(|o| o.is_finite()), "{id}: {odd:?} gave {:?}", s.obs);
+            // The reward's action cost is Gymnasium's, on the unclipped action (MountainCar).
+            if odd.len() != 1 || odd[0].is_finite() {
+                assert!(s.reward.is_finite(), "{id}: {odd:?} reward {}", s.reward);
+            }
+        }
+        // Extreme but finite states render without panicking, at the env's frame size.
+        let size = |img: &inspector_envs::RgbImage| (img.width, img.height, img.data.len());
+        let normal = size(&env.render_state(&[0.0, 0.0]).unwrap());
+        assert_eq!(size(&env.render_state(&[1e300, -1e300]).unwrap()), normal, "{id}");
+        assert_eq!(size(&env.render_state(&[-1e6, 0.0]).unwrap()), normal, "{id}");
     }
 }
 

@@ -9,10 +9,10 @@
 //!
 //! Set `INSPECTOR_RENDER_DUMP=/some/dir` to write the native frames there for inspection.
 
-mod common;
-
 use inspector_envs::pendulum::Pendulum;
 use inspector_envs::{make_env, RgbImage};
+
+use crate::common;
 
 /// Bound on the whole-image mean absolute difference, per channel (0..255).
 const MAX_MEAN_DIFF: f64 = 0.5;
