@@ -89,7 +89,7 @@ impl AppState {
 /// The application: routes, then (inside out) route tagging, auth, limits, timeout, metrics.
 pub fn app(state: AppState) -> Router {
     use routes::{explain, models, ops, runs};
-    Router::new()
+    let router = Router::new()
         .route("/", get(ops::index))
         .route("/healthz", get(ops::healthz))
         .route("/readyz", get(ops::readyz))
@@ -112,8 +112,8 @@ pub fn app(state: AppState) -> Router {
         .method_not_allowed_fallback(ops::method_not_allowed)
         .layer(middleware::from_fn_with_state(state.clone(), auth::require_token))
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
-        .layer(middleware::from_fn(ops::limit_uri))
-        .layer(middleware::from_fn(ops::timeout))
+        .layer(middleware::from_fn(ops::limit_uri));
+    ops::with_timeout(router, REQUEST_TIMEOUT)
         .layer(middleware::from_fn_with_state(state.metrics.clone(), metrics::track))
         .with_state(state)
 }

@@ -5,6 +5,7 @@
 //! a deleted file is dropped. Readers take a snapshot (`Arc`) and never wait for a load.
 
 use inspector_explain::breakdown_json::JsonExplainer;
+use inspector_explain::report::model_id;
 use inspector_explain::Model;
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
@@ -47,14 +48,6 @@ pub struct Registry {
     pub dir: PathBuf,
     inner: RwLock<Arc<Snapshot>>,
     scans: std::sync::atomic::AtomicU64,
-}
-
-/// The model id of a file: its path under the models directory without `.safetensors`,
-/// components joined by `:` (e.g. `demo:agent`, `demo:checkpoints:step_30000`), so an id is one
-/// URL path segment and never names a file by itself.
-pub fn id_for(rel: &Path) -> String {
-    let s = rel.with_extension("");
-    s.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect::<Vec<_>>().join(":")
 }
 
 /// Whether `id` could be a model id at all (ids come from file names; ASCII letters, digits and
@@ -130,7 +123,9 @@ impl Registry {
         let mut seen: HashSet<String> = HashSet::new();
         for (path, st) in scan(&self.dir) {
             let rel = path.strip_prefix(&self.dir).unwrap_or(&path).to_path_buf();
-            let id = id_for(&rel);
+            // Its path under the directory without `.safetensors`, joined by `:` (e.g.
+            // `demo:checkpoints:step_30000`): one URL path segment that never names a file.
+            let id = model_id(&path, Some(&self.dir));
             if !plausible_id(&id) {
                 let file = rel.to_string_lossy().into_owned();
                 let error =

@@ -2,10 +2,10 @@
 
 use super::model;
 use crate::error::{ApiError, ApiResult};
-use crate::params::{parse_state, Params};
+use crate::params::{check_range, NoParams, Query, StateParam};
 use crate::{AppState, MAX_BATCH};
 use axum::extract::rejection::JsonRejection;
-use axum::extract::{Path, RawQuery, State};
+use axum::extract::{Path, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
@@ -42,16 +42,26 @@ fn top_of(p: Option<u64>, n: usize) -> ApiResult<Option<usize>> {
     }
 }
 
-pub async fn explain_get(State(state): State<AppState>, RawQuery(q): RawQuery) -> ApiResult<Response> {
-    let p = Params::parse(q.as_deref(), &["state", "model", "top"])?;
-    let s = parse_state(p.required("state")?)?;
-    let l = pick(&state, p.str("model"))?;
-    let top = match p.str("top") {
-        Some(_) => top_of(Some(p.int("top", 0, 0, 1 << 20)?), l.model.n_prototypes())?,
+/// `GET /explain?state=…[&model=…][&top=…]`.
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExplainQuery {
+    state: StateParam,
+    model: Option<String>,
+    top: Option<u64>,
+}
+
+pub async fn explain_get(
+    State(state): State<AppState>,
+    Query(q): Query<ExplainQuery>,
+) -> ApiResult<Response> {
+    let l = pick(&state, q.model.as_deref())?;
+    let top = match q.top {
+        Some(t) => top_of(Some(check_range(t, "top", 0, 1 << 20)?), l.model.n_prototypes())?,
         None => None,
     };
     let mut body = Vec::with_capacity(8 << 10);
-    l.json.write(&l.model, &l.id, &s, top, &mut body)?;
+    l.json.write(&l.model, &l.id, &q.state.0, top, &mut body)?;
     Ok(([(header::CONTENT_TYPE, "application/json")], body).into_response())
 }
 
@@ -66,10 +76,9 @@ pub struct BatchRequest {
 pub async fn explain_batch(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    RawQuery(q): RawQuery,
+    _: Query<NoParams>,
     body: Result<Json<BatchRequest>, JsonRejection>,
 ) -> ApiResult<Json<Vec<Explanation>>> {
-    Params::parse(q.as_deref(), &[])?;
     let l = model(&state, &id)?;
     let Json(req) = body?;
     if req.states.is_empty() {

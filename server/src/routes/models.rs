@@ -2,10 +2,10 @@
 
 use super::{model, proto_model, svg};
 use crate::error::{ApiError, ApiResult};
-use crate::params::{parse_int, Params};
+use crate::params::{check_range, parse_int, NoParams, Query};
 use crate::registry::Loaded;
 use crate::AppState;
-use axum::extract::{Path, RawQuery, State};
+use axum::extract::{Path, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
@@ -53,11 +53,7 @@ pub fn summary(l: &Loaded) -> ModelSummary {
     }
 }
 
-pub async fn list(
-    State(state): State<AppState>,
-    RawQuery(q): RawQuery,
-) -> ApiResult<Json<Vec<ModelSummary>>> {
-    Params::parse(q.as_deref(), &[])?;
+pub async fn list(State(state): State<AppState>, _: Query<NoParams>) -> ApiResult<Json<Vec<ModelSummary>>> {
     Ok(Json(state.registry.list().iter().map(|l| summary(l)).collect()))
 }
 
@@ -65,9 +61,8 @@ pub async fn list(
 pub async fn config(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    RawQuery(q): RawQuery,
+    _: Query<NoParams>,
 ) -> ApiResult<Json<serde_json::Value>> {
-    Params::parse(q.as_deref(), &[])?;
     let l = model(&state, &id)?;
     let mut v = serde_json::to_value(summary(&l)).map_err(|e| ApiError::Internal(e.to_string()))?;
     v["config"] = l.model.config.clone();
@@ -91,12 +86,18 @@ pub struct PrototypeEntry {
 pub async fn prototypes(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    RawQuery(q): RawQuery,
+    Query(q): Query<PrototypesQuery>,
 ) -> ApiResult<Json<Vec<PrototypeEntry>>> {
-    let p = Params::parse(q.as_deref(), &["top"])?;
     let l = proto_model(&state, &id)?;
     let n = l.model.n_prototypes() as u64;
-    let top = p.int("top", n, 1, 1 << 20)?.min(n) as usize;
+    let top = check_range(q.top.unwrap_or(n), "top", 1, 1 << 20)?.min(n) as usize;
+/// `?top=K`: the K most important prototypes (default all).
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PrototypesQuery {
+    top: Option<u64>,
+}
+
     let cards = gallery::gallery(&l.model, Some(top))?;
     let out = cards
         .into_iter()
@@ -130,9 +131,8 @@ fn prototype_index(l: &Loaded, raw: &str) -> ApiResult<usize> {
 pub async fn state_png(
     State(state): State<AppState>,
     Path((id, i)): Path<(String, String)>,
-    RawQuery(q): RawQuery,
+    _: Query<NoParams>,
 ) -> ApiResult<Response> {
-    Params::parse(q.as_deref(), &[])?;
     let l = proto_model(&state, &id)?;
     let i = prototype_index(&l, &i)?;
     let key = (l.id.clone(), l.version, i);
@@ -160,9 +160,8 @@ pub async fn state_png(
 pub async fn gaussian_svg(
     State(state): State<AppState>,
     Path((id, i)): Path<(String, String)>,
-    RawQuery(q): RawQuery,
+    _: Query<NoParams>,
 ) -> ApiResult<Response> {
-    Params::parse(q.as_deref(), &[])?;
     let l = proto_model(&state, &id)?;
     let i = prototype_index(&l, &i)?;
     let net = l.model.proto().expect("checked by proto_model");
@@ -182,9 +181,8 @@ pub async fn gaussian_svg(
 pub async fn tau_svg(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    RawQuery(q): RawQuery,
+    _: Query<NoParams>,
 ) -> ApiResult<Response> {
-    Params::parse(q.as_deref(), &[])?;
     let l = proto_model(&state, &id)?;
     Ok(svg(plots::importance_svg(l.model.proto().expect("checked by proto_model"))))
 }

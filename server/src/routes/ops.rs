@@ -1,13 +1,16 @@
 //! Operational routes and cross-cutting middleware: the dashboard page, health, readiness,
-//! metrics, the OpenAPI document, 404/405 fallbacks, the URI length limit and the timeout.
+//! metrics, the OpenAPI document, 404/405 fallbacks, the URI length limit and the timeout's
+//! JSON error.
 
 use crate::error::ApiError;
-use crate::{AppState, MAX_URI_BYTES, REQUEST_TIMEOUT};
+use crate::{AppState, MAX_URI_BYTES};
 use axum::extract::{Request, State};
 use axum::http::{header, StatusCode};
-use axum::middleware::Next;
+use axum::middleware::{self, Next};
 use axum::response::{Html, IntoResponse, Response};
-use axum::Json;
+use axum::{Json, Router};
+use std::time::Duration;
+use tower_http::timeout::TimeoutLayer;
 
 /// The dashboard, compiled into the binary so the server is one file.
 const INDEX_HTML: &str = include_str!("../../../web/index.html");
@@ -64,7 +67,9 @@ fn truncate(s: &str) -> String {
     }
 }
 
-/// 414 for URIs beyond [`MAX_URI_BYTES`].
+/// 414 for URIs beyond [`MAX_URI_BYTES`]. A small middleware of our own: tower-http's `limit`
+/// bounds request bodies only (axum's `DefaultBodyLimit` does that here, with the JSON error
+/// through the extractors), and hyper's own URI limit is far larger and answers without a body.
 pub async fn limit_uri(req: Request, next: Next) -> Response {
     let len = req.uri().path().len() + req.uri().query().map(|q| q.len() + 1).unwrap_or(0);
     if len > MAX_URI_BYTES {
@@ -80,14 +85,44 @@ pub async fn limit_uri(req: Request, next: Next) -> Response {
     next.run(req).await
 }
 
-/// 408 when a request takes longer than [`REQUEST_TIMEOUT`].
-pub async fn timeout(req: Request, next: Next) -> Response {
-    match tokio::time::timeout(REQUEST_TIMEOUT, next.run(req)).await {
-        Ok(res) => res,
-        Err(_) => ApiError::Status(
-            StatusCode::REQUEST_TIMEOUT,
-            format!("the request took longer than {} s", REQUEST_TIMEOUT.as_secs()),
-        )
-        .into_response(),
+/// 408 when a request takes longer than `limit`: tower-http's timeout, whose own 408 has an
+/// empty body, with that response given the crate's JSON error.
+pub fn with_timeout<S: Clone + Send + Sync + 'static>(router: Router<S>, limit: Duration) -> Router<S> {
+    router.layer(TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, limit)).layer(
+        middleware::map_response(move |res: Response| async move {
+            // Our handlers' errors always carry a JSON body; only the layer's 408 has none.
+            if res.status() != StatusCode::REQUEST_TIMEOUT || res.headers().contains_key(header::CONTENT_TYPE)
+            {
+                return res;
+            }
+            ApiError::Status(
+                StatusCode::REQUEST_TIMEOUT,
+                format!("the request took longer than {} s", limit.as_secs_f64()),
+            )
+            .into_response()
+        }),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use axum::body::Body;
+    use axum::routing::get;
+    use tower::ServiceExt;
+
+    #[tokio::test]
+    async fn a_slow_request_gets_408_with_the_json_error() {
+        let slow = Router::new()
+            .route("/slow", get(|| async { tokio::time::sleep(Duration::from_secs(600)).await }))
+            .route("/fast", get(|| async { "ok" }));
+        let app = with_timeout(slow, Duration::from_millis(50));
+        let req = |uri: &str| axum::http::Request::get(uri).body(Body::empty()).unwrap();
+        let res = app.clone().oneshot(req("/slow")).await.unwrap();
+        assert_eq!(res.status(), StatusCode::REQUEST_TIMEOUT);
+        let body = axum::body::to_bytes(res.into_body(), 1 << 16).await.unwrap();
+        let v: serde_json::Value = serde_json::from_slice(&body).unwrap();
+        assert_eq!(v["error"], "the request took longer than 0.05 s");
+        assert_eq!(app.oneshot(req("/fast")).await.unwrap().status(), StatusCode::OK);
     }
 }

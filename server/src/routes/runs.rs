@@ -3,11 +3,11 @@
 use super::{proto_model, svg};
 use crate::error::{ApiError, ApiResult};
 use crate::jobs::{JobView, PruningParams, SubmitError};
-use crate::params::{check_range, parse_int, Params};
+use crate::params::{check_range, parse_int, NoParams, Query};
 use crate::registry::Loaded;
 use crate::AppState;
 use axum::extract::rejection::JsonRejection;
-use axum::extract::{Path, RawQuery, State};
+use axum::extract::{Path, State};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
@@ -19,15 +19,23 @@ use inspector_explain::pruning::{PruningSweep, MAX_EPISODES as MAX_PRUNING_EPISO
 use serde::Deserialize;
 use std::sync::Arc;
 
-/// `GET /api/models/{id}/fidelity?episodes=E&seed=S` (E ≤ 200, default 30; S default 0).
+/// `?episodes=E&seed=S` (E ≤ 200, default 30; S default 0).
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FidelityQuery {
+    episodes: Option<u64>,
+    seed: Option<u64>,
+}
+
+/// `GET /api/models/{id}/fidelity?episodes=E&seed=S`.
 pub async fn fidelity(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    RawQuery(q): RawQuery,
+    Query(q): Query<FidelityQuery>,
 ) -> ApiResult<Json<Arc<FidelityReport>>> {
-    let p = Params::parse(q.as_deref(), &["episodes", "seed"])?;
-    let episodes = p.int("episodes", 30, 1, MAX_FIDELITY_EPISODES as u64)? as usize;
-    let seed = p.int("seed", 0, 0, u32::MAX as u64)?;
+    let episodes =
+        check_range(q.episodes.unwrap_or(30), "episodes", 1, MAX_FIDELITY_EPISODES as u64)? as usize;
+    let seed = check_range(q.seed.unwrap_or(0), "seed", 0, u32::MAX as u64)?;
     let l = proto_model(&state, &id)?;
     let key = (l.id.clone(), l.version, episodes, seed);
     if let Some(r) = state.caches.fidelity.lock().expect("cache lock").get(&key) {
@@ -61,10 +69,9 @@ fn default_episodes() -> u64 {
 pub async fn pruning_submit(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    RawQuery(q): RawQuery,
+    _: Query<NoParams>,
     body: Result<Json<PruningRequest>, JsonRejection>,
 ) -> ApiResult<Response> {
-    Params::parse(q.as_deref(), &[])?;
     let l = proto_model(&state, &id)?;
     let Json(req) = body?;
     let n = l.model.n_prototypes();
@@ -112,9 +119,8 @@ pub async fn pruning_submit(
 pub async fn job(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    RawQuery(q): RawQuery,
+    _: Query<NoParams>,
 ) -> ApiResult<Json<JobView>> {
-    Params::parse(q.as_deref(), &[])?;
     let n = parse_int(&id, "job id", 0, u64::MAX)?;
     let job = state.jobs.get(n).ok_or_else(|| ApiError::NotFound(format!("no job {n}")))?;
     Ok(Json(job.view()))
@@ -136,9 +142,8 @@ fn latest_sweep(state: &AppState, l: &Loaded) -> ApiResult<Arc<PruningSweep>> {
 pub async fn pruning_latest(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    RawQuery(q): RawQuery,
+    _: Query<NoParams>,
 ) -> ApiResult<Json<Arc<PruningSweep>>> {
-    Params::parse(q.as_deref(), &[])?;
     let l = proto_model(&state, &id)?;
     let sweep = latest_sweep(&state, &l)?;
     Ok(Json(sweep))
@@ -148,9 +153,8 @@ pub async fn pruning_latest(
 pub async fn pruning_svg(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    RawQuery(q): RawQuery,
+    _: Query<NoParams>,
 ) -> ApiResult<Response> {
-    Params::parse(q.as_deref(), &[])?;
     let l = proto_model(&state, &id)?;
     let sweep = latest_sweep(&state, &l)?;
     Ok(svg(plots::pruning_svg(&sweep)))

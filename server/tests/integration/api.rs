@@ -2,22 +2,20 @@
 //! route's shape, the malformed-input battery (4xx with a message, never 5xx or a hang), auth,
 //! and hot reload through the registry.
 
+use crate::common::{fixtures, MODELS};
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
 use http_body_util::BodyExt;
 use protosac_server::registry::Registry;
 use protosac_server::{app, AppState};
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 use tower::ServiceExt;
 
-const PROTO: &str = "pendulum-protosac-seed0";
-const SAC: &str = "pendulum-sac-seed0";
-
-fn fixtures() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures/models")
-}
+const PROTO: &str = MODELS[0];
+const SAC: &str = MODELS[1];
 
 fn models_dir() -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
@@ -195,14 +193,14 @@ async fn routes_answer_with_the_documented_shapes() {
     .await;
     assert_eq!(sub.status, StatusCode::ACCEPTED, "{}", String::from_utf8_lossy(&sub.body));
     let job = sub.json()["id"].as_u64().unwrap();
-    let mut view = Value::Null;
-    for _ in 0..600 {
-        view = get(&s, &format!("/api/jobs/{job}")).await.json();
-        if view["status"] == "done" || view["status"] == "failed" {
-            break;
+    let deadline = Instant::now() + Duration::from_secs(300);
+    let view = loop {
+        let view = get(&s, &format!("/api/jobs/{job}")).await.json();
+        if view["status"] == "done" || view["status"] == "failed" || Instant::now() > deadline {
+            break view;
         }
-        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
-    }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    };
     assert_eq!(view["status"], "done", "{view}");
     let points = view["result"]["points"].as_array().unwrap();
     assert_eq!(points.iter().map(|p| p["kept"].as_u64().unwrap()).collect::<Vec<_>>(), [30, 20, 1]);
@@ -419,7 +417,7 @@ async fn token_guards_api_and_explain_only() {
         models: dir.path().into(),
         addr: "0.0.0.0:0".parse().unwrap(),
         token: None,
-        poll: std::time::Duration::from_secs(1),
+        poll: Duration::from_secs(1),
     };
     let err = protosac_server::check_options(&o).unwrap_err().to_string();
     assert!(err.contains("needs --token"), "{err}");

@@ -1,0 +1,9 @@
+//! The server's integration tests, one test binary (as ripgrep does): `api` drives the router
+//! in-process, `dashboard` and `schema` a real `protosac-serve` (with chromium, with
+//! schemathesis), and `common` holds what they share. Nothing here links libtorch.
+
+mod common;
+
+mod api;
+mod dashboard;
+mod schema;
