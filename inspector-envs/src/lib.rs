@@ -7,6 +7,7 @@
 //! every other id (or `gym:ID`) to the Gymnasium bridge ([`bridge`]).
 
 pub mod bridge;
+pub mod metadata;
 pub mod mountain_car;
 pub mod pendulum;
 pub mod render;

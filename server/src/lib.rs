@@ -56,6 +56,7 @@ pub struct Caches {
 /// Every route template, for the metrics registry and the OpenAPI test.
 pub const ROUTES: &[&str] = &[
     "/",
+    "/assets/{file}",
     "/healthz",
     "/readyz",
     "/metrics",
@@ -69,6 +70,7 @@ pub const ROUTES: &[&str] = &[
     "/api/models/{id}/tau.svg",
     "/api/models/{id}/explain",
     "/api/models/{id}/fidelity",
+    "/api/models/{id}/fidelity.svg",
     "/api/models/{id}/pruning",
     "/api/models/{id}/pruning.svg",
     "/api/jobs/{id}",
@@ -91,6 +93,7 @@ pub fn app(state: AppState) -> Router {
     use routes::{explain, models, ops, runs};
     let router = Router::new()
         .route("/", get(ops::index))
+        .route("/assets/{file}", get(routes::assets::asset))
         .route("/healthz", get(ops::healthz))
         .route("/readyz", get(ops::readyz))
         .route("/metrics", get(ops::metrics))
@@ -104,6 +107,7 @@ pub fn app(state: AppState) -> Router {
         .route("/api/models/{id}/tau.svg", get(models::tau_svg))
         .route("/api/models/{id}/explain", post(explain::explain_batch))
         .route("/api/models/{id}/fidelity", get(runs::fidelity))
+        .route("/api/models/{id}/fidelity.svg", get(runs::fidelity_svg))
         .route("/api/models/{id}/pruning", post(runs::pruning_submit).get(runs::pruning_latest))
         .route("/api/models/{id}/pruning.svg", get(runs::pruning_svg))
         .route("/api/jobs/{id}", get(runs::job))

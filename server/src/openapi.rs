@@ -43,7 +43,28 @@ fn build() -> Value {
     let svg = json!({ "description": "SVG image", "content": { "image/svg+xml": { "schema": { "type": "string" } } } });
     let number_list = json!({ "type": "array", "items": { "type": "number" } });
     let nullable_list = json!({ "type": ["array", "null"], "items": { "type": "number" } });
-    json!({
+    let dim_schema = json!({ "type": "object", "required": ["name", "unit"], "properties": { "name": {"type": "string"}, "unit": {"type": "string", "description": "empty where the value has no unit"} } });
+    let env_metadata_schema = json!({ "type": "object", "required": ["observation", "action", "presets", "default_observation", "angle", "documented"],
+                    "description": "What the env's dimensions are called (inspector-envs' metadata table; generic s[i] / a[i] for envs it does not know)",
+                    "properties": { "observation": { "type": "array", "items": { "$ref": "#/components/schemas/Dim" }, "description": "One per observation value; empty for image observations" },
+                        "action": { "type": "array", "items": { "$ref": "#/components/schemas/Dim" } },
+                        "presets": { "type": "array", "items": { "type": "object", "required": ["name", "observation"], "properties": { "name": {"type": "string"}, "observation": number_list } } },
+                        "default_observation": { "type": ["array", "null"], "items": {"type": "number"}, "description": "Where an explorer starts (null: the middle of the bounds)" },
+                        "angle": { "type": ["object", "null"], "description": "An angle held as cos/sin at these observation indices",
+                            "properties": { "name": {"type": "string"}, "cos": {"type": "integer"}, "sin": {"type": "integer"}, "rate": {"type": ["integer", "null"]}, "convention": {"type": "string"} } },
+                        "documented": { "type": "boolean", "description": "false: generic names" } } });
+    let episodes_param = json!({ "name": "episodes", "in": "query", "required": false, "schema": { "type": "integer", "minimum": 1, "maximum": 200, "default": 30 } });
+    let seed_param = json!({ "name": "seed", "in": "query", "required": false, "schema": { "type": "integer", "minimum": 0, "maximum": 4294967295u64, "default": 0 } });
+    let fidelity_svg_path = json!({ "get": op("The deletion and insertion curves of the fidelity report for these episodes and seed (computed or cached as for /fidelity), drawn as in the reports", vec![id_param(),
+                episodes_param.clone(),
+                seed_param.clone()],
+                svg.clone()) });
+    let assets_path = json!({ "get": { "summary": "The dashboard's stylesheet and ES modules (compiled into the binary; open like /)",
+                "parameters": [ { "name": "file", "in": "path", "required": true, "schema": { "type": "string", "enum": crate::routes::assets::names() } },
+                    { "name": "If-None-Match", "in": "header", "required": false, "schema": { "type": "string" } } ],
+                "responses": { "200": { "description": "The file, with an ETag", "content": { "text/css": { "schema": { "type": "string" } }, "text/javascript": { "schema": { "type": "string" } } } },
+                    "304": { "description": "Not modified (If-None-Match holds its ETag)" }, "404": error_response("No such asset") } } });
+    let mut doc = json!({
         "openapi": "3.1.0",
         "info": {
             "title": "ProtoSAC Inspector explanation server",
@@ -54,12 +75,13 @@ fn build() -> Value {
             "securitySchemes": { "bearer": { "type": "http", "scheme": "bearer" } },
             "schemas": {
                 "Error": { "type": "object", "required": ["error"], "properties": { "error": { "type": "string" } } },
-                "ModelSummary": { "type": "object", "required": ["id", "env", "algo", "step", "n_prototypes", "head", "distribution", "obs_dim", "act_dim", "version"],
+                "ModelSummary": { "type": "object", "required": ["id", "env", "algo", "step", "n_prototypes", "head", "distribution", "obs_dim", "act_dim", "version", "env_metadata"],
                     "properties": { "id": {"type": "string"}, "file": {"type": "string"}, "env": {"type": "string"}, "algo": {"type": "string", "enum": ["sac", "protosac", "shared_pw_net", "mixture_imitation"]},
                         "head": {"type": ["string", "null"], "enum": ["mixture", "linear", null]}, "distribution": {"type": "string", "enum": ["gaussian", "gsde", "deterministic"]},
                         "step": {"type": "integer"}, "seed": {"type": "integer"}, "n_prototypes": {"type": "integer"}, "obs_dim": {"type": "integer"}, "act_dim": {"type": "integer"}, "version": {"type": "integer"},
                         "evaluation": { "type": ["object", "null"], "description": "best.safetensors: the evaluation that made it its run's best model",
-                            "properties": { "step": {"type": "integer"}, "mean": {"type": "number"}, "std": {"type": "number"}, "episodes": {"type": "integer"} } } } },
+                            "properties": { "step": {"type": "integer"}, "mean": {"type": "number"}, "std": {"type": "number"}, "episodes": {"type": "integer"} } },
+                        "env_metadata": { "$ref": "#/components/schemas/EnvMetadata" } } },
                 "PrototypeTerm": { "type": "object", "required": ["index", "distance", "similarity", "weight", "contribution", "tau", "mu", "sigma", "action_mode", "prediction_weight"],
                     "description": "Mixture head (ProtoSAC, eq. 10-11): weight P_i, contribution P_i mu_i, tau/mu/action_mode set, sigma null under gSDE. Linear head (Shared-PW-Net, eq. 9): weight sim_i / sum sim, contribution W_i sim_i, prediction_weight W's column, tau/mu/sigma/action_mode null.",
                     "properties": { "index": {"type": "integer"}, "distance": {"type": "number"}, "similarity": {"type": "number"}, "tau": {"type": ["number", "null"]}, "weight": {"type": "number"},
@@ -102,8 +124,8 @@ fn build() -> Value {
                     "413": error_response("Body over 1 MiB"), "415": error_response("Not application/json"), "422": error_response("JSON of the wrong shape") }), errors())
             } },
             "/api/models/{id}/fidelity": { "get": op("Fidelity (paper Table 3) with deletion/insertion curves, top-k vs bottom-k gap and the randomisation check", vec![id_param(),
-                json!({ "name": "episodes", "in": "query", "required": false, "schema": { "type": "integer", "minimum": 1, "maximum": 200, "default": 30 } }),
-                json!({ "name": "seed", "in": "query", "required": false, "schema": { "type": "integer", "minimum": 0, "maximum": 4294967295u64, "default": 0 } })],
+                episodes_param.clone(),
+                seed_param.clone()],
                 json_ok("Fidelity report", json!({"type": "object"}))) },
             "/api/models/{id}/pruning": { "get": op("The latest finished sweep of the model's current version: points [{removed, kept, mean, std}], removal_order, smallest_kept_95", vec![id_param()], json_ok("Sweep", json!({"type": "object"}))), "post": {
                 "summary": "Start a pruning sweep (paper Figure 5): remove the k least important prototypes (smallest τ, or ‖W·i‖₂ for a Shared-PW-Net), evaluate E episodes each",
@@ -119,7 +141,13 @@ fn build() -> Value {
                 json_ok("Job", json!({ "$ref": "#/components/schemas/Job" }))) }
         },
         "security": [ {}, { "bearer": [] } ]
-    })
+    });
+    // Added here rather than inside the literal above, which is at json!'s recursion limit.
+    doc["components"]["schemas"]["Dim"] = dim_schema;
+    doc["components"]["schemas"]["EnvMetadata"] = env_metadata_schema;
+    doc["paths"]["/assets/{file}"] = assets_path;
+    doc["paths"]["/api/models/{id}/fidelity.svg"] = fidelity_svg_path;
+    doc
 }
 
 /// The document, serialised once.

@@ -6,25 +6,20 @@
 // checkpoint; --auth-url (or $DASHBOARD_AUTH_URL) is a second server started with --token T
 // ($DASHBOARD_TOKEN). Debian's chromium (/usr/bin/chromium) is driven by npm playwright-core
 // (scripts/setup-browser.sh installs both; `make setup-test`). It clicks through model picker →
-// gallery → explorer → pruning → fidelity, checks what is shown against the JSON API, checks
-// the console stays clean, saves a screenshot and exits non-zero with a message on any failure.
+// gallery → explorer → pruning → fidelity, checks what is shown against the JSON API (the
+// plots are the server's SVGs, the names and units the summary's env_metadata), checks the
+// console stays clean, saves a screenshot and exits non-zero with a message on any failure.
 
 import fs from "node:fs";
 import os from "node:os";
 import path from "node:path";
 
-const CHROMIUM = "/usr/bin/chromium";
-const CHROMIUM_ARGS = [
-  "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-  "--disable-background-networking", "--disable-component-update", "--disable-sync",
-];
-const WAIT_MS = 15_000;
-const PRUNING_WAIT_MS = 60_000;
+import {
+  CHROMIUM, CHROMIUM_ARGS, Failure, canonical, check, checkEnvMetadata, close, explorerLabels, fail, json,
+  playwright, step, text, waitFor, waitForExplained, watchConsole,
+} from "./helpers.mjs";
 
-class Failure extends Error {}
-const fail = (msg) => { throw new Failure(msg); };
-const check = (cond, msg) => { if (!cond) fail(msg); };
-const close = (a, b, tol) => Math.abs(a - b) <= tol;
+const PRUNING_WAIT_MS = 60_000;
 
 function parseArgs(argv) {
   const o = {
@@ -49,45 +44,7 @@ function parseArgs(argv) {
   return o;
 }
 
-async function getJson(base, p, token) {
-  const headers = token ? { Authorization: `Bearer ${token}` } : {};
-  let res;
-  try {
-    res = await fetch(base + p, { headers });
-  } catch (e) {
-    fail(`cannot reach ${base}${p}: ${e.cause?.message || e.message}`);
-  }
-  const body = await res.text();
-  if (!res.ok) fail(`GET ${p} → ${res.status}: ${body}`);
-  return JSON.parse(body);
-}
-
-let stepNo = 0;
-async function step(name, fn) {
-  stepNo += 1;
-  const t0 = Date.now();
-  try {
-    const r = await fn();
-    console.log(`  ok ${stepNo} ${name} (${Date.now() - t0} ms)`);
-    return r;
-  } catch (e) {
-    e.message = `step ${stepNo} "${name}": ${e.message}`;
-    throw e;
-  }
-}
-
-/** Waits for fn (run in the page) to return truthy; on timeout fails with what(), evaluated in the page. */
-async function waitFor(page, fn, arg, msg, timeout = WAIT_MS) {
-  try {
-    await page.waitForFunction(fn, arg, { timeout, polling: 50 });
-  } catch (e) {
-    const err = await page.evaluate(() => {
-      const el = document.querySelector("#error");
-      return el && !el.hidden ? el.textContent : "";
-    }).catch(() => "");
-    fail(`${msg} (waited ${timeout} ms)${err ? `; page error banner: ${err.trim()}` : ""}`);
-  }
-}
+const getJson = (base, p, token) => json(base, p, { token });
 
 /** Every <img> inside the gallery cards: loaded and with a real size. */
 async function waitForCardImages(page, minImages) {
@@ -101,37 +58,15 @@ async function waitForCardImages(page, minImages) {
   return sizes;
 }
 
-function watchConsole(page, label, { allow = [] } = {}) {
-  const problems = [];
-  const allowed = (t) => allow.some((re) => re.test(t));
-  page.on("console", (m) => { if (m.type() === "error" && !allowed(m.text())) problems.push(`[${label}] console.error: ${m.text()}`); });
-  page.on("pageerror", (e) => problems.push(`[${label}] uncaught: ${e.message}`));
-  page.on("requestfailed", (r) => problems.push(`[${label}] request failed: ${r.method()} ${r.url()} ${r.failure()?.errorText || ""}`));
-  page.on("response", (r) => { if (r.status() >= 400 && !allowed(`${r.status()} ${r.url()}`)) problems.push(`[${label}] HTTP ${r.status()} ${r.request().method()} ${r.url()}`); });
-  return problems;
-}
-
 const readState = (page, od) => page.evaluate((n) => Array.from({ length: n }, (_, i) => parseFloat(document.querySelector(`[data-testid="state-input-${i}"]`).value)), od);
 const shownAction = (page) => page.$eval('[data-testid="action"]', (el) => Number(el.dataset.value));
 
-/** Waits until the breakdown shows the explanation for `state` (to 1e-6). */
-async function waitForExplained(page, state, msg) {
-  await waitFor(page, (want) => {
-    const bd = document.querySelector('[data-testid="breakdown"]');
-    if (!bd || !bd.dataset.state || !document.querySelector('[data-testid="action"]')) return false;
-    const got = JSON.parse(bd.dataset.state);
-    return got.length === want.length && got.every((v, i) => Math.abs(v - want[i]) <= 1e-6);
-  }, state, msg);
-}
+/** The vertices of the first polyline of the inline SVG under `sel`. */
+const polylinePoints = (page, sel) => page.$eval(`${sel} svg polyline`, (p) => p.getAttribute("points").trim().split(/\s+/).length);
 
 async function main() {
   const opt = parseArgs(process.argv.slice(2));
-  let chromium;
-  try {
-    ({ chromium } = await import("playwright-core"));
-  } catch (e) {
-    fail(`cannot import playwright-core (${e.message}); run \`make setup-test\``);
-  }
+  const chromium = await playwright();
   check(fs.existsSync(CHROMIUM), `${CHROMIUM} is missing; run \`make setup-test\``);
   const outDir = opt.out || fs.mkdtempSync(path.join(os.tmpdir(), "protosac-dashboard-"));
   fs.mkdirSync(outDir, { recursive: true });
@@ -148,6 +83,14 @@ async function main() {
     const sac = models.find((m) => m.n_prototypes === 0);
     const detail = await getJson(opt.url, `/api/models/${encodeURIComponent(proto.id)}`);
     const od = proto.obs_dim;
+    const meta = checkEnvMetadata(detail);
+    for (const m of models) check(canonical(m.env_metadata) === canonical(meta) || m.env !== proto.env,
+      `GET /api/models gives ${m.id} other env_metadata than GET /api/models/${proto.id}`);
+    if (detail.env === "Pendulum-v1") {
+      // The names and units the page used to hard-code now come from the server.
+      check(JSON.stringify(meta.observation.map((d) => d.name)) === JSON.stringify(["cos θ", "sin θ", "θ̇"]) && meta.action[0].unit === "N·m"
+        && meta.documented && meta.angle && meta.presets.length > 0, `Pendulum-v1's env_metadata: ${JSON.stringify(meta)}`);
+    }
 
     page = await ctx.newPage();
     const problems = watchConsole(page, "dashboard");
@@ -216,7 +159,13 @@ async function main() {
       const bg2 = await page.$$eval('[data-testid="breakdown-row"]:not(.most-active)', (els) => els.length ? getComputedStyle(els[0]).backgroundColor : "");
       check(bg !== bg2, `the most active row looks like the others (${bg})`);
       const actionText = await page.$eval('[data-testid="action"]', (e) => e.textContent);
+      check(!meta.action[0].unit || actionText.includes(meta.action[0].unit), `the action "${actionText}" has no unit ${meta.action[0].unit}`);
       check(/N·m/.test(actionText) || detail.env !== "Pendulum-v1", `the action "${actionText}" has no unit`);
+      const actName = await page.$eval("#actions .act .k", (e) => e.textContent);
+      check(actName.includes(meta.action[0].name), `the action is labelled "${actName}", env_metadata calls it ${meta.action[0].name}`);
+      const labels = await explorerLabels(page, od);
+      const bad = labels.filter((l, i) => !l.includes(meta.observation[i].name) || (meta.observation[i].unit && !l.includes(meta.observation[i].unit)));
+      check(!bad.length, `explorer labels ${JSON.stringify(labels)} do not show env_metadata ${JSON.stringify(meta.observation)}`);
       console.log(`     action ${got.toFixed(4)} (text "${actionText.trim()}"), most active #${want.most_active}, without it ${without.toFixed(4)}`);
     });
 
@@ -245,6 +194,31 @@ async function main() {
       check(moved, "no slider position changed the action shown");
     });
 
+    if (meta.presets.length) {
+      await step("a preset from env_metadata loads its state and is explained", async () => {
+        const names = await page.$$eval('[data-testid="preset"]', (bs) => bs.map((b) => b.textContent));
+        check(JSON.stringify(names) === JSON.stringify(meta.presets.map((p) => p.name)), `preset buttons ${JSON.stringify(names)}, env_metadata has ${JSON.stringify(meta.presets.map((p) => p.name))}`);
+        const k = meta.presets.length - 1, want = meta.presets[k].observation;
+        await page.click(`[data-testid="preset"]:nth-of-type(${k + 1})`);
+        await waitForExplained(page, want, `preset "${meta.presets[k].name}" was not explained`);
+        const now = await readState(page, od);
+        check(now.every((v, i) => close(v, want[i], 1e-6)), `after preset "${meta.presets[k].name}" the inputs hold ${JSON.stringify(now)}, not ${JSON.stringify(want)}`);
+        const got = await shownAction(page);
+        const api = await getJson(opt.url, `/explain?model=${encodeURIComponent(proto.id)}&state=${want.join(",")}`);
+        check(close(got, api.action[0], 1e-3), `preset action shown ${got}, /explain says ${api.action[0]}`);
+        state = want;
+      });
+    }
+
+    await step("the importance plot is the server's tau.svg, one bar per prototype", async () => {
+      await page.click("#tau-box summary");
+      await waitFor(page, () => document.querySelector('[data-testid="tau-plot"] svg'), null, "the τ plot did not appear");
+      const bars = await page.$$eval('[data-testid="tau-plot"] svg rect > title', (ts) => ts.length);
+      check(bars === proto.n_prototypes, `the τ plot has ${bars} bars for ${proto.n_prototypes} prototypes`);
+      const { body, type } = await text(opt.url, `/api/models/${encodeURIComponent(proto.id)}/tau.svg`);
+      check(type.startsWith("image/svg+xml") && (body.match(/<title>/g) || []).length === bars, "the shown τ plot is not the server's tau.svg");
+    });
+
     await step("run a pruning sweep: progress, then a curve with one point per k", async () => {
       await page.click('[data-testid="pruning-start"]');
       await waitFor(page, () => {
@@ -256,16 +230,23 @@ async function main() {
       for (;;) {
         const st = await page.$eval('[data-testid="pruning-progress"]', (p) => ({ s: p.dataset.status, d: Number(p.dataset.done), t: Number(p.dataset.total), hidden: p.hidden }));
         if (st.s === "running") maxDone = Math.max(maxDone, st.d);
-        if (st.s === "done" || (await page.locator('[data-testid="pruning-point"]').count()) > 0) break;
+        if (st.s === "done" || (await page.locator('[data-testid="pruning-curve"] svg').count()) > 0) break;
         const err = await page.$eval('[data-testid="pruning-error"]', (e) => e.textContent);
         check(!err, `the sweep failed: ${err}`);
         check(Date.now() - t0 < PRUNING_WAIT_MS, `the sweep did not finish in ${PRUNING_WAIT_MS} ms (last: ${JSON.stringify(st)})`);
         await page.waitForTimeout(100);
       }
-      await waitFor(page, (n) => document.querySelectorAll('[data-testid="pruning-point"]').length === n, proto.n_prototypes,
-        `the pruning curve does not have ${proto.n_prototypes} points`);
-      const pts = await page.$$eval('[data-testid="pruning-point"]', (els) => els.map((e) => [Number(e.dataset.removed), Number(e.dataset.mean)]));
-      check(pts.every(([k, m], i) => k === i && Number.isFinite(m)), `pruning points are not k = 0 … N−1 with finite means: ${JSON.stringify(pts.slice(0, 5))}`);
+      await waitFor(page, () => document.querySelector('[data-testid="pruning-curve"] svg polyline'), null, "the pruning curve (the server's pruning.svg) did not appear");
+      // The curve is the server's plot of the sweep the page ran: its line has one vertex per k
+      // (plots.rs drops non-finite means), and the sweep has k = 0 … N−1.
+      const shown = await polylinePoints(page, '[data-testid="pruning-curve"]');
+      check(shown === proto.n_prototypes, `the pruning curve has ${shown} points, not ${proto.n_prototypes}`);
+      const sweep = await getJson(opt.url, `/api/models/${encodeURIComponent(proto.id)}/pruning`);
+      const pts = sweep.points.map((p) => [p.removed, p.mean]);
+      check(pts.length === proto.n_prototypes && pts.every(([k, m], i) => k === i && Number.isFinite(m)), `pruning points are not k = 0 … N−1 with finite means: ${JSON.stringify(pts.slice(0, 5))}`);
+      const svg = await text(opt.url, `/api/models/${encodeURIComponent(proto.id)}/pruning.svg`);
+      const line = await page.$eval('[data-testid="pruning-curve"] svg polyline', (p) => p.getAttribute("points"));
+      check(svg.type.startsWith("image/svg+xml") && svg.body.includes(`points="${line}"`), "the shown pruning curve is not the server's pruning.svg");
       const summary = await page.$eval('[data-testid="pruning-summary"]', (e) => e.textContent);
       console.log(`     ${pts.length} points in ${Date.now() - t0} ms, progress seen up to ${maxDone}/${proto.n_prototypes}; ${summary.trim()}`);
     });
@@ -283,6 +264,13 @@ async function main() {
       check(/\d/.test(shown.t) && shown.t.includes("±"), `fidelity text "${shown.t}" is not "mean ± std"`);
       const rnd = await page.$eval('[data-testid="randomization"]', (e) => e.textContent);
       check(/passed|FAILED/.test(rnd), `randomisation check not shown: ${rnd}`);
+      // Deletion, insertion and their random baselines: the server's fidelity.svg of these episodes.
+      await waitFor(page, () => document.querySelectorAll('[data-testid="fidelity-curves"] svg polyline').length >= 4, null, "the deletion/insertion curves did not appear");
+      const curves = await page.$$eval('[data-testid="fidelity-curves"] svg polyline', (ps) => ps.map((p) => p.getAttribute("points")));
+      const svg = await text(opt.url, `/api/models/${encodeURIComponent(proto.id)}/fidelity.svg?episodes=${ep}&seed=${seed}`);
+      check(curves.every((c) => svg.body.includes(`points="${c}"`)), "the shown deletion/insertion curves are not the server's fidelity.svg");
+      const k = want.deletion.k.length;
+      check(curves.slice(0, 4).every((c) => c.trim().split(/\s+/).length === k), `a curve does not have the report's ${k} points`);
       console.log(`     fidelity ${shown.t.trim()}`);
     });
 
@@ -311,6 +299,14 @@ async function authFlow(ctx, opt, outDir) {
   // Without a token the browser reports the 401s; those are the point of this part.
   const problems = watchConsole(page, "auth", { allow: [/401/, /Unauthorized/] });
   try {
+    await step("server with --token: the page and its modules load without a token", async () => {
+      for (const [p, type] of [["/", "text/html"], ["/assets/style.css", "text/css"], ["/assets/main.js", "text/javascript"]]) {
+        const r = await text(opt.authUrl, p);
+        check(r.type.startsWith(type), `GET ${p} without a token: ${r.type}, want ${type}`);
+      }
+      const api = await fetch(opt.authUrl + "/api/models");
+      check(api.status === 401, `GET /api/models without a token → ${api.status}, want 401`);
+    });
     await step("server with --token: page without a token shows the auth error", async () => {
       await page.goto(opt.authUrl + "/", { waitUntil: "domcontentloaded" });
       await waitFor(page, () => {

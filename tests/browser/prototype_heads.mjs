@@ -7,34 +7,20 @@
 // (no τ, no Gaussian), the most active row is the most similar prototype, the shown sum is
 // the API's W·sim, and the gallery cards show ‖W·i‖ and W·i with no Gaussian plot. gSDE
 // ProtoSAC: the cards say the σ_i are not sampled and draw no Gaussian, and the action panel
-// shows the gSDE std. Nothing may 404 or log an error. Run by tests/dashboard.rs.
+// shows the gSDE std. The explorer's labels are the summary's env_metadata names. Nothing may
+// 404 or log an error. Run by tests/dashboard.rs.
 
-const CHROMIUM = "/usr/bin/chromium";
-const WAIT_MS = 20_000;
-
-const fail = (msg) => { throw new Error(msg); };
-const check = (cond, msg) => { if (!cond) fail(msg); };
-
-async function json(base, p) {
-  const res = await fetch(base + p);
-  const body = await res.text();
-  if (!res.ok) fail(`GET ${p} → ${res.status}: ${body}`);
-  return JSON.parse(body);
-}
-
-async function waitFor(page, fn, arg, msg) {
-  try {
-    await page.waitForFunction(fn, arg, { timeout: WAIT_MS, polling: 50 });
-  } catch (e) {
-    fail(`${msg} (waited ${WAIT_MS} ms)`);
-  }
-}
+import { check, checkEnvMetadata, explorerLabels, json, launch, waitFor, watchConsole } from "./helpers.mjs";
 
 async function open(page, base, id) {
   await page.goto(`${base}/?model=${encodeURIComponent(id)}`, { waitUntil: "domcontentloaded" });
   await waitFor(page, () => document.querySelectorAll('[data-testid="breakdown-row"]').length > 0
     && document.querySelectorAll('[data-testid="proto-card"]').length > 0, null, `${id}: no breakdown or gallery`);
   const state = await page.$eval('[data-testid="breakdown"]', (b) => JSON.parse(b.dataset.state));
+  // The explorer's labels are the summary's env_metadata names.
+  const meta = checkEnvMetadata(await json(base, `/api/models/${encodeURIComponent(id)}`));
+  const labels = await explorerLabels(page, state.length);
+  check(labels.every((l, i) => l.includes(meta.observation[i].name)), `${id}: labels ${JSON.stringify(labels)}, env_metadata ${JSON.stringify(meta.observation)}`);
   return { state, want: await json(base, `/explain?model=${encodeURIComponent(id)}&state=${state.join(",")}`) };
 }
 
@@ -42,14 +28,11 @@ async function main() {
   const [url, linear, gsde] = process.argv.slice(2);
   check(url && linear && gsde, "usage: node tests/browser/prototype_heads.mjs URL LINEAR_ID GSDE_ID");
   const base = url.replace(/\/+$/, "");
-  const { chromium } = await import("playwright-core");
-  const browser = await chromium.launch({ executablePath: CHROMIUM, args: ["--headless", "--no-sandbox", "--disable-gpu"] });
-  const problems = [];
+  const browser = await launch();
+  let problems = [];
   try {
     const page = await browser.newPage({ viewport: { width: 1440, height: 1000 } });
-    page.on("console", (m) => { if (m.type() === "error") problems.push(`console.error: ${m.text()}`); });
-    page.on("pageerror", (e) => problems.push(`uncaught: ${e.message}`));
-    page.on("response", (r) => { if (r.status() >= 400) problems.push(`HTTP ${r.status()} ${r.request().method()} ${r.url()}`); });
+    problems = watchConsole(page, "prototype heads");
 
     // Shared-PW-Net.
     const { want } = await open(page, base, linear);

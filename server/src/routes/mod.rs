@@ -1,5 +1,6 @@
 //! Request handlers, one module per group of routes.
 
+pub mod assets;
 pub mod explain;
 pub mod models;
 pub mod ops;

@@ -9,6 +9,7 @@ use axum::extract::{Path, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
+use inspector_envs::metadata::{self, EnvMetadata};
 use inspector_explain::{gallery, plots};
 use serde::Serialize;
 use std::sync::Arc;
@@ -32,6 +33,8 @@ pub struct ModelSummary {
     pub version: u64,
     /// A run's `best.safetensors`: the evaluation that made it the best (null otherwise).
     pub evaluation: Option<inspector_explain::evaluate::Evaluation>,
+    /// What the observation and action dimensions are called, their units, presets.
+    pub env_metadata: EnvMetadata,
 }
 
 pub fn summary(l: &Loaded) -> ModelSummary {
@@ -50,6 +53,12 @@ pub fn summary(l: &Loaded) -> ModelSummary {
         act_dim: m.act_dim(),
         version: l.version,
         evaluation: m.info.evaluation.clone(),
+        env_metadata: metadata::describe(
+            &m.info.env_id,
+            m.obs_dim(),
+            m.act_dim(),
+            m.image_encoder().is_some(),
+        ),
     }
 }
 

@@ -50,6 +50,17 @@ pub async fn fidelity(
     Ok(Json(report))
 }
 
+/// `GET /api/models/{id}/fidelity.svg?episodes=E&seed=S`: the deletion and insertion curves of
+/// that same (cached) report, drawn as the reports draw them.
+pub async fn fidelity_svg(
+    state: State<AppState>,
+    id: Path<String>,
+    query: Query<FidelityQuery>,
+) -> ApiResult<Response> {
+    let Json(report) = fidelity(state, id, query).await?;
+    Ok(svg(plots::curves_svg(&report)))
+}
+
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PruningRequest {
