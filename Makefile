@@ -38,14 +38,16 @@ lint:
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --release --workspace --all-targets -- -D warnings
 
-# Learning results and speed (not part of the tests). About 2 h on 2 cores. The last line is
-# the paper's comparison (SAC, ProtoSAC, Shared-PW-Net; Tables 2, 3 and 5) on Pendulum-v1.
+# Learning results and speed (not part of the tests). About 2 h on 2 cores. The benchmarks are
+# their own binary, protosac-bench (crate bench/), which `build` builds with the workspace. The
+# last line is the paper's comparison (SAC, ProtoSAC, Shared-PW-Net; Tables 2, 3 and 5) on
+# Pendulum-v1.
 bench: build
-	./target/release/protosac bench throughput --env Pendulum-v1 --algo sac,protosac --steps 2000
-	./target/release/protosac bench serve
-	./target/release/protosac bench learn --env Pendulum-v1 --algo sac --seeds 0,1,2 --steps 20000 --episodes 30 --threshold -200
-	./target/release/protosac bench learn --env Pendulum-v1 --algo protosac --seeds 0,1,2 --steps 30000 --episodes 30 --threshold -200
-	./target/release/protosac bench learn --env MountainCarContinuous-v0 --algo sac --seeds 0 --steps 50000 --episodes 30 --threshold 90
-	./target/release/protosac bench learn --env MountainCarContinuous-v0 --algo protosac --seeds 0,1,2 --steps 50000 --episodes 30 --threshold 90
-	./target/release/protosac bench learn --env MountainCarContinuous-v0 --algo protosac --seeds 0,1,2 --steps 100000 --episodes 30 --threshold 90
+	./target/release/protosac-bench throughput --env Pendulum-v1 --algo sac,protosac --steps 2000
+	./target/release/protosac-bench serve
+	./target/release/protosac-bench learn --env Pendulum-v1 --algo sac --seeds 0,1,2 --steps 20000 --episodes 30 --threshold -200
+	./target/release/protosac-bench learn --env Pendulum-v1 --algo protosac --seeds 0,1,2 --steps 30000 --episodes 30 --threshold -200
+	./target/release/protosac-bench learn --env MountainCarContinuous-v0 --algo sac --seeds 0 --steps 50000 --episodes 30 --threshold 90
+	./target/release/protosac-bench learn --env MountainCarContinuous-v0 --algo protosac --seeds 0,1,2 --steps 50000 --episodes 30 --threshold 90
+	./target/release/protosac-bench learn --env MountainCarContinuous-v0 --algo protosac --seeds 0,1,2 --steps 100000 --episodes 30 --threshold 90
 	./target/release/protosac reproduce --env Pendulum-v1 --seeds 0,1 --record none --out recordings/reproduce-Pendulum-v1

@@ -1,9 +1,12 @@
-//! Conventions every subcommand's options share: a number or a vector may be negative in the
-//! plain `--opt -1` / `--opt -0.5,1` form. clap reads a leading `-` as a flag unless the option
-//! says otherwise, so [`accept_negative_values`] says so for every numeric and [`Vector`]
-//! option of the command tree, and a test walks the same tree.
+//! Conventions every subcommand's options share, in `protosac` and in `protosac-bench`: a
+//! number or a vector may be negative in the plain `--opt -1` / `--opt -0.5,1` form. clap reads
+//! a leading `-` as a flag unless the option says otherwise, so [`accept_negative_values`] says
+//! so for every numeric and [`Vector`] option of the command tree, and each binary's test walks
+//! its tree with [`negative_value_problems`]. Also the pieces both binaries' `main` share:
+//! [`parse`], [`Threads`] and [`Steps`].
 
 use clap::builder::Command;
+use clap::error::ErrorKind;
 use std::any::TypeId;
 use std::str::FromStr;
 
@@ -116,11 +119,46 @@ pub fn accept_negative_values(cmd: Command) -> Command {
     names.iter().fold(cmd, |cmd, name| cmd.mut_subcommand(name, accept_negative_values))
 }
 
+/// The process's arguments parsed into `P`, negative values accepted everywhere. A bad value
+/// exits with one line (the option and why are in it, as for every other bad input) and status
+/// 2; help, version and other errors exit as clap prints them.
+pub fn parse<P: clap::Parser>() -> P {
+    match accept_negative_values(P::command()).try_get_matches().and_then(|m| P::from_arg_matches(&m)) {
+        Ok(p) => p,
+        Err(e) if e.kind() == ErrorKind::ValueValidation => {
+            let text = e.render().to_string();
+            eprintln!("{}", text.lines().next().unwrap_or("error: invalid value"));
+            std::process::exit(2);
+        }
+        Err(e) => e.exit(),
+    }
+}
+
+/// `--threads`, global to every subcommand (flattened into each binary's top-level options).
+#[derive(clap::Args)]
+pub struct Threads {
+    /// Torch intra-op threads (default: libtorch's choice).
+    #[arg(long, global = true)]
+    pub threads: Option<i32>,
+}
+
+impl Threads {
+    /// Hands the count to torch; below 1 exits with status 2, as a bad flag value does.
+    pub fn apply(&self) {
+        if let Some(n) = self.threads {
+            if n < 1 {
+                eprintln!("error: --threads must be at least 1");
+                std::process::exit(2);
+            }
+            tch::set_num_threads(n);
+        }
+    }
+}
+
 /// One option that [`accept_negative_values`] covers.
-#[cfg(test)]
 #[derive(Debug)]
 pub struct NumericOption {
-    /// Subcommands leading to it, e.g. `["bench", "learn"]`.
+    /// Subcommands leading to it, e.g. `["learn"]` in `protosac-bench`.
     pub path: Vec<String>,
     pub id: String,
     pub long: String,
@@ -131,7 +169,6 @@ pub struct NumericOption {
 }
 
 /// Every option of `cmd`'s tree that [`accept_negative_values`] covers.
-#[cfg(test)]
 pub fn numeric_options(cmd: &Command, path: &[String]) -> Vec<NumericOption> {
     let signed = |p: &clap::builder::ValueParser| {
         is_vector(p.clone()) || signed_numbers().iter().any(|n| p.type_id() == *n)
@@ -155,4 +192,54 @@ pub fn numeric_options(cmd: &Command, path: &[String]) -> Vec<NumericOption> {
         out.extend(numeric_options(sub, &p));
     }
     out
+}
+
+/// Gives each of `command()`'s number and vector options `-1` (a list `-1,2`) and returns what
+/// went wrong: a signed option must take the value whole (a list split at its commas), an
+/// unsigned one must refuse it as an invalid value, never as an unknown flag. Each binary's
+/// test asserts this is empty for its own tree.
+pub fn negative_value_problems(command: impl Fn() -> Command) -> Vec<String> {
+    let cmd = command();
+    let mut problems = Vec::new();
+    for o in numeric_options(&cmd, &[]) {
+        let value = if o.list { "-1,2" } else { "-1" };
+        let mut argv = vec![cmd.get_name().to_string()];
+        argv.extend(o.path.iter().cloned());
+        argv.extend([format!("--{}", o.long), value.to_string()]);
+        match command().try_get_matches_from(&argv) {
+            Ok(_) => {}
+            // A required option left out, or an unsigned type refusing the value: both mean
+            // the value reached the option.
+            Err(e) => {
+                let reached = matches!(
+                    e.kind(),
+                    ErrorKind::MissingRequiredArgument
+                        | ErrorKind::MissingSubcommand
+                        | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+                        | ErrorKind::ValueValidation
+                );
+                if !reached || o.signed != (e.kind() != ErrorKind::ValueValidation) {
+                    problems.push(format!("{argv:?}: {e}"));
+                }
+            }
+        }
+        if o.signed {
+            // A delimited list arrives split at the commas, a vector whole.
+            let got = raw_values(&command(), &argv, &o.path, &o.id).join(",");
+            if got != value {
+                problems.push(format!("{argv:?}: --{} received `{got}`", o.long));
+            }
+        }
+    }
+    problems
+}
+
+/// `argv` parsed with errors ignored: the leaf subcommand's raw values of `id`.
+fn raw_values(cmd: &Command, argv: &[String], path: &[String], id: &str) -> Vec<String> {
+    let Ok(mut m) = cmd.clone().ignore_errors(true).try_get_matches_from(argv) else { return Vec::new() };
+    for name in path {
+        let Some(sub) = m.subcommand_matches(name) else { return Vec::new() };
+        m = sub.clone();
+    }
+    m.get_raw(id).map(|v| v.map(|s| s.to_string_lossy().into_owned()).collect()).unwrap_or_default()
 }

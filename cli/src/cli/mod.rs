@@ -1,8 +1,6 @@
 //! One module per subcommand.
 
 pub mod args;
-pub mod bench;
-pub mod bench_serve;
 pub mod distill;
 pub mod eval;
 pub mod explain;

@@ -1,4 +1,4 @@
-//! `protosac bench bridge`: the Gymnasium bridge's overhead and the bridged envs' speed.
+//! `protosac-bench bridge`: the Gymnasium bridge's overhead and the bridged envs' speed.
 //!
 //! Pendulum-v1 native vs `gym:Pendulum-v1` through the [`Env`] trait (one pipe round trip per
 //! step) and through the vectorised [`GymBridge`] (K copies per round trip), random actions;
@@ -37,20 +37,20 @@ pub struct BridgeBenchArgs {
 }
 
 /// Random-action steps/s through the `Env` trait, resetting at episode ends.
-fn env_sps(env: &mut dyn Env, steps: usize, budget: Duration, rng: &mut ChaCha8Rng) -> (f64, usize) {
+fn env_sps(env: &mut dyn Env, steps: usize, budget: Duration, rng: &mut ChaCha8Rng) -> Result<(f64, usize)> {
     let space = env.action_space().clone();
-    env.reset(Some(0));
+    env.reset(Some(0))?;
     let t = Instant::now();
     let mut n = 0;
     while n < steps && t.elapsed() < budget {
         let a: Vec<f32> = (0..space.dim()).map(|_| rng.gen_range(-1.0..1.0)).collect();
-        let s = env.step(&space.unscale(&a));
+        let s = env.step(&space.unscale(&a))?;
         n += 1;
         if s.terminated || s.truncated {
-            env.reset(None);
+            env.reset(None)?;
         }
     }
-    (n as f64 / t.elapsed().as_secs_f64(), n)
+    Ok((n as f64 / t.elapsed().as_secs_f64(), n))
 }
 
 pub fn run(a: BridgeBenchArgs) -> Result<()> {
@@ -59,12 +59,12 @@ pub fn run(a: BridgeBenchArgs) -> Result<()> {
     println!("bench bridge: random actions, {} steps per Pendulum measurement", a.steps);
 
     let mut native = make_env("Pendulum-v1")?;
-    let (native_sps, _) = env_sps(native.as_mut(), a.steps * 20, long, &mut rng);
+    let (native_sps, _) = env_sps(native.as_mut(), a.steps * 20, long, &mut rng)?;
     let t = Instant::now();
     let mut bridged = make_env("gym:Pendulum-v1")?;
     let start_s = t.elapsed().as_secs_f64();
-    let _ = env_sps(bridged.as_mut(), 200, long, &mut rng); // warm-up
-    let (bridged_sps, _) = env_sps(bridged.as_mut(), a.steps, long, &mut rng);
+    env_sps(bridged.as_mut(), 200, long, &mut rng)?; // warm-up
+    let (bridged_sps, _) = env_sps(bridged.as_mut(), a.steps, long, &mut rng)?;
     drop(bridged);
 
     let k = a.copies.max(1);
@@ -100,8 +100,8 @@ pub fn run(a: BridgeBenchArgs) -> Result<()> {
     let device = tch::Device::Cpu;
     let (od, ad) = (native.observation_space().dim(), native.action_space().dim());
     for algo in &a.algo {
-        let dir = super::tempdir()?;
-        let opts = super::throughput_options("Pendulum-v1", algo, 0, device, dir.clone())?;
+        let dir = crate::training::tempdir()?;
+        let opts = crate::training::throughput_options("Pendulum-v1", algo, 0, device, dir.clone(), &[])?;
         let _ = std::fs::remove_dir_all(&dir);
         let mut agent = inspector_core::train::make_agent(&opts, native.as_ref())?;
         let mut rb = ReplayBuffer::new(10_000, od, ad);
@@ -136,8 +136,8 @@ pub fn run(a: BridgeBenchArgs) -> Result<()> {
         let t = Instant::now();
         let mut env = make_env(id)?;
         let start_s = t.elapsed().as_secs_f64();
-        let _ = env_sps(env.as_mut(), 100, long, &mut rng);
-        let (sps, n) = env_sps(env.as_mut(), a.steps * 4, budget, &mut rng);
+        env_sps(env.as_mut(), 100, long, &mut rng)?;
+        let (sps, n) = env_sps(env.as_mut(), a.steps * 4, budget, &mut rng)?;
         println!(
             "  {id:<26} {sps:>8.0} env steps/s through the bridge ({n} steps; obs {}, act {}; worker start {start_s:.2} s)",
             env.observation_space().dim(),

@@ -1,12 +1,13 @@
-//! `protosac bench`: the benchmarks behind the issues' "done when" figures.
+//! The training benchmarks of `protosac-bench`:
 //!
 //! - `throughput`: env steps/s of training with one gradient step per env step (overall, and
 //!   the median of 200-step windows, which a busy moment on the machine moves less), plus the
 //!   time of one update and one action selection measured in isolation (for SAC also the
 //!   autograd update's time, beside the two-thread update it uses);
 //! - `learn`: trains several seeds and reports each one's 30-episode deterministic return;
-//! - `recording`: training throughput with recordings (MCAP + Rerun) on vs off;
-//! - `bridge`: the Gymnasium bridge's cost per step and the bridged envs' steps/s.
+//! - `recording`: training throughput with recordings (MCAP + Rerun) on vs off.
+//!
+//! Hyperparameters come from `protosac train`'s own builder ([`hyperparams`]), `--hp` included.
 
 use anyhow::{Context, Result};
 use inspector_core::device::parse_device;
@@ -17,129 +18,79 @@ use inspector_core::train::{
     make_agent, train, Agent, MaintainContext, ReplayBuffer, SacAgent, TrainCallback, TrainOptions,
     TrainProgress,
 };
+use protosac_cli::cli::args::Steps;
+use protosac_cli::cli::train::hyperparams;
 use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
 use std::time::Instant;
 
-#[path = "bench_bridge.rs"]
-mod bench_bridge;
+#[derive(clap::Args)]
+pub struct ThroughputArgs {
+    #[arg(long, default_value = "Pendulum-v1")]
+    env: String,
+    #[arg(long, value_delimiter = ',', default_value = "sac,protosac")]
+    algo: Vec<String>,
+    /// Env steps timed after learning starts.
+    #[arg(long, default_value_t = 2000)]
+    steps: usize,
+    #[arg(long, default_value = "cpu")]
+    device: String,
+}
 
 #[derive(clap::Args)]
-pub struct BenchArgs {
-    #[command(subcommand)]
-    which: Which,
+pub struct LearnArgs {
+    #[arg(long, default_value = "Pendulum-v1")]
+    env: String,
+    #[arg(long, default_value = "sac")]
+    algo: String,
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2")]
+    seeds: Vec<u64>,
+    /// Env steps per seed, or `paper` for Table 4's budget (default: the env's `n_timesteps`).
+    #[arg(long)]
+    steps: Option<Steps>,
+    #[arg(long, default_value_t = 30)]
+    episodes: usize,
+    /// Pass mark for each seed's mean return (negative values are fine: --threshold -200).
+    #[arg(long)]
+    threshold: Option<f64>,
+    #[arg(long, default_value = "recordings/bench")]
+    out: PathBuf,
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// Also keep checkpoints/step_N.safetensors every N steps.
+    #[arg(long, default_value_t = 0)]
+    checkpoint_every: usize,
+    /// Evaluate every N steps during training, as `train --eval-freq` (default: the
+    /// env's budget / 20); each seed reports its final model and its best evaluation.
+    #[arg(long)]
+    eval_freq: Option<usize>,
+    /// Overrides as `train --hp` (e.g. learning_starts=1000 for a 5k-step run).
+    #[arg(long = "hp", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
 }
 
-#[derive(clap::Subcommand)]
-enum Which {
-    /// Explanation server: /explain throughput vs a bare route (wrk), fidelity and pruning
-    /// times, RSS with ten models.
-    Serve(super::bench_serve::ServeBenchArgs),
-    /// Gymnasium bridge: Pendulum-v1 native vs bridged steps/s, cost per step vs one update,
-    /// steps/s of the bridged paper envs.
-    Bridge(bench_bridge::BridgeBenchArgs),
-    /// Training throughput (1 gradient step per env step), each algo in turn.
-    Throughput {
-        #[arg(long, default_value = "Pendulum-v1")]
-        env: String,
-        #[arg(long, value_delimiter = ',', default_value = "sac,protosac")]
-        algo: Vec<String>,
-        /// Env steps timed after learning starts.
-        #[arg(long, default_value_t = 2000)]
-        steps: usize,
-        #[arg(long, default_value = "cpu")]
-        device: String,
-    },
-    /// Learning results over seeds: train, then a deterministic evaluation per seed.
-    Learn {
-        #[arg(long, default_value = "Pendulum-v1")]
-        env: String,
-        #[arg(long, default_value = "sac")]
-        algo: String,
-        #[arg(long, value_delimiter = ',', default_value = "0,1,2")]
-        seeds: Vec<u64>,
-        /// Env steps per seed, or `paper` for Table 4's budget (default: the env's `n_timesteps`).
-        #[arg(long)]
-        steps: Option<super::args::Steps>,
-        #[arg(long, default_value_t = 30)]
-        episodes: usize,
-        /// Pass mark for each seed's mean return (negative values are fine: --threshold -200).
-        #[arg(long)]
-        threshold: Option<f64>,
-        #[arg(long, default_value = "recordings/bench")]
-        out: PathBuf,
-        #[arg(long, default_value = "cpu")]
-        device: String,
-        /// Also keep checkpoints/step_N.safetensors every N steps.
-        #[arg(long, default_value_t = 0)]
-        checkpoint_every: usize,
-        /// Evaluate every N steps during training, as `train --eval-freq` (default: the
-        /// env's budget / 20); each seed reports its final model and its best evaluation.
-        #[arg(long)]
-        eval_freq: Option<usize>,
-        /// Overrides as `train --hp` (e.g. learning_starts=1000 for a 5k-step run).
-        #[arg(long = "hp", value_name = "KEY=VALUE")]
-        overrides: Vec<String>,
-    },
-    /// Training throughput with recording on (MCAP + Rerun) vs off, runs interleaved.
-    Recording {
-        #[arg(long, default_value = "Pendulum-v1")]
-        env: String,
-        #[arg(long, default_value = "protosac")]
-        algo: String,
-        /// Env steps timed after learning starts, per run.
-        #[arg(long, default_value_t = 2000)]
-        steps: usize,
-        /// Record updates and prototypes every N updates (as `train --record-every`).
-        #[arg(long, default_value_t = 100)]
-        record_every: u64,
-        /// Off/on pairs to run.
-        #[arg(long, default_value_t = 2)]
-        repeats: usize,
-        /// Overrides as `train --hp` (e.g. replace_every_episodes=2 to include replacements).
-        #[arg(long = "hp", value_name = "KEY=VALUE")]
-        overrides: Vec<String>,
-        #[arg(long, default_value = "cpu")]
-        device: String,
-    },
-}
-
-pub fn run(a: BenchArgs) -> Result<()> {
-    match a.which {
-        Which::Serve(a) => super::bench_serve::run(a),
-        Which::Bridge(a) => bench_bridge::run(a),
-        Which::Throughput { env, algo, steps, device } => throughput(&env, &algo, steps, &device),
-        Which::Learn {
-            env,
-            algo,
-            seeds,
-            steps,
-            episodes,
-            threshold,
-            out,
-            device,
-            checkpoint_every,
-            eval_freq,
-            overrides,
-        } => learn(
-            &env,
-            &algo,
-            &seeds,
-            steps,
-            episodes,
-            threshold,
-            &out,
-            &device,
-            checkpoint_every,
-            eval_freq,
-            &overrides,
-        ),
-        Which::Recording { env, algo, steps, record_every, repeats, overrides, device } => {
-            recording(&env, &algo, steps, record_every, repeats, &overrides, &device)
-        }
-    }
+#[derive(clap::Args)]
+pub struct RecordingArgs {
+    #[arg(long, default_value = "Pendulum-v1")]
+    env: String,
+    #[arg(long, default_value = "protosac")]
+    algo: String,
+    /// Env steps timed after learning starts, per run.
+    #[arg(long, default_value_t = 2000)]
+    steps: usize,
+    /// Record updates and prototypes every N updates (as `train --record-every`).
+    #[arg(long, default_value_t = 100)]
+    record_every: u64,
+    /// Off/on pairs to run.
+    #[arg(long, default_value_t = 2)]
+    repeats: usize,
+    /// Overrides as `train --hp` (e.g. replace_every_episodes=2 to include replacements).
+    #[arg(long = "hp", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 /// Records when learning starts so throughput excludes the random warm-up.
@@ -150,6 +101,13 @@ struct Timer {
     /// Env steps/s of each `TIMER_WINDOW` steps after learning starts.
     window_rates: Vec<f64>,
     window_start: Option<(Instant, u64)>,
+}
+
+impl Timer {
+    /// (time, run step) when learning started and at the last step.
+    fn learning_span(&self) -> Result<((Instant, u64), (Instant, u64))> {
+        self.learn_start.zip(self.end).context("no update ran: --steps must be at least 1")
+    }
 }
 
 /// Steps per window of [`Timer::window_rates`].
@@ -187,23 +145,27 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 /// Options for a throughput measurement: 1 gradient step per env step, batch 256,
-/// [256, 256] networks, no evaluation. ProtoSAC runs without its critic-only warm-up so that
-/// every timed step includes the actor update (the expensive phase).
-fn throughput_options(
+/// [256, 256] networks, no evaluation, then `extra` (`--hp` of `bench recording`, which may
+/// override any of these). ProtoSAC runs without its critic-only warm-up so that every timed
+/// step includes the actor update (the expensive phase).
+pub(crate) fn throughput_options(
     env_id: &str,
     algo: &str,
     steps: usize,
     device: tch::Device,
     out: PathBuf,
+    extra: &[String],
 ) -> Result<TrainOptions> {
-    let over = [
+    let mut over = vec![
         "train_freq=1".to_string(),
         "gradient_steps=1".into(),
         "batch_size=256".into(),
         "warmup_updates=0".into(),
+        // Only the layer sizes: any other policy_kwargs of the env (log_std_init) stay.
+        "policy_kwargs=dict(net_arch=[256, 256])".into(),
     ];
-    let (mut hp, proto) = super::train::hyperparams(env_id, algo, None, &over)?;
-    hp.net_arch = vec![256, 256];
+    over.extend_from_slice(extra);
+    let (hp, proto) = hyperparams(env_id, algo, None, &over)?;
     Ok(TrainOptions {
         env_id: env_id.into(),
         algo: algo.into(),
@@ -222,8 +184,10 @@ fn throughput_options(
     })
 }
 
-fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Result<()> {
-    let device = parse_device(device)?;
+pub fn throughput(a: ThroughputArgs) -> Result<()> {
+    let ThroughputArgs { env, algo: algos, steps, device } = a;
+    let env_id = env.as_str();
+    let device = parse_device(&device)?;
     let env = make_env(env_id)?;
     let (od, ad) = (env.observation_space().dim(), env.action_space().dim());
     println!(
@@ -231,13 +195,13 @@ fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Res
         tch::get_num_threads()
     );
     let mut ms_per_step = Vec::new();
-    for algo in algos {
+    for algo in &algos {
         let dir = tempdir()?;
-        let opts = throughput_options(env_id, algo, steps, device, dir.clone())?;
+        let opts = throughput_options(env_id, algo, steps, device, dir.clone(), &[])?;
         let mut timer = Timer::default();
         train(&opts, &mut timer)?;
         let _ = std::fs::remove_dir_all(&dir);
-        let ((t0, s0), (t1, s1)) = (timer.learn_start.expect("learning started"), timer.end.expect("ran"));
+        let ((t0, s0), (t1, s1)) = timer.learning_span()?;
         let train_sps = (s1 - s0) as f64 / (t1 - t0).as_secs_f64();
 
         // The same update and action selection in isolation, on a synthetic buffer.
@@ -311,26 +275,27 @@ fn throughput(env_id: &str, algos: &[String], steps: usize, device: &str) -> Res
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn learn(
-    env_id: &str,
-    algo: &str,
-    seeds: &[u64],
-    steps: Option<super::args::Steps>,
-    episodes: usize,
-    threshold: Option<f64>,
-    out: &std::path::Path,
-    device: &str,
-    checkpoint_every: usize,
-    eval_freq: Option<usize>,
-    overrides: &[String],
-) -> Result<()> {
-    let device = parse_device(device)?;
-    let (hp, proto) = super::train::hyperparams(env_id, algo, None, overrides)?;
-    let steps = super::args::Steps::resolve(steps, env_id, hp.n_timesteps)?;
+pub fn learn(a: LearnArgs) -> Result<()> {
+    let LearnArgs {
+        env,
+        algo,
+        seeds,
+        steps,
+        episodes,
+        threshold,
+        out,
+        device,
+        checkpoint_every,
+        eval_freq,
+        overrides,
+    } = a;
+    let (env_id, algo) = (env.as_str(), algo.as_str());
+    let device = parse_device(&device)?;
+    let (hp, proto) = hyperparams(env_id, algo, None, &overrides)?;
+    let steps = Steps::resolve(steps, env_id, hp.n_timesteps)?;
     let eval_freq = eval_freq.unwrap_or(inspector_core::hyperparams::default_eval_freq(&hp));
     let mut rows = Vec::new();
-    for &seed in seeds {
+    for &seed in &seeds {
         let opts = TrainOptions {
             env_id: env_id.into(),
             algo: algo.into(),
@@ -348,7 +313,7 @@ fn learn(
             record: RecordSpec::default(),
         };
         let s = train(&opts, &mut ())?;
-        let e = s.eval.clone().expect("evaluated");
+        let e = s.eval.clone().context("--episodes 0: nothing evaluated")?;
         println!(
             "seed {seed}: final model {:.2} ± {:.2} over {episodes} episodes after {} steps ({:.1} s, {:.1} env steps/s){}",
             e.mean,
@@ -379,16 +344,10 @@ fn learn(
 
 /// Throughput with recordings off and on, in interleaved pairs so that drifts in machine
 /// load hit both alike: learning-phase env steps/s and whole-run wall time.
-fn recording(
-    env_id: &str,
-    algo: &str,
-    steps: usize,
-    record_every: u64,
-    repeats: usize,
-    overrides: &[String],
-    device: &str,
-) -> Result<()> {
-    let device = parse_device(device)?;
+pub fn recording(a: RecordingArgs) -> Result<()> {
+    let RecordingArgs { env, algo, steps, record_every, repeats, overrides, device } = a;
+    let (env_id, algo) = (env.as_str(), algo.as_str());
+    let device = parse_device(&device)?;
     println!(
         "bench recording: {env_id} {algo}, {steps} timed steps per run, record every {record_every} updates, {repeats} off/on pairs, torch threads {}",
         tch::get_num_threads()
@@ -397,16 +356,7 @@ fn recording(
     for r in 0..repeats.max(1) {
         for on in [false, true] {
             let dir = tempdir()?.join(format!("rec-{r}-{on}"));
-            let mut opts = throughput_options(env_id, algo, steps, device, dir.clone())?;
-            for o in overrides {
-                let (k, v) = o.split_once('=').with_context(|| format!("--hp `{o}`: expected KEY=VALUE"))?;
-                let value: serde_yaml::Value =
-                    serde_yaml::from_str(v).with_context(|| format!("--hp `{o}`"))?;
-                if !opts.proto.set(k.trim(), &value)? {
-                    opts.hyperparams.set(k.trim(), &value)?;
-                }
-            }
-            opts.steps = opts.hyperparams.learning_starts + steps;
+            let mut opts = throughput_options(env_id, algo, steps, device, dir.clone(), &overrides)?;
             opts.record = if on {
                 RecordSpec { every_updates: record_every, ..RecordSpec::default() }
             } else {
@@ -420,8 +370,7 @@ fn recording(
                 .map(|m| m.len())
                 .sum();
             let _ = std::fs::remove_dir_all(&dir);
-            let ((t0, s0), (t1, s1)) =
-                (timer.learn_start.expect("learning started"), timer.end.expect("ran"));
+            let ((t0, s0), (t1, s1)) = timer.learning_span()?;
             let sps = (s1 - s0) as f64 / (t1 - t0).as_secs_f64();
             // Other processes on the machine show here (1-minute load average, Linux).
             let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
@@ -455,7 +404,8 @@ fn recording(
     Ok(())
 }
 
-fn tempdir() -> Result<PathBuf> {
+/// A scratch directory of this process (the runs' checkpoints are not kept).
+pub(crate) fn tempdir() -> Result<PathBuf> {
     let d = std::env::temp_dir().join(format!("protosac-bench-{}", std::process::id()));
     std::fs::create_dir_all(&d)?;
     Ok(d)

@@ -1,4 +1,4 @@
-//! `protosac bench serve`: the explanation server's figures, against its targets.
+//! `protosac-bench serve`: the explanation server's figures, against its targets.
 //!
 //! - `/explain` throughput and p99 latency with wrk (loopback, 32 connections) vs a bare axum
 //!   route answering "ok" on the same runtime, measured in the same run, interleaved;
@@ -36,7 +36,7 @@ pub struct ServeBenchArgs {
     server_threads: Option<usize>,
     /// The state /explain is asked about.
     #[arg(long, default_value = "0.3,-0.95,2.5")]
-    state: super::args::Vector,
+    state: protosac_cli::cli::args::Vector,
 }
 
 /// Kills the child when dropped, so a failed benchmark leaves no server behind.
