@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Gymnasium worker for ProtoSAC Inspector's bridge (inspector-envs/src/bridge.rs).
+"""Gymnasium worker for ProtoSAC Inspector's bridge (inspector-envs/src/bridge/).
 
 Runs K copies of one Gymnasium 1.4.0 environment and answers requests from its parent over
 stdin/stdout with a small length-prefixed binary protocol (docs/gym-bridge.md):

@@ -7,7 +7,7 @@
 # copied by hand: scripts/requirements/bridge.txt names `gymnasium[mujoco,box2d]==1.4.0` and
 # pip resolves its extras; scripts/requirements/constraints.txt pins the versions we test.
 # The bridge's wheels are kept in $VENV/bridge-wheels, so the test suite can build a
-# Gymnasium-only venv from exactly this spec, offline (inspector-envs/tests/bridge.rs).
+# Gymnasium-only venv from exactly this spec, offline (inspector-envs/tests/integration/bridge.rs).
 set -euo pipefail
 TORCH_VERSION=2.13.0
 VENV="${PROTOSAC_VENV:-$HOME/.cache/protosac/torch-$TORCH_VERSION}"

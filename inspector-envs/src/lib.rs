@@ -94,11 +94,13 @@ pub trait Env: Send {
         vec![self.observation_space().dim()]
     }
     /// Reseeds the env's generator when `seed` is given (Gymnasium: `reset(seed=...)`), then
-    /// samples an initial state from the documented distribution.
-    fn reset(&mut self, seed: Option<u64>) -> Vec<f32>;
-    /// Advances one step with an action in env units. Panics never: a wrong-length action is
-    /// reported by [`Env::check_action`], which callers taking user input run first.
-    fn step(&mut self, action: &[f32]) -> Step;
+    /// samples an initial state from the documented distribution. Native envs never fail; a
+    /// bridged env whose worker has failed returns [`EnvError::Bridge`] with its traceback.
+    fn reset(&mut self, seed: Option<u64>) -> Result<Vec<f32>, EnvError>;
+    /// Advances one step with an action in env units. Never panics: a wrong-length action is
+    /// tolerated (a missing component counts as 0, extra ones are ignored) and reported by
+    /// [`Env::check_action`], which callers taking user input run first. Fails as `reset` does.
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError>;
     /// Names of the physical state variables that [`Env::set_state`] takes.
     fn state_names(&self) -> &'static [&'static str];
     /// Sets the physical state (Pendulum: theta, thetadot; MountainCar: position, velocity)
@@ -162,17 +164,17 @@ impl<E: Env> Env for TimeLimit<E> {
     fn action_space(&self) -> &BoxSpace {
         self.inner.action_space()
     }
-    fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
+    fn reset(&mut self, seed: Option<u64>) -> Result<Vec<f32>, EnvError> {
         self.elapsed = 0;
         self.inner.reset(seed)
     }
-    fn step(&mut self, action: &[f32]) -> Step {
-        let mut step = self.inner.step(action);
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
+        let mut step = self.inner.step(action)?;
         self.elapsed += 1;
         if self.elapsed >= self.inner.max_episode_steps() {
             step.truncated = true;
         }
-        step
+        Ok(step)
     }
     fn state_names(&self) -> &'static [&'static str] {
         self.inner.state_names()

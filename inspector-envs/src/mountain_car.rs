@@ -178,19 +178,20 @@ impl Env for MountainCarContinuous {
         &self.action_space
     }
 
-    fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
+    /// Never fails (the `Result` is for bridged envs).
+    fn reset(&mut self, seed: Option<u64>) -> Result<Vec<f32>, EnvError> {
         if seed.is_some() {
             self.rng = seeded_rng(seed);
         }
         let (low, high) = (-0.6, -0.4);
         let position = low + (high - low) * self.rng.gen::<f64>();
         self.state = State::Wide { position, velocity: 0.0 };
-        self.obs()
+        Ok(self.obs())
     }
 
     /// A missing action component counts as 0 and extra components are ignored, so this
-    /// never panics; run [`Env::check_action`] on untrusted input.
-    fn step(&mut self, action: &[f32]) -> Step {
+    /// never panics or fails; run [`Env::check_action`] on untrusted input.
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
         let a = action.first().copied().unwrap_or(0.0);
         let force = if a < MIN_ACTION {
             Force::PyFloat(MIN_ACTION as f64)
@@ -206,7 +207,7 @@ impl Env for MountainCarContinuous {
         self.state = State::Narrow { position, velocity };
         let mut reward = if terminated { 100.0 } else { 0.0 };
         reward -= (a as f64).powi(2) * 0.1;
-        Step { obs: self.obs(), reward, terminated, truncated: false }
+        Ok(Step { obs: self.obs(), reward, terminated, truncated: false })
     }
 
     fn state_names(&self) -> &'static [&'static str] {
@@ -315,7 +316,7 @@ mod tests {
         let mut env = MountainCarContinuous::new();
         env.set_state(&[-0.5, 0.0]).unwrap();
         assert!(matches!(env.state, State::Wide { .. }));
-        env.step(&[0.3]);
+        env.step(&[0.3]).unwrap();
         assert!(matches!(env.state, State::Narrow { .. }));
     }
 
@@ -323,13 +324,13 @@ mod tests {
     fn unclipped_action_is_penalised() {
         let mut env = MountainCarContinuous::new();
         env.set_state(&[-0.5, 0.0]).unwrap();
-        let s = env.step(&[3.0]);
+        let s = env.step(&[3.0]).unwrap();
         assert!((s.reward + 0.9).abs() < 1e-12);
         // The force itself was clipped to 1: the velocity of a full-power push (up to the
         // float32 rounding of `accel` that the Python float path skips).
         let mut env2 = MountainCarContinuous::new();
         env2.set_state(&[-0.5, 0.0]).unwrap();
-        let full = env2.step(&[1.0]);
+        let full = env2.step(&[1.0]).unwrap();
         assert!((full.obs[1] - s.obs[1]).abs() < 1e-8);
         assert!((full.reward + 0.1).abs() < 1e-12);
     }

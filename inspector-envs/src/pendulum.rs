@@ -110,7 +110,8 @@ impl Env for Pendulum {
         &self.action_space
     }
 
-    fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
+    /// Never fails (the `Result` is for bridged envs).
+    fn reset(&mut self, seed: Option<u64>) -> Result<Vec<f32>, EnvError> {
         if seed.is_some() {
             self.rng = seeded_rng(seed);
         }
@@ -119,12 +120,12 @@ impl Env for Pendulum {
         self.theta = -hi_th + (2.0 * hi_th) * self.rng.gen::<f64>();
         self.thetadot = -hi_thdot + (2.0 * hi_thdot) * self.rng.gen::<f64>();
         self.last_u = None;
-        self.obs()
+        Ok(self.obs())
     }
 
     /// A missing action component counts as 0 torque and extra components are ignored, so
-    /// this never panics; run [`Env::check_action`] on untrusted input.
-    fn step(&mut self, action: &[f32]) -> Step {
+    /// this never panics or fails; run [`Env::check_action`] on untrusted input.
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
         let (th, thdot) = (self.theta, self.thetadot);
         // np.clip on the float32 action keeps it float32.
         let u: f32 = action.first().copied().unwrap_or(0.0).clamp(-MAX_TORQUE, MAX_TORQUE);
@@ -143,7 +144,7 @@ impl Env for Pendulum {
         self.theta = newth;
         self.thetadot = newthdot;
 
-        Step { obs: self.obs(), reward: -costs, terminated: false, truncated: false }
+        Ok(Step { obs: self.obs(), reward: -costs, terminated: false, truncated: false })
     }
 
     fn state_names(&self) -> &'static [&'static str] {

@@ -103,7 +103,7 @@ fn rollout(
         )));
     }
     let mut obs: Vec<Vec<f32>> =
-        envs.iter_mut().enumerate().map(|(i, e)| e.reset(Some(seed + i as u64))).collect();
+        envs.iter_mut().enumerate().map(|(i, e)| e.reset(Some(seed + i as u64))).collect::<Result<_, _>>()?;
     let mut returns = vec![0.0; episodes];
     let mut lengths = vec![0usize; episodes];
     let mut running: Vec<usize> = (0..episodes).collect();
@@ -115,7 +115,7 @@ fn rollout(
         for (k, &i) in running.iter().enumerate() {
             let env = &mut envs[i];
             let a = env.action_space().unscale(&actions[k * ad..(k + 1) * ad]);
-            let step = env.step(&a);
+            let step = env.step(&a)?;
             returns[i] += step.reward;
             lengths[i] += 1;
             obs[i] = step.obs;

@@ -34,7 +34,7 @@ pub fn run(a: RolloutArgs) -> Result<()> {
             bail!("{}: action {i} has {} values, {} takes {dim}", a.actions.display(), act.len(), a.env);
         }
     }
-    env.reset(Some(a.seed));
+    env.reset(Some(a.seed))?;
     if let Some(s) = &a.state {
         env.set_state(&s.0)?;
     }
@@ -42,7 +42,7 @@ pub fn run(a: RolloutArgs) -> Result<()> {
     for (i, act) in actions.iter().enumerate() {
         let act: Vec<f32> = act.iter().map(|&v| v as f32).collect();
         env.check_action(&act)?;
-        let step = env.step(&act);
+        let step = env.step(&act)?;
         use std::io::Write;
         serde_json::to_writer(&mut out, &step)?;
         writeln!(out)?;

@@ -34,9 +34,9 @@ fn frames() -> Vec<f32> {
     let mut env = make_env(ENV).unwrap();
     let mut out = Vec::new();
     for seed in [5, 6] {
-        env.reset(Some(seed));
+        env.reset(Some(seed)).unwrap();
         for k in 0..60 {
-            let step = env.step(&[((k as f32) * 0.3).sin(), 0.6, 0.0]);
+            let step = env.step(&[((k as f32) * 0.3).sin(), 0.6, 0.0]).unwrap();
             if k % 20 == 19 {
                 out.extend(step.obs);
             }

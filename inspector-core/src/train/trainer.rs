@@ -236,7 +236,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         // Frames are bytes: a quarter of the memory, as SB3 keeps the space's uint8.
         buffer = buffer.with_pixel_storage();
     }
-    let mut obs = env.reset(Some(opts.seed));
+    let mut obs = env.reset(Some(opts.seed))?;
     let (mut ep_return, mut ep_len) = (0.0f64, 0usize);
     let mut progress = TrainProgress {
         step: num_timesteps,
@@ -291,7 +291,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             Vec::<f32>::try_from(agent.act(&x, false).to_device(Device::Cpu).flatten(0, -1))
                 .expect("f32 action")
         };
-        let step = env.step(&act_space.unscale(&buffer_action));
+        let step = env.step(&act_space.unscale(&buffer_action))?;
         num_timesteps += 1;
         buffer.add(&obs, &step.obs, &buffer_action, step.reward, step.terminated, num_timesteps - 1);
         ep_return += step.reward;
@@ -311,7 +311,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             }
             ep_return = 0.0;
             ep_len = 0;
-            obs = env.reset(None);
+            obs = env.reset(None)?;
         } else {
             obs = step.obs;
         }

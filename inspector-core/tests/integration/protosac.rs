@@ -43,12 +43,12 @@ fn interpretable_tensors_reproduce_the_trained_actor() {
     let mut rb = ReplayBuffer::new(1000, 3, 1);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
     let mut env = inspector_core::envs::make_env("Pendulum-v1").unwrap();
-    let mut obs = env.reset(Some(0));
+    let mut obs = env.reset(Some(0)).unwrap();
     for k in 0..300u64 {
         let a = [((k as f32) * 0.1).sin()];
-        let s = env.step(&[a[0] * 2.0]);
+        let s = env.step(&[a[0] * 2.0]).unwrap();
         rb.add(&obs, &s.obs, &a, s.reward, s.terminated, k);
-        obs = if s.truncated { env.reset(None) } else { s.obs };
+        obs = if s.truncated { env.reset(None).unwrap() } else { s.obs };
         let mut ctx =
             MaintainContext { buffer: &rb, step: k, episodes: 0, episode_ended: false, rng: &mut rng };
         agent.maintain(&mut ctx);
@@ -155,12 +155,12 @@ fn training_run_logs_initialisation_and_replacement_and_evaluates() {
 fn warm_buffer(agent: &mut ProtoSacAgent, rng: &mut rand_chacha::ChaCha8Rng) -> ReplayBuffer {
     let mut rb = ReplayBuffer::new(1000, 3, 1);
     let mut env = inspector_core::envs::make_env("Pendulum-v1").unwrap();
-    let mut obs = env.reset(Some(0));
+    let mut obs = env.reset(Some(0)).unwrap();
     for k in 0..200u64 {
         let a = [((k as f32) * 0.1).sin()];
-        let s = env.step(&[a[0] * 2.0]);
+        let s = env.step(&[a[0] * 2.0]).unwrap();
         rb.add(&obs, &s.obs, &a, s.reward, s.terminated, k);
-        obs = if s.truncated { env.reset(None) } else { s.obs };
+        obs = if s.truncated { env.reset(None).unwrap() } else { s.obs };
     }
     let mut ctx = MaintainContext { buffer: &rb, step: 200, episodes: 1, episode_ended: false, rng };
     agent.maintain(&mut ctx);

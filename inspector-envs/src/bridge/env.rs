@@ -1,6 +1,7 @@
 //! [`GymEnv`]: one copy of a bridged env behind the [`Env`] trait, what [`crate::make_env`]
 //! returns for ids without a native port (and for `gym:ID`). Gymnasium's own TimeLimit
-//! truncates; the copy is removed from the shared worker when the handle drops.
+//! truncates; a failed worker is an [`EnvError::Bridge`] from every call, never a panic; the
+//! copy is removed from the shared worker when the handle drops.
 
 use std::sync::Arc;
 
@@ -32,16 +33,6 @@ impl GymEnv {
         &self.info
     }
 
-    pub fn try_reset(&mut self, seed: Option<u64>) -> Result<Vec<f32>, EnvError> {
-        let mut obs = self.shared.lock().reset_indices(&[self.index], &[seed])?;
-        Ok(obs.pop().unwrap_or_default())
-    }
-
-    pub fn try_step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
-        let mut steps = self.shared.lock().step_indices(&[self.index], &[action.to_vec()])?;
-        steps.pop().ok_or_else(|| bridge_err(&self.id, "empty step reply"))
-    }
-
     /// The process id of the worker this copy runs in.
     pub fn worker_pid(&self) -> u32 {
         self.shared.lock().worker_pid()
@@ -51,10 +42,6 @@ impl GymEnv {
     pub fn render(&self) -> Result<RgbImage, EnvError> {
         self.shared.lock().render(self.index)
     }
-}
-
-fn mid_episode_failure(e: EnvError) -> ! {
-    panic!("{e}\n(Env::reset/step have no error channel, so a failed Gymnasium worker panics; see docs/gym-bridge.md)")
 }
 
 impl Env for GymEnv {
@@ -70,19 +57,17 @@ impl Env for GymEnv {
     fn action_space(&self) -> &BoxSpace {
         &self.info.action_space
     }
-    /// Panics (with the worker's traceback) when the worker has failed.
-    fn reset(&mut self, seed: Option<u64>) -> Vec<f32> {
-        let r = self.try_reset(seed);
-        r.unwrap_or_else(|e| mid_episode_failure(e))
+    fn reset(&mut self, seed: Option<u64>) -> Result<Vec<f32>, EnvError> {
+        let mut obs = self.shared.lock().reset_indices(&[self.index], &[seed])?;
+        obs.pop().ok_or_else(|| bridge_err(&self.id, "empty reset reply"))
     }
-    /// Panics (with the worker's traceback) when the worker has failed. A wrong-length action
-    /// is padded with zeros / truncated, as the native envs tolerate it.
-    fn step(&mut self, action: &[f32]) -> Step {
+    /// A wrong-length action is padded with zeros / truncated, as the native envs tolerate it.
+    fn step(&mut self, action: &[f32]) -> Result<Step, EnvError> {
         let ad = self.info.action_space.dim();
         let mut a = action.to_vec();
         a.resize(ad, 0.0);
-        let r = self.try_step(&a);
-        r.unwrap_or_else(|e| mid_episode_failure(e))
+        let mut steps = self.shared.lock().step_indices(&[self.index], &[a])?;
+        steps.pop().ok_or_else(|| bridge_err(&self.id, "empty step reply"))
     }
     fn state_names(&self) -> &'static [&'static str] {
         self.info.state_names

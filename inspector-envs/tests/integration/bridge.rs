@@ -27,15 +27,15 @@ fn native_and_bridged_pendulum_agree() {
     let (mut worst_obs, mut worst_reward, mut steps) = (0.0f64, 0.0f64, 0usize);
     for case in 0..4 {
         // Reset RNGs differ (numpy PCG64 vs ChaCha8), so both start from the same explicit state.
-        native.reset(Some(case));
-        bridged.reset(Some(case));
+        native.reset(Some(case)).unwrap();
+        bridged.reset(Some(case)).unwrap();
         let state = [rng.gen_range(-std::f64::consts::PI..std::f64::consts::PI), rng.gen_range(-1.0..1.0)];
         let (o0, o1) = (native.set_state(&state).unwrap(), bridged.set_state(&state).unwrap());
         assert!(max_abs_diff(&o0, &o1) <= TOL, "initial obs {o0:?} vs {o1:?}");
         for t in 0..200 {
             // Actions beyond the bounds exercise the clipping too.
             let a = [rng.gen_range(-2.5f32..2.5)];
-            let (s0, s1) = (native.step(&a), bridged.step(&a));
+            let (s0, s1) = (native.step(&a).unwrap(), bridged.step(&a).unwrap());
             let (eo, er) = (max_abs_diff(&s0.obs, &s1.obs), (s0.reward - s1.reward).abs());
             worst_obs = worst_obs.max(eo);
             worst_reward = worst_reward.max(er);
@@ -115,20 +115,23 @@ fn a_crashed_worker_gives_a_clear_error_never_a_hang() {
     assert!(e.contains("exit status: 3") && e.contains("debug: exiting hard"), "{e}");
     println!("exiting worker: {e}");
 
-    // Through the Env trait, step has no error channel: it panics with the same message.
+    // Through the Env trait: the same error from step, never a panic, and every later call
+    // fails too.
     let mut env = GymEnv::make("MountainCarContinuous-v0", "gym:MountainCarContinuous-v0").unwrap();
-    env.reset(Some(0));
+    env.reset(Some(0)).unwrap();
     let pid = env.worker_pid();
     std::process::Command::new("kill").args(["-9", &pid.to_string()]).status().unwrap();
-    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| env.step(&[0.0])));
-    let msg = r.unwrap_err();
-    let msg = msg.downcast_ref::<String>().cloned().unwrap_or_default();
-    assert!(msg.contains("Gymnasium bridge") && msg.contains("no error channel"), "{msg}");
+    let e = env.step(&[0.0]).unwrap_err();
+    assert!(matches!(e, EnvError::Bridge { .. }), "{e}");
+    let msg = e.to_string();
+    assert!(msg.contains("Gymnasium bridge") && msg.contains(&format!("pid {pid}")), "{msg}");
+    let e = env.reset(None).unwrap_err().to_string();
+    assert!(e.contains("worker is gone"), "{e}");
     // A later make_env for the same id starts a fresh worker.
     drop(env);
     let mut env = make_env("gym:MountainCarContinuous-v0").unwrap();
-    env.reset(Some(0));
-    env.step(&[0.5]);
+    env.reset(Some(0)).unwrap();
+    env.step(&[0.5]).unwrap();
 }
 
 #[test]
@@ -200,11 +203,11 @@ fn inverted_pendulum_steps_renders_and_restores() {
     assert_eq!(env.action_space().dim(), 1);
     assert_eq!(env.max_episode_steps(), 1000);
     assert_eq!(env.state_names(), &["qpos[0]", "qpos[1]", "qvel[0]", "qvel[1]"]);
-    let obs = env.reset(Some(0));
+    let obs = env.reset(Some(0)).unwrap();
     let mut total = 0.0;
     let mut last = obs.clone();
     for _ in 0..20 {
-        let s = env.step(&[0.0]);
+        let s = env.step(&[0.0]).unwrap();
         total += s.reward;
         last = s.obs;
         if s.terminated {
@@ -231,9 +234,9 @@ fn mujoco_and_box2d_state_restoration() {
     require_bridge();
     for id in ["Hopper-v5", "LunarLanderContinuous-v3"] {
         let mut env = make_env(id).unwrap();
-        let mut obs = env.reset(Some(1));
+        let mut obs = env.reset(Some(1)).unwrap();
         for _ in 0..5 {
-            obs = env.step(&vec![0.1; env.action_space().dim()]).obs;
+            obs = env.step(&vec![0.1; env.action_space().dim()]).unwrap().obs;
         }
         let state = env.state_from_obs(&obs).unwrap();
         let back = env.set_state(&state).unwrap();

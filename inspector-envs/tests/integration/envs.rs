@@ -15,7 +15,7 @@ fn reset_samples_fall_in_the_documented_ranges() {
     let (mut th_lo, mut th_hi, mut v_lo, mut v_hi) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     let (mut pos_lo, mut pos_hi) = (f64::MAX, f64::MIN);
     for seed in 0..2000 {
-        let obs = pendulum.reset(Some(seed));
+        let obs = pendulum.reset(Some(seed)).unwrap();
         let state = pendulum.state_from_obs(&obs).unwrap();
         assert!((-PI..=PI).contains(&state[0]), "seed {seed}: theta {}", state[0]);
         assert!((-1.0..=1.0).contains(&state[1]), "seed {seed}: thetadot {}", state[1]);
@@ -24,7 +24,7 @@ fn reset_samples_fall_in_the_documented_ranges() {
         v_lo = v_lo.min(state[1]);
         v_hi = v_hi.max(state[1]);
 
-        let obs = car.reset(Some(seed));
+        let obs = car.reset(Some(seed)).unwrap();
         // float32 rounding of the float64 sample may land on the bound itself.
         assert!((-0.6..=-0.4).contains(&(obs[0] as f64)) || obs[0] == -0.6f32, "seed {seed}: {obs:?}");
         assert_eq!(obs[1], 0.0);
@@ -42,21 +42,21 @@ fn reset_with_a_seed_is_deterministic_and_none_continues() {
     for id in NATIVE_ENV_IDS {
         let mut a = make_env(id).unwrap();
         let mut b = make_env(id).unwrap();
-        let first = a.reset(Some(42));
-        assert_eq!(first, b.reset(Some(42)), "{id}");
+        let first = a.reset(Some(42)).unwrap();
+        assert_eq!(first, b.reset(Some(42)).unwrap(), "{id}");
         // Unseeded resets continue the seeded stream, identically in both envs.
-        let next_a: Vec<_> = (0..5).map(|_| a.reset(None)).collect();
-        let next_b: Vec<_> = (0..5).map(|_| b.reset(None)).collect();
+        let next_a: Vec<_> = (0..5).map(|_| a.reset(None).unwrap()).collect();
+        let next_b: Vec<_> = (0..5).map(|_| b.reset(None).unwrap()).collect();
         assert_eq!(next_a, next_b, "{id}");
         assert!(next_a.iter().any(|o| *o != first), "{id}: reset(None) repeated the start");
-        assert_ne!(a.reset(Some(1)), a.reset(Some(2)), "{id}");
+        assert_ne!(a.reset(Some(1)).unwrap(), a.reset(Some(2)).unwrap(), "{id}");
         // Same seed, same trajectory.
         let (mut x, mut y) = (make_env(id).unwrap(), make_env(id).unwrap());
-        x.reset(Some(9));
-        y.reset(Some(9));
+        x.reset(Some(9)).unwrap();
+        y.reset(Some(9)).unwrap();
         for t in 0..50 {
             let action = [((t as f32) * 0.37).sin()];
-            assert_eq!(x.step(&action), y.step(&action), "{id} step {t}");
+            assert_eq!(x.step(&action).unwrap(), y.step(&action).unwrap(), "{id} step {t}");
         }
     }
 }
@@ -132,12 +132,12 @@ fn step_never_panics_on_odd_actions() {
         // out-of-bounds values (even infinite ones) clip to the bounds.
         let mut env = make_env(id).unwrap();
         let mut twin = make_env(id).unwrap();
-        assert_eq!(env.reset(Some(0)), twin.reset(Some(0)), "{id}");
+        assert_eq!(env.reset(Some(0)).unwrap(), twin.reset(Some(0)).unwrap(), "{id}");
         let (low, high) = (env.action_space().low[0], env.action_space().high[0]);
         let cases: [(&[f32], f32); 4] =
             [(&[], 0.0), (&[0.1, 5.0, -3.0], 0.1), (&[f32::MAX], high), (&[f32::NEG_INFINITY], low)];
         for (odd, same) in cases {
-            let (s, want) = (env.step(odd), twin.step(&[same]));
+            let (s, want) = (env.step(odd).unwrap(), twin.step(&[same]).unwrap());
             assert_eq!(s.obs, want.obs, "{id}: {odd:?} vs [{same}]");
             assert_eq!((s.terminated, s.truncated), (want.terminated, want.truncated), "{id}: {odd:?}");
             assert!(s.obs.iter().all(|o| o.is_finite()), "{id}: {odd:?} gave {:?}", s.obs);
@@ -179,16 +179,16 @@ fn state_from_obs_inverts_the_observation_map() {
 fn time_limit_truncates_and_set_state_restarts_the_count() {
     for id in NATIVE_ENV_IDS {
         let mut env = make_env(id).unwrap();
-        env.reset(Some(3));
+        env.reset(Some(3)).unwrap();
         let limit = env.max_episode_steps();
         // With zero force the car only rocks in the valley, never reaching the goal.
         let action = [0.0];
         for t in 1..=limit {
-            let step = env.step(&action);
+            let step = env.step(&action).unwrap();
             assert_eq!(step.truncated, t == limit, "{id} step {t}");
         }
         env.set_state(&[-0.5, 0.0]).unwrap();
-        assert!(!env.step(&action).truncated);
+        assert!(!env.step(&action).unwrap().truncated);
     }
 }
 
@@ -209,9 +209,9 @@ fn renders_have_gymnasium_frame_sizes() {
 fn pendulum_remembers_the_clipped_torque_for_rendering() {
     use inspector_envs::pendulum::Pendulum;
     let mut env = Pendulum::new();
-    env.reset(Some(0));
+    env.reset(Some(0)).unwrap();
     assert_eq!(env.last_u(), None);
-    env.step(&[5.0]);
+    env.step(&[5.0]).unwrap();
     assert_eq!(env.last_u(), Some(2.0));
     let with_arrow = env.render();
     let state = env.state();

@@ -18,7 +18,7 @@ fn native_envs_replay_gymnasium_episodes() {
     let mut failures = Vec::new();
     for case in &fixture.cases {
         let mut env = make_env(&case.env_id).unwrap();
-        env.reset(Some(0));
+        env.reset(Some(0)).unwrap();
         let obs0 = env.set_state(&case.initial_state).unwrap();
         let err0 = max_abs_diff(&obs0, &case.initial_obs);
         max_obs_err = max_obs_err.max(err0);
@@ -27,7 +27,7 @@ fn native_envs_replay_gymnasium_episodes() {
         }
         assert_eq!(case.actions.len(), case.obs.len(), "{}: ragged fixture", case.name);
         for (t, action) in case.actions.iter().enumerate() {
-            let step = env.step(action);
+            let step = env.step(action).unwrap();
             let obs_err = max_abs_diff(&step.obs, &case.obs[t]);
             total += 1;
             exact += (step.obs == case.obs[t]) as usize;

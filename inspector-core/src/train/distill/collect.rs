@@ -168,7 +168,7 @@ pub fn collect(teacher: &Teacher, env_id: &str, hp: &DistillHyperparams, seed: u
             .map(|k| {
                 let e = (data.episodes + k) as u64;
                 let mut env = make_env(env_id)?;
-                let obs = env.reset(Some(COLLECT_SEED_OFFSET + seed * COLLECT_SEED_STRIDE + e));
+                let obs = env.reset(Some(COLLECT_SEED_OFFSET + seed * COLLECT_SEED_STRIDE + e))?;
                 let rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ e);
                 Ok(Running { env, obs, rng, noisy: e % 2 == 1 })
             })
@@ -199,7 +199,7 @@ pub fn collect(teacher: &Teacher, env_id: &str, hp: &DistillHyperparams, seed: u
                         }
                     }
                 }
-                let step = r.env.step(&r.env.action_space().unscale(&behaviour));
+                let step = r.env.step(&r.env.action_space().unscale(&behaviour))?;
                 if !(step.terminated || step.truncated) {
                     r.obs = step.obs;
                     still.push(r);
