@@ -6,6 +6,7 @@ mod common;
 
 mod cli;
 mod distill;
+mod gsde;
 mod image_obs;
 mod numpy_reference;
 mod recordings;
