@@ -351,8 +351,26 @@ fn tiny_distillation_explains_like_protosac() {
         }
     }
     let f = fidelity::fidelity(&model, 2, 0).unwrap();
-    assert_eq!(f.n_prototypes, 4);
-    assert!(f.fidelity.mean.is_finite());
+    assert_eq!((f.n_prototypes, f.n_states), (4, 400));
+    // The paper's metric again, from the tch model over the same visited states: the most
+    // similar prototype's term dropped (eq. 9), the squared change of tanh, mean and std.
+    let (_, states) = explain::evaluate::evaluate_collect(&model, "Pendulum-v1", 2, 0).unwrap();
+    assert_eq!(states.len(), 400 * 3);
+    let x = Tensor::from_slice(&states).view([400, 3]);
+    let all = tch_proto.forward(&x, None);
+    let top = values(&all.similarity.argmax(-1, false).to_kind(Kind::Float));
+    let devs: Vec<f64> = (0..400)
+        .map(|i| {
+            let mut keep = [1f32; 4];
+            keep[top[i] as usize] = 0.0;
+            let without = tch_proto.forward(&x.narrow(0, i as i64, 1), Some(&Tensor::from_slice(&keep)));
+            (all.mean.double_value(&[i as i64, 0]).tanh() - without.mean.double_value(&[0, 0]).tanh()).powi(2)
+        })
+        .collect();
+    let (mean, std) = explain::evaluate::mean_std(&devs);
+    close(f.fidelity.mean, mean, 1e-5);
+    close(f.fidelity.std, std, 1e-5);
+    assert!(mean > 0.0, "removing a prototype never changed the action");
     let tch_policy = load_policy(&path, Device::Cpu).unwrap();
     let (a, b) = (
         evaluate(tch_policy.as_ref(), "Pendulum-v1", 2, 0).unwrap(),
