@@ -8,6 +8,7 @@
 import { chromium } from 'playwright-core';
 import { pathToFileURL } from 'node:url';
 import { resolve } from 'node:path';
+import { CHROMIUM, CHROMIUM_ARGS } from './helpers.mjs';
 
 const [html, shot] = process.argv.slice(2);
 if (!html || !shot) {
@@ -15,9 +16,8 @@ if (!html || !shot) {
   process.exit(2);
 }
 const browser = await chromium.launch({
-  executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
-  args: ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
-    '--disable-background-networking', '--disable-component-update', '--disable-sync'],
+  executablePath: process.env.CHROMIUM || CHROMIUM,
+  args: CHROMIUM_ARGS,
 });
 const failures = [];
 try {
