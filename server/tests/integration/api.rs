@@ -182,6 +182,11 @@ async fn routes_answer_with_the_documented_shapes() {
     let fid = get(&s, &format!("/api/models/{PROTO}/fidelity?episodes=2&seed=3")).await.json();
     assert_eq!((fid["episodes"].as_u64(), fid["n_states"].as_u64()), (Some(2), Some(400)));
     assert!(fid["fidelity"]["mean"].as_f64().unwrap() > 0.0);
+    // The served report is the library's for the same model, episodes and seed (whose metrics
+    // inspector-explain's tests check against hand-derived values); both through JSON text,
+    // as serde_json's parser may round the last bit.
+    let direct = inspector_explain::fidelity::fidelity(&model, 2, 3).unwrap();
+    assert_eq!(fid, serde_json::from_str::<Value>(&serde_json::to_string(&direct).unwrap()).unwrap());
     assert_eq!(fid["deletion"]["k"].as_array().unwrap().len(), 31);
 
     // Pruning: 202 + job; poll until done; the cached job comes back for the same request.
