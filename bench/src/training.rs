@@ -165,10 +165,11 @@ pub(crate) fn throughput_options(
         "policy_kwargs=dict(net_arch=[256, 256])".into(),
     ];
     over.extend_from_slice(extra);
+    let algo: inspector_core::checkpoint::Algo = algo.parse().map_err(anyhow::Error::msg)?;
     let (hp, proto) = hyperparams(env_id, algo, None, &over)?;
     Ok(TrainOptions {
         env_id: env_id.into(),
-        algo: algo.into(),
+        algo,
         steps: hp.learning_starts + steps,
         seed: 0,
         out_dir: out,
@@ -289,7 +290,8 @@ pub fn learn(a: LearnArgs) -> Result<()> {
         eval_freq,
         overrides,
     } = a;
-    let (env_id, algo) = (env.as_str(), algo.as_str());
+    let env_id = env.as_str();
+    let algo: inspector_core::checkpoint::Algo = algo.parse().map_err(anyhow::Error::msg)?;
     let device = parse_device(&device)?;
     let (hp, proto) = hyperparams(env_id, algo, None, &overrides)?;
     let steps = Steps::resolve(steps, env_id, hp.n_timesteps)?;
@@ -298,7 +300,7 @@ pub fn learn(a: LearnArgs) -> Result<()> {
     for &seed in &seeds {
         let opts = TrainOptions {
             env_id: env_id.into(),
-            algo: algo.into(),
+            algo,
             steps,
             seed,
             out_dir: out.join(format!("{env_id}-{algo}-seed{seed}")),

@@ -1,112 +1,21 @@
-//! Checkpoints: one `.safetensors` file per checkpoint, tensors named like a PyTorch
-//! state_dict (f32, little endian), and `__metadata__.config` holding a JSON
-//! [`CheckpointConfig`]. `docs/checkpoint-format.md` is the normative description.
+//! Checkpoint files with tch tensors: one `.safetensors` file per checkpoint, tensors named
+//! like a PyTorch state_dict (f32, little endian), and `__metadata__.config` holding a JSON
+//! [`CheckpointConfig`], whose schema is inspector-explain's (`explain::config`).
+//! `docs/checkpoint-format.md` is the normative description.
 //!
 //! Files are written atomically (temp file in the same directory, fsync, rename), so a reader
 //! never sees half a checkpoint and a crash never destroys the previous one.
 
-use crate::envs::BoxSpace;
 use crate::error::{CoreError, Result};
-use crate::explain::distill_config::DistillInfo;
 use crate::explain::model_file;
-use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
 use safetensors::tensor::{Dtype, TensorView};
-use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use tch::{Device, Kind, Tensor};
 
-pub use crate::explain::model_file::FORMAT_VERSION;
-
-/// The network shapes a checkpoint's tensors follow.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Architecture {
-    /// Hidden sizes of the actor's MLP (`actor.latent_pi.*`), ReLU after each.
-    pub actor_net_arch: Vec<i64>,
-    /// Hidden sizes of each critic (`critic.qf{i}.*`), ReLU between layers.
-    pub critic_net_arch: Vec<i64>,
-    pub n_critics: i64,
-    pub activation: String,
-    /// ProtoSAC: the state encoder f_s, layer by layer (`encoder.{k}.*`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub encoder: Option<Vec<LayerSpec>>,
-    /// ProtoSAC: the action encoder f_a (`critic.action_encoder.*`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub action_encoder: Option<LayerSpec>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub n_prototypes: Option<i64>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub latent_dim: Option<i64>,
-    /// Image observations: the CNN in front of the actor's MLP and each critic (SAC:
-    /// `actor.features_extractor.*`, `critic.features_extractor.*`) or of f_s (ProtoSAC:
-    /// `encoder.features_extractor.*`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub image_encoder: Option<crate::explain::cnn::ImageEncoderSpec>,
-}
-
-/// One linear layer y = act(x Wᵀ + b) of an encoder.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct LayerSpec {
-    pub input: i64,
-    pub output: i64,
-    /// `relu`, or `layernorm_tanh` after the last encoder layer (see docs/checkpoint-format.md).
-    pub activation: String,
-}
-
-/// `__metadata__.config` of every checkpoint.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CheckpointConfig {
-    pub format_version: u32,
-    /// `sac`, `protosac`, `shared_pw_net` or `mixture_imitation`.
-    pub algo: String,
-    pub env_id: String,
-    pub observation_space: BoxSpace,
-    pub action_space: BoxSpace,
-    pub architecture: Architecture,
-    pub hyperparams: SacHyperparams,
-    /// Env steps taken when this checkpoint was written.
-    pub step: u64,
-    /// Gradient updates done when this checkpoint was written.
-    pub updates: u64,
-    pub episodes: u64,
-    pub seed: u64,
-    /// The entropy coefficient α at this step (also stored as tensor `log_ent_coef`).
-    pub ent_coef: f64,
-    /// Which program wrote the file, e.g. `protosac 0.1.0`.
-    pub created_by: String,
-    /// ProtoSAC: ε of eq. 8.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sim_eps: Option<f64>,
-    /// ProtoSAC: its own hyperparameters.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub protosac: Option<ProtoHyperparams>,
-    /// Shared-PW-Net (`algo = "shared_pw_net"`): the teacher and the distillation settings
-    /// (docs/shared-pw-net.md).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub distill: Option<DistillInfo>,
-    /// Observation normalisation the encoder expects; `none` (raw observations) for now.
-    #[serde(default = "no_normalization")]
-    pub observation_normalization: String,
-    /// `best.safetensors`: the evaluation that made this the best model of its run.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub evaluation: Option<Evaluation>,
-    /// Wall seconds the training loop ran to reach `step`, evaluations during training left
-    /// out and `--resume` runs summed (the paper's Table 5 compares these).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub train_seconds: Option<f64>,
-    /// The CPU that training ran on ([`crate::runtime::cpu_model`]), so that a training time
-    /// always names its machine.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub train_cpu: Option<String>,
-}
-
-/// One deterministic evaluation during training (the schema lives with the torch-free reader).
+pub use crate::explain::config::{Algo, Architecture, CheckpointConfig, LayerSpec, FORMAT_VERSION};
 pub use crate::explain::evaluate::Evaluation;
-
-fn no_normalization() -> String {
-    "none".into()
-}
 
 /// Tensors of a loaded checkpoint, by name, with the file they came from for error messages.
 pub struct TensorMap {
@@ -226,11 +135,12 @@ pub fn load(path: &Path) -> Result<(CheckpointConfig, TensorMap)> {
 }
 
 /// Checks that a checkpoint holds the algorithm the caller can run.
-pub fn expect_algo(path: &Path, config: &CheckpointConfig, algos: &[&str]) -> Result<()> {
-    if !algos.contains(&config.algo.as_str()) {
+pub fn expect_algo(path: &Path, config: &CheckpointConfig, algos: &[Algo]) -> Result<()> {
+    if !algos.contains(&config.algo) {
+        let names: Vec<&str> = algos.iter().map(|a| a.as_str()).collect();
         return Err(CoreError::checkpoint(
             path,
-            format!("is a `{}` checkpoint; expected {}", config.algo, algos.join(" or ")),
+            format!("is a `{}` checkpoint; expected {}", config.algo, names.join(" or ")),
         ));
     }
     Ok(())

@@ -1,9 +1,11 @@
 //! Loading a trained policy from a checkpoint into tch, and evaluating it deterministically
 //! (the batched episode loop is [`crate::explain::evaluate`], shared with the explanation math).
 
+use crate::checkpoint::Algo;
 use crate::checkpoint::{self, CheckpointConfig};
 use crate::error::{CoreError, Result};
 pub use crate::explain::evaluate::{evaluate, evaluate_collect, mean_std, EvalResult, Policy};
+use crate::explain::model::Activation;
 use crate::policy::actor::SacActor;
 use crate::policy::encoders::StateEncoder;
 use crate::policy::proto_actor::{linear_prediction, mixture};
@@ -21,7 +23,7 @@ pub struct SacPolicy {
 impl SacPolicy {
     pub fn load(path: &Path, device: Device) -> Result<Self> {
         let (config, tensors) = checkpoint::load(path)?;
-        checkpoint::expect_algo(path, &config, &["sac"])?;
+        checkpoint::expect_algo(path, &config, &[Algo::Sac])?;
         let vs = nn::VarStore::new(device);
         let mut actor = SacActor::new(
             &vs.root(),
@@ -100,15 +102,15 @@ pub struct ProtoPolicy {
 impl ProtoPolicy {
     pub fn load(path: &Path, device: Device) -> Result<Self> {
         let (config, t) = checkpoint::load(path)?;
-        checkpoint::expect_algo(path, &config, &["protosac", "shared_pw_net", "mixture_imitation"])?;
+        checkpoint::expect_algo(path, &config, &[Algo::ProtoSac, Algo::SharedPwNet, Algo::MixtureImitation])?;
         let bad = |m: &str| CoreError::checkpoint(path, m.to_string());
         let layers =
             config.architecture.encoder.clone().ok_or_else(|| bad("config has no architecture.encoder"))?;
         let sim_eps = config.sim_eps.ok_or_else(|| bad("config has no sim_eps"))?;
         let n_layers = layers.len();
         let valid = n_layers > 0
-            && layers[..n_layers - 1].iter().all(|l| l.activation == "relu")
-            && layers[n_layers - 1].activation == "layernorm_tanh";
+            && layers[..n_layers - 1].iter().all(|l| l.activation == Activation::Relu)
+            && layers[n_layers - 1].activation == Activation::LayerNormTanh;
         if !valid {
             return Err(bad("architecture.encoder must be relu layers followed by one layernorm_tanh layer"));
         }
@@ -129,7 +131,7 @@ impl ProtoPolicy {
         let prototypes = get("actor.prototypes")?;
         let (n, h) = (prototypes.size()[0], prototypes.size()[1]);
         let a = config.action_space.dim() as i64;
-        let head = if config.algo == "shared_pw_net" {
+        let head = if config.algo == Algo::SharedPwNet {
             if !t.tensors.contains_key("actor.prediction.weight") && t.tensors.contains_key("actor.tau") {
                 return Err(bad(crate::explain::model::LEGACY_SHARED_PW_NET));
             }
@@ -203,9 +205,9 @@ impl Policy for ProtoPolicy {
 /// Loads any supported checkpoint as a [`Policy`].
 pub fn load_policy(path: &Path, device: Device) -> Result<Box<dyn Policy>> {
     let config = checkpoint::read_config(path)?;
-    match config.algo.as_str() {
-        "sac" => Ok(Box::new(SacPolicy::load(path, device)?)),
-        "protosac" | "shared_pw_net" | "mixture_imitation" => Ok(Box::new(ProtoPolicy::load(path, device)?)),
-        other => Err(CoreError::checkpoint(path, format!("unsupported algo `{other}`"))),
+    if config.algo.has_prototypes() {
+        Ok(Box::new(ProtoPolicy::load(path, device)?))
+    } else {
+        Ok(Box::new(SacPolicy::load(path, device)?))
     }
 }

@@ -3,14 +3,15 @@
 //! model came from. Torch-free, beside the rest of what a reader of the file needs; the
 //! training itself is inspector-core's `train::distill`.
 
+use crate::config::Algo;
 use crate::error::ExplainError;
+use crate::hyperparams::overrides::{field_names, parse_override, set_field};
 use serde::{Deserialize, Serialize};
 
 type Result<T> = std::result::Result<T, ExplainError>;
 
-/// Bad settings, worded as inspector-core's hyperparameter errors.
 fn hp_error(message: impl Into<String>) -> ExplainError {
-    ExplainError::Invalid(format!("hyperparameters: {}", message.into()))
+    ExplainError::Hyperparams(message.into())
 }
 
 /// Distillation settings, stored in the checkpoint's `config.distill.hyperparams`.
@@ -83,10 +84,10 @@ pub enum PredictionLayer {
 
 impl PredictionLayer {
     /// The checkpoint's `algo` for this layer.
-    pub fn algo(self) -> &'static str {
+    pub fn algo(self) -> Algo {
         match self {
-            PredictionLayer::Linear => "shared_pw_net",
-            PredictionLayer::Mixture => "mixture_imitation",
+            PredictionLayer::Linear => Algo::SharedPwNet,
+            PredictionLayer::Mixture => Algo::MixtureImitation,
         }
     }
 }
@@ -182,25 +183,18 @@ impl DistillHyperparams {
         Ok(())
     }
 
-    /// Applies `KEY=VALUE` overrides (VALUE parsed as JSON, e.g. `projection_arch=[64]`,
-    /// else taken as a string); unknown keys are refused with the list of known ones.
+    /// Applies `KEY=VALUE` overrides through the one override path (VALUE read as YAML, e.g.
+    /// `projection_arch=[64]`); unknown keys are refused with the list of known ones.
     pub fn apply_overrides(&mut self, overrides: &[String]) -> Result<()> {
-        let mut value = serde_json::to_value(&*self).expect("hyperparams serialise");
-        let obj = value.as_object_mut().expect("an object");
         for o in overrides {
-            let (k, v) = o.split_once('=').ok_or_else(|| hp_error(format!("`{o}`: expected KEY=VALUE")))?;
-            let k = k.trim();
-            if !obj.contains_key(k) {
-                let known: Vec<&str> = obj.keys().map(String::as_str).collect();
+            let (k, v) = parse_override(o)?;
+            if !set_field(self, &k, &v)? {
                 return Err(hp_error(format!(
                     "unknown distillation key `{k}` (known: {})",
-                    known.join(", ")
+                    field_names(self).join(", ")
                 )));
             }
-            let parsed = serde_json::from_str(v.trim()).unwrap_or(serde_json::Value::String(v.into()));
-            obj.insert(k.to_string(), parsed);
         }
-        *self = serde_json::from_value(value).map_err(|e| hp_error(e.to_string()))?;
         Ok(())
     }
 }
@@ -210,7 +204,7 @@ impl DistillHyperparams {
 pub struct DistillInfo {
     /// The teacher checkpoint as given on the command line.
     pub teacher: String,
-    pub teacher_algo: String,
+    pub teacher_algo: Algo,
     pub teacher_step: u64,
     pub teacher_seed: u64,
     pub hyperparams: DistillHyperparams,

@@ -14,6 +14,9 @@ pub enum ExplainError {
         #[source]
         source: std::io::Error,
     },
+    /// Hyperparameters that cannot be used; the message names the key and why.
+    #[error("hyperparameters: {0}")]
+    Hyperparams(String),
     /// Input that a caller (a user, a request) got wrong; the message says what and why.
     #[error("{0}")]
     Invalid(String),

@@ -4,6 +4,8 @@
 //! `inspector_core::explain`).
 //!
 //! - [`model_file`]: the safetensors reader and the format-version check;
+//! - [`config`]: the checkpoint schema (`__metadata__.config`), typed; [`hyperparams`]: the
+//!   SAC and ProtoSAC hyperparameters it stores, and the one override path for `--hp`;
 //! - [`cnn`]: the CNN encoder of image observations (spec and forward);
 //! - [`distill_config`]: the distillation schema of a distilled checkpoint's config;
 //! - [`model`]: a pure-Rust forward over the checkpoint's interpretable tensors (eq. 8–11);
@@ -18,11 +20,13 @@
 pub mod breakdown;
 pub mod breakdown_json;
 pub mod cnn;
+pub mod config;
 pub mod distill_config;
 pub mod error;
 pub mod evaluate;
 pub mod fidelity;
 pub mod gallery;
+pub mod hyperparams;
 pub mod model;
 pub mod model_file;
 pub mod plots;
@@ -30,5 +34,6 @@ pub mod pruning;
 pub mod report;
 
 pub use breakdown::{explain, Explanation};
+pub use config::{Algo, CheckpointConfig};
 pub use error::{ExplainError, Result};
 pub use model::Model;

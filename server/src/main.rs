@@ -32,7 +32,7 @@ struct Args {
     #[arg(long)]
     threads: Option<usize>,
     /// Benchmark baseline: serve only a bare `GET /ok` answering "ok", on the same runtime
-    /// (what `protosac bench serve` compares /explain against).
+    /// (what `protosac-bench serve` compares /explain against).
     #[arg(long, hide = true)]
     bench_baseline: bool,
 }

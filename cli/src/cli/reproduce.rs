@@ -3,12 +3,12 @@
 //! where they differ from Table 4), distils a Shared-PW-Net (eq. 9) from that seed's SAC, and
 //! writes the report: Tables 2 and 3 with all three methods and Table 5 (training times from
 //! the runs' own `config.train_seconds`), each beside the paper's numbers. Training is
-//! `inspector_core::train::train`, as in `protosac train` and `bench learn`; distillation is
+//! `inspector_core::train::train`, as in `protosac train` and `protosac-bench learn`; distillation is
 //! `protosac distill`'s; the report is `protosac report`'s.
 
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
-use inspector_core::checkpoint;
+use inspector_core::checkpoint::{self, Algo};
 use inspector_core::device::parse_device;
 use inspector_core::explain::report::{paper, ModelSource, ReportOptions};
 use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
@@ -33,7 +33,7 @@ pub struct ReproduceArgs {
     /// Methods (default all three). `shared_pw_net` is distilled from the same seed's SAC
     /// run, so it needs `sac` too (or a SAC run already in OUT).
     #[arg(long, value_delimiter = ',', default_value = "protosac,sac,shared_pw_net")]
-    pub algos: Vec<String>,
+    pub algos: Vec<Algo>,
     /// A Shared-PW-Net distillation setting, as `distill --hp` (repeatable).
     #[arg(long = "distill-hp", value_name = "KEY=VALUE")]
     pub distill_overrides: Vec<String>,
@@ -91,7 +91,7 @@ fn already_trained(path: &Path, opts: &TrainOptions) -> bool {
         hp.n_timesteps = opts.hyperparams.n_timesteps;
         hp == opts.hyperparams
     };
-    let same_proto = opts.algo != "protosac" || c.protosac.as_ref() == Some(&opts.proto);
+    let same_proto = opts.algo != Algo::ProtoSac || c.protosac.as_ref() == Some(&opts.proto);
     c.algo == opts.algo
         && c.env_id == opts.env_id
         && c.seed == opts.seed
@@ -104,8 +104,8 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     anyhow::ensure!(!a.seeds.is_empty(), "--seeds is empty");
     for algo in &a.algos {
         anyhow::ensure!(
-            matches!(algo.as_str(), "sac" | "protosac" | "shared_pw_net"),
-            "--algos: unknown algo `{algo}` (sac, protosac, shared_pw_net)"
+            matches!(algo, Algo::Sac | Algo::ProtoSac | Algo::SharedPwNet),
+            "--algos: `{algo}` is not one of the paper's methods (sac, protosac, shared_pw_net)"
         );
     }
     let distill_hp = {
@@ -144,7 +144,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     let mut runs: Vec<(String, TrainOptions)> = Vec::new();
     for &seed in &a.seeds {
         // ProtoSAC first, as the paper's tables list it beside SAC; Shared-PW-Net after them.
-        for algo in a.algos.iter().filter(|a| *a != "shared_pw_net") {
+        for &algo in a.algos.iter().filter(|a| **a != Algo::SharedPwNet) {
             let (hp, proto): (SacHyperparams, ProtoHyperparams) =
                 super::train::hyperparams(&a.env, algo, None, &a.overrides)?;
             let steps = super::args::Steps::resolve(a.steps, &a.env, hp.n_timesteps)?;
@@ -154,7 +154,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
                 name.clone(),
                 TrainOptions {
                     env_id: a.env.clone(),
-                    algo: algo.clone(),
+                    algo,
                     steps,
                     seed,
                     out_dir: out.join(&name),
@@ -205,7 +205,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             let mut cb = Bar(bar);
             let s = train(opts, &mut cb)?;
             cb.0.finish_and_clear();
-            if opts.algo == "sac" {
+            if opts.algo == Algo::Sac {
                 retrained_sac.push(opts.seed);
             }
             anyhow::ensure!(
@@ -239,7 +239,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     }
 
     // Shared-PW-Net: distilled from each seed's SAC model (the one the report evaluates).
-    if a.algos.iter().any(|x| x == "shared_pw_net") {
+    if a.algos.contains(&Algo::SharedPwNet) {
         for &seed in &a.seeds {
             if stop.load(Ordering::SeqCst) {
                 anyhow::bail!("stopped before distilling; run the same command again to go on");
@@ -305,7 +305,7 @@ fn already_distilled(path: &Path, teacher: &Path, seed: u64, hp: &DistillHyperpa
         return false;
     };
     let Some(d) = c.distill else { return false };
-    c.algo == "shared_pw_net"
+    c.algo == Algo::SharedPwNet
         && c.seed == seed
         && Path::new(&d.teacher) == teacher
         && d.teacher_step == t.step

@@ -4,10 +4,10 @@
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use inspector_core::checkpoint::Evaluation;
+use inspector_core::checkpoint::{Algo, Evaluation};
 use inspector_core::device::parse_device;
 use inspector_core::hyperparams::default_eval_freq;
-use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
+use inspector_core::hyperparams::{apply_overrides, ProtoHyperparams, SacHyperparams};
 use inspector_core::record::RecordSpec;
 use inspector_core::train::{train, AgentEvent, TrainCallback, TrainOptions, TrainProgress};
 use std::path::{Path, PathBuf};
@@ -19,8 +19,9 @@ use std::time::Duration;
 pub struct TrainArgs {
     #[arg(long, default_value = "Pendulum-v1")]
     pub env: String,
+    /// `sac` or `protosac` (Shared-PW-Net is distilled: `protosac distill`).
     #[arg(long, default_value = "sac")]
-    pub algo: String,
+    pub algo: Algo,
     /// Env steps, or `paper` for Table 4's budget (default: the env's `n_timesteps`, shorter
     /// than Table 4's on Pendulum, MountainCar and LunarLander; added to the checkpoint's steps
     /// with --resume).
@@ -80,7 +81,7 @@ pub struct TrainArgs {
 /// the YAML file, then `--hp` overrides. ProtoSAC keys go to the second value.
 pub fn hyperparams(
     env: &str,
-    algo: &str,
+    algo: Algo,
     file: Option<&Path>,
     overrides: &[String],
 ) -> Result<(SacHyperparams, ProtoHyperparams)> {
@@ -90,15 +91,7 @@ pub fn hyperparams(
         let text = std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
         hp.apply_yaml(&text, env, Some(&mut proto)).with_context(|| f.display().to_string())?;
     }
-    for o in overrides {
-        let (k, v) = o.split_once('=').with_context(|| format!("--hp `{o}`: expected KEY=VALUE"))?;
-        let value: serde_yaml::Value = serde_yaml::from_str(v).with_context(|| format!("--hp `{o}`"))?;
-        if !proto.set(k.trim(), &value)? {
-            hp.set(k.trim(), &value)?;
-        }
-    }
-    hp.validate()?;
-    proto.validate()?;
+    apply_overrides(&mut hp, &mut proto, overrides)?;
     Ok((hp, proto))
 }
 
@@ -146,7 +139,7 @@ impl TrainCallback for Bar {
 }
 
 pub fn run(a: TrainArgs) -> Result<()> {
-    let (hp, mut proto) = hyperparams(&a.env, &a.algo, a.hyperparams.as_deref(), &a.overrides)?;
+    let (hp, mut proto) = hyperparams(&a.env, a.algo, a.hyperparams.as_deref(), &a.overrides)?;
     if let Some(n) = a.prototypes {
         proto.n_prototypes = n;
     }
@@ -175,7 +168,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
     }
     let opts = TrainOptions {
         env_id: a.env.clone(),
-        algo: a.algo.clone(),
+        algo: a.algo,
         steps,
         seed: a.seed,
         out_dir: out.clone(),

@@ -188,7 +188,10 @@ impl Server {
         let process = Kill(child);
         let addr = match rx.recv_timeout(Duration::from_secs(60)) {
             Ok(a) => a,
-            Err(_) => panic!("protosac-serve did not print `serving … on http://…` within 60 s:\n{}", log.lock().unwrap()),
+            Err(_) => panic!(
+                "protosac-serve did not print `serving … on http://…` within 60 s:\n{}",
+                log.lock().unwrap()
+            ),
         };
         Server { process, base: format!("http://{addr}"), log }
     }

@@ -4,10 +4,10 @@
 //! PNG frame; the real server explains a frame over POST, says how to when a GET is too long,
 //! and serves a prototype's source frame as its image.
 
+use crate::common::{close, protosac_command, repo, script, venv_command, Kill, Server};
 use inspector_core::envs::{make_env, RgbImage};
 use inspector_core::eval::{load_policy, Policy, ProtoPolicy};
 use inspector_core::explain::Model;
-use crate::common::{close, protosac_command, repo, script, venv_command, Kill, Server};
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::time::Duration;

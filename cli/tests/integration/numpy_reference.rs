@@ -119,7 +119,8 @@ fn numpy_recomputes_the_shared_pw_net_explanation() {
             .unwrap();
         assert!(cli.status.success(), "{}", String::from_utf8_lossy(&cli.stderr));
         let from_cli: serde_json::Value = serde_json::from_slice(&cli.stdout).unwrap();
-        let from_server = get_json(&server.url(&format!("/explain?model=spw:agent&state={}", state.join(","))));
+        let from_server =
+            get_json(&server.url(&format!("/explain?model=spw:agent&state={}", state.join(","))));
         for e in [&from_cli, &from_server] {
             assert_eq!(e["head"], "linear");
             assert_eq!(e["most_active"], n["most_active"]);

@@ -43,7 +43,8 @@ fn train(out: &Path, steps: &str, config: &[&str], extra: &[&str]) -> Output {
 fn read(kind: &str, file: &Path) -> Value {
     let script = script("read_recording.py");
     let o = venv_command("python")
-        .arg(&script).args([kind, file.to_str().unwrap()])
+        .arg(&script)
+        .args([kind, file.to_str().unwrap()])
         .output()
         .expect("run the venv's python (make setup-test installs mcap and rerun-sdk)");
     assert!(o.status.success(), "read_recording.py {kind}: {}", String::from_utf8_lossy(&o.stderr));

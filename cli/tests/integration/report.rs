@@ -65,9 +65,9 @@ fn report_json_equals_the_server() {
     assert!(listed.as_array().unwrap().iter().any(|m| m["id"] == "pendulum-protosac-seed0"), "{listed}");
 
     // Fidelity: the whole FidelityReport, number for number.
-    let fid = get_json(&server.url(&format!(
-        "/api/models/pendulum-protosac-seed0/fidelity?episodes={episodes}&seed={seed}"
-    )));
+    let fid = get_json(
+        &server.url(&format!("/api/models/pendulum-protosac-seed0/fidelity?episodes={episodes}&seed={seed}")),
+    );
     assert_eq!(rp["protosac"]["fidelity"], fid, "report.json fidelity differs from the server's");
     // The report's evaluation is the same episodes' return.
     assert_eq!(rp["evaluation"]["mean"], fid["return"]["mean"]);

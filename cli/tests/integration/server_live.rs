@@ -74,10 +74,13 @@ fn training_run_shows_up_live_and_sigterm_drains() {
     assert!(e.contains("\"n_prototypes\":6"), "{e}");
 
     // SIGTERM: the server stops accepting, finishes, exits 0.
-    let ok = Command::new("kill").args(["-TERM", &server.process.0.id().to_string()]).status().unwrap().success();
+    let ok =
+        Command::new("kill").args(["-TERM", &server.process.0.id().to_string()]).status().unwrap().success();
     assert!(ok);
     let code = server.process.wait_exit("the server after SIGTERM", Duration::from_secs(10));
     assert!(code.success(), "exit status {code}");
     // The log reader thread sees the last lines once the pipe closes.
-    wait_until("the shutdown line in the log", Duration::from_secs(10), || server.log().contains("shutting down"));
+    wait_until("the shutdown line in the log", Duration::from_secs(10), || {
+        server.log().contains("shutting down")
+    });
 }

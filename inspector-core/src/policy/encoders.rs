@@ -5,6 +5,7 @@ use super::cnn::{features, ImageEncoder, ImageEncoderSpec};
 use super::mlp::{Linear, Mlp};
 use crate::checkpoint::{copy_checked, LayerSpec, TensorMap};
 use crate::error::Result;
+use crate::explain::model::Activation;
 use tch::{nn, Tensor};
 
 /// f_s: Linear layers with ReLU after each hidden layer; after the last, `layernorm_tanh`
@@ -69,7 +70,7 @@ impl StateEncoder {
             .map(|(k, l)| LayerSpec {
                 input: l.weight.size()[1],
                 output: l.weight.size()[0],
-                activation: if k + 1 < n { "relu" } else { "layernorm_tanh" }.into(),
+                activation: if k + 1 < n { Activation::Relu } else { Activation::LayerNormTanh },
             })
             .collect()
     }
@@ -119,7 +120,7 @@ impl ActionEncoder {
         LayerSpec {
             input: self.layer.weight.size()[1],
             output: self.layer.weight.size()[0],
-            activation: "relu".into(),
+            activation: Activation::Relu,
         }
     }
 

@@ -143,7 +143,7 @@ impl McapSink {
         };
         let metadata = BTreeMap::from([
             ("env_id".to_string(), info.env_id.clone()),
-            ("algo".to_string(), info.algo.clone()),
+            ("algo".to_string(), info.algo.to_string()),
             ("seed".to_string(), info.seed.to_string()),
             ("start_step".to_string(), info.start_step.to_string()),
             ("created_by".to_string(), format!("protosac {}", env!("CARGO_PKG_VERSION"))),

@@ -134,7 +134,7 @@ impl RecordSpec {
 #[derive(Clone, Debug, Serialize)]
 pub struct RunInfo {
     pub env_id: String,
-    pub algo: String,
+    pub algo: crate::checkpoint::Algo,
     pub seed: u64,
     /// Env steps of the checkpoint resumed from (0 for a fresh run).
     pub start_step: u64,

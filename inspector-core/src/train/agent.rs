@@ -2,7 +2,7 @@
 //! loop (`trainer.rs`) collects experience and calls it, never knowing which one it drives.
 
 use super::replay_buffer::{Batch, ReplayBuffer};
-use crate::checkpoint::{Architecture, TensorMap};
+use crate::checkpoint::{Algo, Architecture, TensorMap};
 use crate::envs::BoxSpace;
 use crate::error::Result;
 use crate::record::PrototypeSnapshot;
@@ -46,7 +46,7 @@ pub enum AgentEvent {
 
 pub trait Agent {
     /// `sac` or `protosac`.
-    fn algo(&self) -> &'static str;
+    fn algo(&self) -> Algo;
     /// Actions in [-1, 1] for observations [B, obs_dim], without gradients.
     fn act(&self, obs: &Tensor, deterministic: bool) -> Tensor;
     /// One gradient step.

@@ -23,9 +23,10 @@ use super::entropy::EntropyCoef;
 use super::flat_adam::{FlatAdam, FlatParams};
 use super::prototypes::{below_quantile, select_least_similar};
 use super::replay_buffer::{Batch, ReplayBuffer};
-use crate::checkpoint::{Architecture, TensorMap};
+use crate::checkpoint::{Algo, Architecture, TensorMap};
 use crate::envs::BoxSpace;
 use crate::error::{CoreError, Result};
+use crate::explain::model::Activation;
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
 use crate::policy::cnn::ImageEncoderSpec;
 use crate::policy::critic::TwinCritic;
@@ -383,8 +384,8 @@ impl ProtoSacAgent {
 }
 
 impl Agent for ProtoSacAgent {
-    fn algo(&self) -> &'static str {
-        "protosac"
+    fn algo(&self) -> Algo {
+        Algo::ProtoSac
     }
 
     fn act(&self, obs: &Tensor, deterministic: bool) -> Tensor {
@@ -508,7 +509,7 @@ impl Agent for ProtoSacAgent {
             actor_net_arch: vec![],
             critic_net_arch: self.hp.net_arch.clone(),
             n_critics: 2,
-            activation: "relu".into(),
+            activation: Activation::Relu,
             encoder: Some(self.critic.encoder.spec()),
             action_encoder: Some(self.critic.action_encoder.spec()),
             n_prototypes: Some(self.php.n_prototypes),
@@ -609,6 +610,10 @@ impl Agent for ProtoSacAgent {
         out.push(("actor.source_states".into(), Tensor::from_slice(&sources).view([n, self.obs_dim])));
         let steps: Vec<f32> = self.source_steps.iter().map(|&s| s as f32).collect();
         out.push(("actor.source_steps".into(), Tensor::from_slice(&steps)));
+        // When the last replacement ran, so that a resumed run replaces on the same schedule
+        // (f32 as every tensor here: exact up to 2^24 episodes).
+        let last = [self.last_replacement_episodes as f32];
+        out.push(("actor.last_replacement_episodes".into(), Tensor::from_slice(&last)));
         // Drift: distance from each prototype to its nearest encoded replay state.
         if let Some((nearest, dist)) = buffer.and_then(|b| self.drift(b)) {
             out.push(("actor.nearest_states".into(), Tensor::from_slice(&nearest).view([n, self.obs_dim])));
@@ -640,6 +645,10 @@ impl Agent for ProtoSacAgent {
             self.source_states[i] =
                 if chunk.iter().any(|v| v.is_nan()) { Vec::new() } else { chunk.to_vec() };
             self.source_steps[i] = steps.get(i).copied().unwrap_or(0.0) as u64;
+        }
+        // Files written before it was saved: 0, so the next episode end may replace at once.
+        if let Ok(last) = t.get("actor.last_replacement_episodes") {
+            self.last_replacement_episodes = last.double_value(&[0]) as u64;
         }
         Ok(())
     }

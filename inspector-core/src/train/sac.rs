@@ -10,7 +10,7 @@
 //! Vector observations on the CPU (without gSDE) take the hand-differentiated two-thread
 //! update of [`parallel_update`], which computes the same step; everything else takes the
 //! autograd update here. What the autograd update does to save time (measured, see
-//! `protosac bench`): the two critics run as one batched ensemble; in step 5 the critic weights
+//! `protosac-bench`): the two critics run as one batched ensemble; in step 5 the critic weights
 //! stop tracking gradients, so backward computes only ∂Q/∂a instead of also the (discarded)
 //! critic weight gradients; log α has a closed-form gradient and a scalar Adam instead of an
 //! autograd graph.
@@ -25,8 +25,9 @@ use super::bellman::{critic_loss, soft_target};
 use super::entropy::EntropyCoef;
 use super::flat_adam::{FlatAdam, FlatParams};
 use super::replay_buffer::{Batch, ReplayBuffer};
-use crate::checkpoint::{Architecture, TensorMap};
+use crate::checkpoint::{Algo, Architecture, TensorMap};
 use crate::error::Result;
+use crate::explain::model::Activation;
 use crate::hyperparams::SacHyperparams;
 use crate::policy::actor::SacActor;
 use crate::policy::cnn::{features, ImageEncoder, ImageEncoderSpec};
@@ -205,7 +206,7 @@ impl SacAgent {
             actor_net_arch: self.hp.net_arch.clone(),
             critic_net_arch: self.hp.net_arch.clone(),
             n_critics: self.critic.n_critics,
-            activation: "relu".into(),
+            activation: Activation::Relu,
             encoder: None,
             action_encoder: None,
             n_prototypes: None,
@@ -246,8 +247,8 @@ impl SacAgent {
 }
 
 impl Agent for SacAgent {
-    fn algo(&self) -> &'static str {
-        "sac"
+    fn algo(&self) -> Algo {
+        Algo::Sac
     }
     fn act(&self, obs: &Tensor, deterministic: bool) -> Tensor {
         SacAgent::act(self, obs, deterministic)

@@ -21,7 +21,7 @@ use super::evaluation::Evaluator;
 use super::protosac::ProtoSacAgent;
 use super::replay_buffer::ReplayBuffer;
 use super::sac::SacAgent;
-use crate::checkpoint::{self, CheckpointConfig, Evaluation, FORMAT_VERSION};
+use crate::checkpoint::{self, Algo, CheckpointConfig, Evaluation, FORMAT_VERSION};
 use crate::envs::{make_env, BoxSpace, Env};
 use crate::error::{CoreError, Result};
 use crate::eval::EvalResult;
@@ -38,7 +38,7 @@ use tch::{Device, Tensor};
 
 pub struct TrainOptions {
     pub env_id: String,
-    pub algo: String,
+    pub algo: Algo,
     /// Env steps to take in this run (added to a resumed checkpoint's steps, as SB3's
     /// `reset_num_timesteps=False`).
     pub steps: usize,
@@ -125,11 +125,13 @@ pub fn make_agent(opts: &TrainOptions, env: &dyn Env) -> Result<Box<dyn Agent>> 
     let (od, ad) = (env.observation_space().dim() as i64, env.action_space().dim() as i64);
     let image = ImageEncoderSpec::of_env(env);
     let (hp, image) = (&opts.hyperparams, image.as_ref());
-    Ok(match opts.algo.as_str() {
-        "sac" => Box::new(SacAgent::new(od, ad, hp, image, opts.device)?),
-        "protosac" => Box::new(ProtoSacAgent::new(od, ad, hp, &opts.proto, image, opts.device)?),
+    Ok(match opts.algo {
+        Algo::Sac => Box::new(SacAgent::new(od, ad, hp, image, opts.device)?),
+        Algo::ProtoSac => Box::new(ProtoSacAgent::new(od, ad, hp, &opts.proto, image, opts.device)?),
         other => {
-            return Err(CoreError::Invalid(format!("unknown algo `{other}` (available: sac, protosac)")))
+            return Err(CoreError::Invalid(format!(
+                "`{other}` is distilled, not trained by RL (`protosac distill`); train sac or protosac"
+            )))
         }
     })
 }
@@ -180,12 +182,8 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     std::fs::create_dir_all(&ckpt_dir).map_err(|e| CoreError::io(&ckpt_dir, e))?;
     let latest = opts.out_dir.join("agent.safetensors");
     let events_path = opts.out_dir.join("prototype_events.jsonl");
-    let run = RunInfo {
-        env_id: opts.env_id.clone(),
-        algo: opts.algo.clone(),
-        seed: opts.seed,
-        start_step: num_timesteps,
-    };
+    let run =
+        RunInfo { env_id: opts.env_id.clone(), algo: opts.algo, seed: opts.seed, start_step: num_timesteps };
     let mut recorder = record::open(&opts.record, &opts.out_dir, &run);
     if recorder.is_active() {
         // Source-state images come from a second instance of the env's renderer.
@@ -508,10 +506,10 @@ pub fn checkpoint_config(
     step: u64,
     episodes: u64,
 ) -> CheckpointConfig {
-    let is_proto = agent.algo() == "protosac";
+    let is_proto = agent.algo() == Algo::ProtoSac;
     CheckpointConfig {
         format_version: FORMAT_VERSION,
-        algo: agent.algo().into(),
+        algo: agent.algo(),
         env_id: opts.env_id.clone(),
         observation_space: obs_space.clone(),
         action_space: act_space.clone(),

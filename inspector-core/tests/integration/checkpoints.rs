@@ -2,9 +2,10 @@
 //! and wrong-algo files give an error that names the file and the problem.
 
 use crate::common::torch_rng;
-use inspector_core::checkpoint::{self, Architecture, CheckpointConfig, FORMAT_VERSION};
+use inspector_core::checkpoint::{self, Algo, Architecture, CheckpointConfig, FORMAT_VERSION};
 use inspector_core::envs::make_env;
 use inspector_core::eval::{load_policy, Policy, SacPolicy};
+use inspector_core::explain::model::Activation;
 use inspector_core::hyperparams::SacHyperparams;
 use inspector_core::train::SacAgent;
 use std::path::Path;
@@ -17,7 +18,7 @@ fn agent_and_config() -> (SacAgent, CheckpointConfig) {
     let agent = SacAgent::new(3, 1, &hp, None, Device::Cpu).unwrap();
     let config = CheckpointConfig {
         format_version: FORMAT_VERSION,
-        algo: "sac".into(),
+        algo: Algo::Sac,
         env_id: "Pendulum-v1".into(),
         observation_space: env.observation_space().clone(),
         action_space: env.action_space().clone(),
@@ -25,7 +26,7 @@ fn agent_and_config() -> (SacAgent, CheckpointConfig) {
             actor_net_arch: vec![32, 32],
             critic_net_arch: vec![32, 32],
             n_critics: 2,
-            activation: "relu".into(),
+            activation: Activation::Relu,
             encoder: None,
             action_encoder: None,
             n_prototypes: None,
@@ -133,18 +134,27 @@ fn damaged_and_foreign_files_give_clear_errors() {
     let e = load_err(&v2);
     assert!(e.contains("v2.safetensors") && e.contains("format version 2"), "{e}");
 
-    let other_algo = save(
+    // An algorithm this build does not know (the config's `"algo":"sac"`, same length, in the
+    // header): the schema refuses it and names it.
+    let mut bytes = std::fs::read(save(dir.path(), "sac.safetensors", &agent, &config)).unwrap();
+    let at = bytes.windows(14).position(|w| w == b"\\\"algo\\\":\\\"sac").expect("the algo in the header");
+    bytes[at + 11..at + 14].copy_from_slice(b"ppo");
+    let other_algo = dir.path().join("algo.safetensors");
+    std::fs::write(&other_algo, bytes).unwrap();
+    let e = load_err(&other_algo);
+    assert!(e.contains("algo.safetensors") && e.contains("unknown variant `ppo`"), "{e}");
+    // A known algorithm the caller cannot run.
+    let proto = save(
         dir.path(),
-        "algo.safetensors",
+        "proto.safetensors",
         &agent,
-        &CheckpointConfig { algo: "ppo".into(), ..config.clone() },
+        &CheckpointConfig { algo: Algo::ProtoSac, ..config.clone() },
     );
-    assert!(load_err(&other_algo).contains("unsupported algo `ppo`"));
-    let e = match SacPolicy::load(&other_algo, Device::Cpu) {
+    let e = match SacPolicy::load(&proto, Device::Cpu) {
         Ok(_) => panic!("loaded"),
         Err(e) => e.to_string(),
     };
-    assert!(e.contains("is a `ppo` checkpoint; expected sac"), "{e}");
+    assert!(e.contains("is a `protosac` checkpoint; expected sac"), "{e}");
 
     // Right header, wrong shapes: a bigger network's tensors under the same names.
     let wrong_arch = CheckpointConfig {

@@ -1,6 +1,7 @@
 //! Helpers shared by inspector-core's integration tests: the workspace's fixtures, closeness
 //! checks, the options a saved agent's config needs, and one lock on torch's global generator.
 
+use inspector_core::checkpoint::Algo;
 use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
 use inspector_core::record::RecordSpec;
 use inspector_core::train::TrainOptions;
@@ -39,14 +40,14 @@ pub fn values(t: &Tensor) -> Vec<f32> {
 /// (nothing is trained with them: 0 steps, no evaluation, no recording).
 pub fn train_options(
     env_id: &str,
-    algo: &str,
+    algo: Algo,
     dir: &Path,
     hp: &SacHyperparams,
     proto: &ProtoHyperparams,
 ) -> TrainOptions {
     TrainOptions {
         env_id: env_id.into(),
-        algo: algo.into(),
+        algo,
         steps: 0,
         seed: 0,
         out_dir: dir.into(),

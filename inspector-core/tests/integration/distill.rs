@@ -5,7 +5,9 @@
 
 use crate::common::{fixture_model, torch_rng, values};
 use inspector_core::checkpoint;
+use inspector_core::checkpoint::Algo;
 use inspector_core::eval::{evaluate, load_policy};
+use inspector_core::explain::model::Activation;
 use inspector_core::explain::{self, fidelity, Model};
 use inspector_core::train::distill::{
     anneal_temperature, cluster_loss, collect, distill, gumbel_noise, gumbel_softmax, imitation_loss,
@@ -260,13 +262,13 @@ fn tiny_distillation_explains_like_protosac() {
     let path = summary.checkpoint.clone();
     let config = checkpoint::read_config(&path).unwrap();
     let teacher = checkpoint::read_config(&teacher_path()).unwrap();
-    assert_eq!(config.algo, "shared_pw_net");
+    assert_eq!(config.algo, Algo::SharedPwNet);
     assert_eq!(config.env_id, "Pendulum-v1");
     assert_eq!(config.hyperparams, teacher.hyperparams);
     assert_eq!(config.step, teacher.step + 400);
     let enc = config.architecture.encoder.clone().unwrap();
-    let acts: Vec<&str> = enc.iter().map(|l| l.activation.as_str()).collect();
-    assert_eq!(acts, ["relu", "relu", "layernorm_tanh"]);
+    let acts: Vec<Activation> = enc.iter().map(|l| l.activation).collect();
+    assert_eq!(acts, [Activation::Relu, Activation::Relu, Activation::LayerNormTanh]);
     assert_eq!((enc[0].input, enc[1].output, enc[2].output), (3, 256, 8));
     let info = config.distill.clone().unwrap();
     assert_eq!(info.hyperparams, hp);
@@ -395,7 +397,7 @@ fn the_mixture_variant_is_exported_under_its_own_name() {
         device: Device::Cpu,
     };
     let summary = distill(&opts, &mut |_| {}).unwrap();
-    assert_eq!(checkpoint::read_config(&summary.checkpoint).unwrap().algo, "mixture_imitation");
+    assert_eq!(checkpoint::read_config(&summary.checkpoint).unwrap().algo, Algo::MixtureImitation);
     let model = Model::load(&summary.checkpoint).unwrap();
     let net = model.proto().unwrap();
     let explain::model::Head::Mixture { tau, sigma, .. } = &net.head else { panic!("a mixture head") };

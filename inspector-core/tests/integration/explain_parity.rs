@@ -6,6 +6,7 @@
 
 use crate::common::{close, fixture_model, torch_rng, train_options};
 use inspector_core::checkpoint;
+use inspector_core::checkpoint::Algo;
 use inspector_core::eval::{Policy, ProtoPolicy, SacPolicy};
 use inspector_core::explain::model::Distribution;
 use inspector_core::explain::{explain, Model};
@@ -24,7 +25,6 @@ fn states(n: usize) -> Vec<f32> {
         })
         .collect()
 }
-
 
 #[test]
 fn protosac_forward_matches_tch_to_1e5() {
@@ -147,7 +147,7 @@ fn car_states(n: usize) -> Vec<f32> {
         .collect()
 }
 
-fn options(algo: &str, dir: &Path, hp: &SacHyperparams, proto: &ProtoHyperparams) -> TrainOptions {
+fn options(algo: Algo, dir: &Path, hp: &SacHyperparams, proto: &ProtoHyperparams) -> TrainOptions {
     train_options("MountainCarContinuous-v0", algo, dir, hp, proto)
 }
 
@@ -182,10 +182,10 @@ fn gsde_sac_is_explained_with_the_clipped_mean_it_acts_with() {
     tch::manual_seed(1);
     let hp = SacHyperparams {
         net_arch: vec![32, 32],
-        ..SacHyperparams::for_env_algo("MountainCarContinuous-v0", "sac")
+        ..SacHyperparams::for_env_algo("MountainCarContinuous-v0", Algo::Sac)
     };
     let agent = SacAgent::new(2, 1, &hp, None, Device::Cpu).unwrap();
-    let opts = options("sac", dir.path(), &hp, &ProtoHyperparams::default());
+    let opts = options(Algo::Sac, dir.path(), &hp, &ProtoHyperparams::default());
     // Rescale the mean layer so that its outputs W·h + b span [-4, 4] over the test states:
     // about half of them beyond SB3's clip at ±2.
     let n = 400;
@@ -240,7 +240,7 @@ fn gsde_protosac_is_explained_with_the_noise_it_samples() {
     tch::manual_seed(2);
     let hp = SacHyperparams {
         net_arch: vec![32, 32],
-        ..SacHyperparams::for_env_algo("MountainCarContinuous-v0", "protosac")
+        ..SacHyperparams::for_env_algo("MountainCarContinuous-v0", Algo::ProtoSac)
     };
     let proto = ProtoHyperparams {
         n_prototypes: 6,
@@ -259,7 +259,7 @@ fn gsde_protosac_is_explained_with_the_noise_it_samples() {
         agent.actor.prototypes.copy_(&z);
         agent.actor.mu.copy_(&Tensor::from_slice(&[-3.5f32, -2.5, -1.0, 1.0, 2.5, 3.5]).view([6, 1]));
     });
-    let opts = options("protosac", dir.path(), &hp, &proto);
+    let opts = options(Algo::ProtoSac, dir.path(), &hp, &proto);
     save(&agent, &opts, &[], &path);
 
     let tch_model = ProtoPolicy::load(&path, Device::Cpu).unwrap();

@@ -18,18 +18,18 @@ pub use proto::{Distribution, Head, HeadOutput, ProtoNet, SdeLogStd, Similaritie
 pub use sac::{SacNet, SacOutput, SDE_CLIP_MEAN};
 
 use crate::cnn::{Cnn, ImageEncoderSpec};
+use crate::config::{Algo, CheckpointConfig};
 use crate::error::{ExplainError, Result};
 use crate::evaluate::Policy;
 use crate::model_file::ModelFile;
 use inspector_envs::BoxSpace;
-use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
 /// What a model is, from its checkpoint config.
 #[derive(Clone, Debug)]
 pub struct ModelInfo {
     pub path: PathBuf,
-    pub algo: String,
+    pub algo: Algo,
     pub env_id: String,
     pub observation_space: BoxSpace,
     pub action_space: BoxSpace,
@@ -40,57 +40,6 @@ pub struct ModelInfo {
     /// Training wall time to this checkpoint, evaluations left out, and the CPU it ran on.
     pub train_seconds: Option<f64>,
     pub train_cpu: Option<String>,
-}
-
-/// The part of the checkpoint config that inference needs (serde ignores the rest).
-#[derive(Deserialize)]
-struct InferenceConfig {
-    algo: String,
-    env_id: String,
-    observation_space: BoxSpace,
-    action_space: BoxSpace,
-    architecture: ArchitectureView,
-    step: u64,
-    seed: u64,
-    #[serde(default)]
-    sim_eps: Option<f64>,
-    #[serde(default)]
-    hyperparams: Option<HyperparamsView>,
-    #[serde(default = "no_normalization")]
-    observation_normalization: String,
-    #[serde(default)]
-    evaluation: Option<crate::evaluate::Evaluation>,
-    #[serde(default)]
-    train_seconds: Option<f64>,
-    #[serde(default)]
-    train_cpu: Option<String>,
-}
-
-fn no_normalization() -> String {
-    "none".into()
-}
-
-#[derive(Deserialize)]
-struct ArchitectureView {
-    actor_net_arch: Vec<usize>,
-    #[serde(default)]
-    encoder: Option<Vec<LayerView>>,
-    /// Image observations: the CNN before the actor's MLP (SAC) or before f_s (ProtoSAC).
-    #[serde(default)]
-    image_encoder: Option<ImageEncoderSpec>,
-}
-
-#[derive(Deserialize)]
-struct LayerView {
-    input: usize,
-    output: usize,
-    activation: String,
-}
-
-#[derive(Deserialize)]
-struct HyperparamsView {
-    #[serde(default)]
-    use_sde: bool,
 }
 
 /// Why a `shared_pw_net` file with τ, μ, σ and no `actor.prediction.weight` is refused (the
@@ -144,7 +93,7 @@ impl Model {
     pub fn from_file(mut file: ModelFile) -> Result<Self> {
         let path = file.path.clone();
         let bad = |m: String| ExplainError::checkpoint(&path, m);
-        let cfg: InferenceConfig =
+        let cfg: CheckpointConfig =
             serde_json::from_value(file.config.clone()).map_err(|e| bad(format!("config: {e}")))?;
         if cfg.observation_normalization != "none" {
             return Err(bad(format!(
@@ -170,13 +119,15 @@ impl Model {
         }
         // The MLPs start from the CNN's features for image observations.
         let mlp_in = image.map(|s| s.features_dim).unwrap_or(od);
-        let net = match cfg.algo.as_str() {
-            "sac" => {
+        let use_sde = cfg.hyperparams.use_sde;
+        let net = match cfg.algo {
+            Algo::Sac => {
                 let features =
                     image.map(|spec| Cnn::read(&mut file, "actor.features_extractor", spec)).transpose()?;
                 let mut layers = Vec::new();
                 let mut n_in = mlp_in;
                 for (k, &h) in cfg.architecture.actor_net_arch.iter().enumerate() {
+                    let h = usize::try_from(h).map_err(|_| bad(format!("actor_net_arch[{k}] = {h}")))?;
                     layers.push(Dense::read(
                         &mut file,
                         &format!("actor.latent_pi.{}", 2 * k),
@@ -187,7 +138,6 @@ impl Model {
                     n_in = h;
                 }
                 let mu = Dense::read(&mut file, "actor.mu", n_in, ad, Activation::Identity)?;
-                let use_sde = cfg.hyperparams.as_ref().is_some_and(|h| h.use_sde);
                 let (log_std, sde_log_std) = if use_sde {
                     let sde = SdeLogStd::read(&mut file, "actor.log_std", n_in, ad)?
                         .ok_or_else(|| bad("a gSDE SAC model needs `actor.log_std` [H, A]".into()))?;
@@ -197,7 +147,7 @@ impl Model {
                 };
                 Net::Sac(SacNet { features, latent_pi: Mlp { layers }, mu, log_std, sde_log_std })
             }
-            algo @ ("protosac" | "shared_pw_net" | "mixture_imitation") => {
+            algo @ (Algo::ProtoSac | Algo::SharedPwNet | Algo::MixtureImitation) => {
                 let specs = cfg
                     .architecture
                     .encoder
@@ -209,20 +159,24 @@ impl Model {
                 let mut layers = Vec::new();
                 let mut n_in = mlp_in;
                 for (k, l) in specs.iter().enumerate() {
-                    let act = match l.activation.as_str() {
-                        "relu" => Activation::Relu,
-                        "layernorm_tanh" => Activation::LayerNormTanh,
-                        "identity" | "none" => Activation::Identity,
-                        other => return Err(bad(format!("encoder layer {k}: unknown activation `{other}`"))),
+                    let (input, output) = match (usize::try_from(l.input), usize::try_from(l.output)) {
+                        (Ok(i), Ok(o)) if i > 0 && o > 0 => (i, o),
+                        _ => return Err(bad(format!("encoder layer {k}: sizes {} → {}", l.input, l.output))),
                     };
-                    if l.input != n_in {
+                    if input != n_in {
                         return Err(bad(format!(
                             "encoder layer {k} takes {} inputs, the previous layer gives {n_in}",
                             l.input
                         )));
                     }
-                    layers.push(Dense::read(&mut file, &format!("encoder.{k}"), l.input, l.output, act)?);
-                    n_in = l.output;
+                    layers.push(Dense::read(
+                        &mut file,
+                        &format!("encoder.{k}"),
+                        input,
+                        output,
+                        l.activation,
+                    )?);
+                    n_in = output;
                 }
                 if layers.is_empty() {
                     return Err(bad("architecture.encoder is empty".into()));
@@ -237,7 +191,7 @@ impl Model {
                     return Err(bad("the model has no prototypes".into()));
                 }
                 let prototypes = file.take("actor.prototypes", &[n, h])?;
-                let head = if algo == "shared_pw_net" {
+                let head = if algo == Algo::SharedPwNet {
                     if !file.tensors.contains_key("actor.prediction.weight")
                         && file.tensors.contains_key("actor.tau")
                     {
@@ -261,9 +215,8 @@ impl Model {
                     }
                     Head::Mixture { tau, mu, sigma }
                 };
-                let use_sde = cfg.hyperparams.as_ref().is_some_and(|h| h.use_sde);
                 // A distilled model acts deterministically: its teacher's gSDE is not its own.
-                let sde_log_std = if use_sde && algo == "protosac" {
+                let sde_log_std = if use_sde && algo == Algo::ProtoSac {
                     Some(SdeLogStd::read(&mut file, "actor.sde_log_std", h, ad)?.ok_or_else(|| {
                         bad("a gSDE ProtoSAC model needs `actor.sde_log_std` [H, A]".into())
                     })?)
@@ -286,7 +239,6 @@ impl Model {
                     nearest_states: file.take_optional("actor.nearest_states", &[n, od])?,
                 })
             }
-            other => return Err(bad(format!("unsupported algo `{other}`"))),
         };
         let info = ModelInfo {
             path: path.clone(),

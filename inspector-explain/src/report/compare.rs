@@ -6,6 +6,7 @@
 
 use super::paper;
 use super::ModelReport;
+use crate::config::Algo;
 use crate::fidelity::MeanStd;
 use serde::{Deserialize, Serialize};
 
@@ -13,7 +14,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ComparisonRow {
     pub env: String,
-    pub algo: String,
+    pub algo: Algo,
     pub models: Vec<String>,
     /// Training seeds of the models, in model order.
     pub seeds: Vec<u64>,
@@ -68,32 +69,25 @@ pub fn pooled(groups: &[(usize, f64, f64)]) -> Option<MeanStd> {
     Some(MeanStd { mean, std: var.sqrt() })
 }
 
-fn algo_rank(algo: &str) -> usize {
-    match algo {
-        "sac" => 0,
-        "protosac" => 1,
-        _ => 2,
-    }
-}
-
-/// Groups `models` by (env, algo): envs in order of first appearance, SAC before ProtoSAC.
+/// Groups `models` by (env, algo): envs in order of first appearance, then SAC, ProtoSAC,
+/// Shared-PW-Net and the mixture student ([`Algo`]'s order).
 pub fn compare(models: &[ModelReport]) -> Vec<ComparisonRow> {
-    let mut keys: Vec<(usize, usize, String, String)> = Vec::new();
+    let mut keys: Vec<(usize, Algo, String)> = Vec::new();
     let mut envs: Vec<&str> = Vec::new();
     for m in models {
         if !envs.contains(&m.env.as_str()) {
             envs.push(&m.env);
         }
         let e = envs.iter().position(|e| *e == m.env).expect("listed");
-        if !keys.iter().any(|k| k.2 == m.env && k.3 == m.algo) {
-            keys.push((e, algo_rank(&m.algo), m.env.clone(), m.algo.clone()));
+        if !keys.iter().any(|k| k.2 == m.env && k.1 == m.algo) {
+            keys.push((e, m.algo, m.env.clone()));
         }
     }
     keys.sort();
-    keys.into_iter().map(|(_, _, env, algo)| row(models, &env, &algo)).collect()
+    keys.into_iter().map(|(_, algo, env)| row(models, &env, algo)).collect()
 }
 
-fn row(models: &[ModelReport], env: &str, algo: &str) -> ComparisonRow {
+fn row(models: &[ModelReport], env: &str, algo: Algo) -> ComparisonRow {
     let group: Vec<&ModelReport> = models.iter().filter(|m| m.env == env && m.algo == algo).collect();
     let protos: Vec<_> = group.iter().filter_map(|m| m.protosac.as_ref()).collect();
     let all_returns: Vec<f64> = group.iter().flat_map(|m| m.evaluation.returns.iter().copied()).collect();
@@ -101,7 +95,7 @@ fn row(models: &[ModelReport], env: &str, algo: &str) -> ComparisonRow {
     let p = paper::for_env(env);
     ComparisonRow {
         env: env.into(),
-        algo: algo.into(),
+        algo,
         models: group.iter().map(|m| m.id.clone()).collect(),
         seeds: group.iter().map(|m| m.seed).collect(),
         steps: group.iter().map(|m| m.step).collect(),
@@ -133,7 +127,7 @@ fn row(models: &[ModelReport], env: &str, algo: &str) -> ComparisonRow {
         paper_fidelity: p.as_ref().and_then(|p| p.fidelity_of(algo)),
         paper_prototypes_sufficient: p
             .as_ref()
-            .filter(|_| algo == "protosac")
+            .filter(|_| algo == Algo::ProtoSac)
             .and_then(|p| p.prototypes_sufficient),
     }
 }
@@ -205,7 +199,7 @@ pub struct TrainingTimeRow {
 pub fn training_times(models: &[ModelReport]) -> Vec<TrainingTimeRow> {
     let mut runs: Vec<&ModelReport> = Vec::new();
     for m in models {
-        let timed = (m.algo == "sac" || m.algo == "protosac") && m.train_seconds.is_some() && !m.is_best();
+        let timed = matches!(m.algo, Algo::Sac | Algo::ProtoSac) && m.train_seconds.is_some() && !m.is_best();
         if !timed {
             continue;
         }
@@ -223,10 +217,10 @@ pub fn training_times(models: &[ModelReport]) -> Vec<TrainingTimeRow> {
     }
     envs.into_iter()
         .map(|env| {
-            let timed = |algo: &str| -> Vec<&ModelReport> {
+            let timed = |algo: Algo| -> Vec<&ModelReport> {
                 runs.iter().copied().filter(|m| m.env == env && m.algo == algo).collect()
             };
-            let (sac, proto) = (timed("sac"), timed("protosac"));
+            let (sac, proto) = (timed(Algo::Sac), timed(Algo::ProtoSac));
             let minutes =
                 |g: &[&ModelReport]| agg(g.iter().filter_map(|m| m.train_seconds).map(|s| s / 60.0));
             let (sm, pm) = (minutes(&sac), minutes(&proto));

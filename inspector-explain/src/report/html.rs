@@ -109,7 +109,7 @@ fn comparison(h: &mut String, r: &Report) {
             h,
             "<tr><td class=\"l\">{}</td><td class=\"l\">{}</td><td class=\"l\">{}</td><td>{}</td>{values}</tr>",
             esc(&c.env),
-            esc(&c.algo),
+            esc(c.algo.as_str()),
             models.join("<br>"),
             c.steps_cell(),
         );
@@ -167,7 +167,7 @@ fn model(h: &mut String, m: &ModelReport, r: &Report) {
         anchor(&m.id),
         esc(&m.id),
         esc(&m.env),
-        esc(&m.algo),
+        esc(m.algo.as_str()),
         m.seed,
         m.step,
         m.n_prototypes,

@@ -73,7 +73,7 @@ pub fn render(r: &Report) -> String {
             s,
             "| {} | {} | {} | {} | {} |",
             cell(&c.env),
-            cell(&c.algo),
+            cell(c.algo.as_str()),
             models.join(", "),
             c.steps_cell(),
             c.value_cells().join(" | "),

@@ -18,6 +18,7 @@ pub mod markdown;
 pub mod paper;
 
 use crate::breakdown::HeadKind;
+use crate::config::Algo;
 use crate::error::{ExplainError, Result};
 use crate::evaluate::{evaluate, EvalResult};
 use crate::fidelity::{fidelity, FidelityReport, MeanStd, MAX_EPISODES as MAX_FIDELITY_EPISODES};
@@ -236,7 +237,7 @@ pub struct ModelReport {
     pub id: String,
     pub path: String,
     pub env: String,
-    pub algo: String,
+    pub algo: Algo,
     /// The training seed (from the checkpoint config).
     pub seed: u64,
     /// Env steps trained.
@@ -470,7 +471,7 @@ pub fn model_report(
         id: src.id.clone(),
         path: src.path.display().to_string(),
         env,
-        algo: model.info.algo.clone(),
+        algo: model.info.algo,
         seed: model.info.seed,
         step: model.info.step,
         which: which_model(&src.path, &model.info),

@@ -5,6 +5,7 @@
 //! Figure 5 (prototypes sufficient to keep the full model's return) and Table 4 (training
 //! timesteps). Env names are mapped to the Gymnasium ids the paper's setup names.
 
+use crate::config::Algo;
 use crate::fidelity::MeanStd;
 use serde::{Deserialize, Serialize};
 
@@ -85,19 +86,19 @@ pub struct PaperEnv {
 
 impl PaperEnv {
     /// The paper's return for one of our algos (`sac`, `protosac`, `shared_pw_net`).
-    pub fn return_of(&self, algo: &str) -> Option<MeanStd> {
+    pub fn return_of(&self, algo: Algo) -> Option<MeanStd> {
         match algo {
-            "sac" => self.return_sac,
-            "protosac" => self.return_protosac,
-            "shared_pw_net" => self.return_shared_pw_net,
-            _ => None,
+            Algo::Sac => self.return_sac,
+            Algo::ProtoSac => self.return_protosac,
+            Algo::SharedPwNet => self.return_shared_pw_net,
+            Algo::MixtureImitation => None,
         }
     }
-    pub fn fidelity_of(&self, algo: &str) -> Option<MeanStd> {
+    pub fn fidelity_of(&self, algo: Algo) -> Option<MeanStd> {
         match algo {
-            "protosac" => self.fidelity_protosac,
-            "shared_pw_net" => self.fidelity_shared_pw_net,
-            _ => None,
+            Algo::ProtoSac => self.fidelity_protosac,
+            Algo::SharedPwNet => self.fidelity_shared_pw_net,
+            Algo::Sac | Algo::MixtureImitation => None,
         }
     }
 }
@@ -136,15 +137,15 @@ mod tests {
     #[test]
     fn pendulum_has_returns_and_the_figure5_count_but_no_fidelity() {
         let p = for_env("Pendulum-v1").unwrap();
-        assert_eq!(p.return_of("sac"), Some(ms(-141.79, 61.79)));
-        assert_eq!(p.return_of("protosac"), Some(ms(-152.24, 83.50)));
-        assert_eq!(p.fidelity_of("protosac"), None);
+        assert_eq!(p.return_of(Algo::Sac), Some(ms(-141.79, 61.79)));
+        assert_eq!(p.return_of(Algo::ProtoSac), Some(ms(-152.24, 83.50)));
+        assert_eq!(p.fidelity_of(Algo::ProtoSac), None);
         assert_eq!(p.prototypes_sufficient, Some(5));
         assert_eq!(p.timesteps, Some(1_000_000));
-        assert_eq!(for_env("Hopper-v5").unwrap().fidelity_of("protosac"), Some(ms(0.534, 0.354)));
+        assert_eq!(for_env("Hopper-v5").unwrap().fidelity_of(Algo::ProtoSac), Some(ms(0.534, 0.354)));
         // `protosac distill` checkpoints (algo `shared_pw_net`) sit beside the paper's Shared-PW-Net.
-        assert_eq!(p.return_of("shared_pw_net"), Some(ms(-524.33, 386.99)));
-        assert_eq!(for_env("Hopper-v5").unwrap().fidelity_of("shared_pw_net"), Some(ms(0.182, 0.174)));
+        assert_eq!(p.return_of(Algo::SharedPwNet), Some(ms(-524.33, 386.99)));
+        assert_eq!(for_env("Hopper-v5").unwrap().fidelity_of(Algo::SharedPwNet), Some(ms(0.182, 0.174)));
         assert!(for_env("Acrobot-v1").is_none());
     }
 }

@@ -19,7 +19,7 @@ pub struct ModelSummary {
     pub id: String,
     pub file: String,
     pub env: String,
-    pub algo: String,
+    pub algo: inspector_explain::Algo,
     pub step: u64,
     pub seed: u64,
     pub n_prototypes: usize,
@@ -43,7 +43,7 @@ pub fn summary(l: &Loaded) -> ModelSummary {
         id: l.id.clone(),
         file: l.file.clone(),
         env: m.info.env_id.clone(),
-        algo: m.info.algo.clone(),
+        algo: m.info.algo,
         step: m.info.step,
         seed: m.info.seed,
         n_prototypes: m.n_prototypes(),
@@ -92,6 +92,13 @@ pub struct PrototypeEntry {
     pub gaussian_url: Option<String>,
 }
 
+/// `?top=K`: the K most important prototypes (default all).
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PrototypesQuery {
+    top: Option<u64>,
+}
+
 pub async fn prototypes(
     State(state): State<AppState>,
     Path(id): Path<String>,
@@ -100,13 +107,6 @@ pub async fn prototypes(
     let l = proto_model(&state, &id)?;
     let n = l.model.n_prototypes() as u64;
     let top = check_range(q.top.unwrap_or(n), "top", 1, 1 << 20)?.min(n) as usize;
-/// `?top=K`: the K most important prototypes (default all).
-#[derive(serde::Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PrototypesQuery {
-    top: Option<u64>,
-}
-
     let cards = gallery::gallery(&l.model, Some(top))?;
     let out = cards
         .into_iter()

@@ -5,21 +5,20 @@ use super::collect::{DistillData, Teacher};
 use super::net::{encode_rows, SharedPwNet};
 use super::{DistillHyperparams, DistillInfo, PredictionLayer};
 use crate::checkpoint::{Architecture, CheckpointConfig, LayerSpec, FORMAT_VERSION};
+use crate::explain::model::Activation;
 use tch::Tensor;
 
 /// The encoder's layer list: the teacher's latent_pi (ReLU), the projection's hidden layers
 /// (ReLU) and its last layer (`layernorm_tanh`).
 pub(super) fn encoder_spec(teacher: &Teacher, net: &SharedPwNet) -> Vec<LayerSpec> {
-    let teacher_layers = teacher.actor.latent_pi.layers.iter().map(|l| (l.weight.size(), "relu"));
+    let teacher_layers = teacher.actor.latent_pi.layers.iter().map(|l| (l.weight.size(), Activation::Relu));
     let n = net.projection.len();
-    let projection = net
-        .projection
-        .iter()
-        .enumerate()
-        .map(|(k, l)| (l.weight.size(), if k + 1 < n { "relu" } else { "layernorm_tanh" }));
+    let projection = net.projection.iter().enumerate().map(|(k, l)| {
+        (l.weight.size(), if k + 1 < n { Activation::Relu } else { Activation::LayerNormTanh })
+    });
     teacher_layers
         .chain(projection)
-        .map(|(size, act)| LayerSpec { input: size[1], output: size[0], activation: act.into() })
+        .map(|(size, activation)| LayerSpec { input: size[1], output: size[0], activation })
         .collect()
 }
 
@@ -97,7 +96,7 @@ pub(super) fn export_config(
     let tc = &teacher.config;
     CheckpointConfig {
         format_version: FORMAT_VERSION,
-        algo: hp.prediction_layer.algo().into(),
+        algo: hp.prediction_layer.algo(),
         env_id: tc.env_id.clone(),
         observation_space: tc.observation_space.clone(),
         action_space: tc.action_space.clone(),
@@ -106,7 +105,7 @@ pub(super) fn export_config(
             actor_net_arch: vec![],
             critic_net_arch: vec![],
             n_critics: 0,
-            activation: "relu".into(),
+            activation: Activation::Relu,
             encoder: Some(encoder_spec(teacher, net)),
             action_encoder: None,
             n_prototypes: Some(net.n_slots()),

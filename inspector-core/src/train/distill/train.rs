@@ -243,7 +243,7 @@ pub fn distill(opts: &DistillOptions, on_epoch: &mut dyn FnMut(&EpochStats)) -> 
     let val_mse = (!t.val.is_empty()).then(|| hard_mse(&net, &t, &t.val));
     let info = DistillInfo {
         teacher: opts.teacher.display().to_string(),
-        teacher_algo: teacher.config.algo.clone(),
+        teacher_algo: teacher.config.algo,
         teacher_step: teacher.config.step,
         teacher_seed: teacher.config.seed,
         hyperparams: hp.clone(),

@@ -3,7 +3,7 @@
 //!
 //! Why: with torch's two intra-op threads on this 2-core CPU, an autograd update spends about
 //! a third of its CPU time in OpenMP fork/join barriers around ~40 small parallel regions, and
-//! scales only 1.35× over one thread (measured with `perf` and `protosac bench throughput`).
+//! scales only 1.35× over one thread (measured with `perf` and `protosac-bench throughput`).
 //! But the two critics are independent networks, and each layer's backward is two
 //! independent GEMMs (∂W and ∂x). So here each of two threads runs torch with one intra-op
 //! thread (on 2 cores; `ParallelUpdate::pool` says how more cores are shared), and whole
