@@ -8,4 +8,5 @@ mod checkpoints;
 mod distill;
 mod explain_parity;
 mod protosac;
+mod reference_update;
 mod sac_parallel_update;

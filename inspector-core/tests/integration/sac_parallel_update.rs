@@ -2,6 +2,9 @@
 //! `train/sac/parallel_update.rs`) against the autograd update: from the same weights, on the
 //! same batches, with the same noise, they must keep the same parameters, optimiser moments,
 //! α and losses; and one thread must give exactly what two give.
+//! Parameters are compared by their change since the start, relative to the size of that
+//! change (a target network moves by only τ·(θ − θ̄) per step, far below the weights' own
+//! size), and both Adam moments after every step.
 //! The tests seed torch's global generator, so they hold `common::torch_rng` while they run.
 
 use crate::common::torch_rng;
@@ -9,7 +12,7 @@ use inspector_core::checkpoint::TensorMap;
 use inspector_core::hyperparams::SacHyperparams;
 use inspector_core::train::{ReplayBuffer, SacAgent};
 use rand::{Rng, SeedableRng};
-use tch::Device;
+use tch::{Device, Tensor};
 
 fn buffer(obs_dim: usize, act_dim: usize, n: usize, rng: &mut impl Rng) -> ReplayBuffer {
     let mut rb = ReplayBuffer::new(n, obs_dim, act_dim);
@@ -22,28 +25,54 @@ fn buffer(obs_dim: usize, act_dim: usize, n: usize, rng: &mut impl Rng) -> Repla
     rb
 }
 
-/// Element-wise: |x − y| ≤ 1e-3·|y| + 1e-5·max|y| for both optimisers' first moments.
-fn assert_first_moments_close(a: &SacAgent, b: &SacAgent) {
-    let moments = |agent: &SacAgent| -> Vec<(String, tch::Tensor)> {
-        agent.state_dict().into_iter().filter(|(n, _)| n.ends_with(".exp_avg")).collect()
+/// Element-wise |x − y| ≤ 1e-3·|y| + 1e-5·max|y| for both optimisers' moments (the first is a
+/// running mean of the gradients, the second of their squares), and equal step counts.
+fn assert_moments_close(a: &SacAgent, b: &SacAgent, step: i64) {
+    let moments = |agent: &SacAgent| -> Vec<(String, Tensor)> {
+        agent.state_dict().into_iter().filter(|(n, _)| n.starts_with("optimizer.")).collect()
     };
     let (ma, mb) = (moments(a), moments(b));
-    assert_eq!(ma.len(), 2, "an actor and a critic optimiser");
+    assert_eq!(ma.len(), 6, "an actor and a critic optimiser, two moments and a step count each");
     for ((name, x), (_, y)) in ma.iter().zip(&mb) {
+        if name.ends_with(".step") {
+            assert!(x.equal(y), "step {step}: {name}");
+            continue;
+        }
         let tolerance = y.abs() * 1e-3 + y.abs().max().double_value(&[]) * 1e-5;
         let worst = ((x - y).abs() - tolerance).max().double_value(&[]);
-        assert!(worst <= 0.0, "{name}: gradients differ beyond tolerance by {worst}");
+        assert!(worst <= 0.0, "step {step}: {name}: moments differ beyond tolerance by {worst}");
+    }
+}
+
+/// Per tensor: |(x − x₀) − (y − x₀)| ≤ rel·max|y − x₀| + float32 rounding of x₀, and every
+/// tensor moved.
+fn assert_changes_close(
+    initial: &[(String, Tensor)],
+    x: &[(String, Tensor)],
+    y: &[(String, Tensor)],
+    rel: f64,
+) {
+    assert_eq!((x.len(), y.len()), (initial.len(), initial.len()));
+    for (((name, x0), (_, x)), (_, y)) in initial.iter().zip(x).zip(y) {
+        let (dx, dy) = (x - x0, y - x0);
+        let scale = dy.abs().max().double_value(&[]);
+        let rounding = 2.0 * f64::from(f32::EPSILON) * x0.abs().max().double_value(&[]).max(1.0);
+        let err = (&dx - &dy).abs().max().double_value(&[]);
+        assert!(scale > 0.0 || name.ends_with(".step"), "{name} did not move");
+        assert!(err <= rel * scale + rounding, "{name}: change differs by {err:.3e} (its size {scale:.3e})");
     }
 }
 
 #[test]
 fn parallel_update_matches_autograd() {
     let _torch = torch_rng();
-    // Polyak every second step, so both branches of the target update run.
+    // Polyak every second step, so both branches of the target update run; τ = 0.1 (SB3: 0.005)
+    // so that the targets move well above float32 rounding.
     let hp = SacHyperparams {
         net_arch: vec![64, 64],
         batch_size: 32,
         target_update_interval: 2,
+        tau: 0.1,
         ..SacHyperparams::default()
     };
     let agent = |parallel: bool| {
@@ -54,6 +83,9 @@ fn parallel_update_matches_autograd() {
     };
     let (mut fast, mut reference) = (agent(true), agent(false));
     assert!(fast.uses_parallel_update() && !reference.uses_parallel_update());
+    // Copies: some state-dict tensors are views of the live parameters.
+    let initial: Vec<(String, Tensor)> =
+        reference.state_dict().iter().map(|(n, t)| (n.clone(), t.copy())).collect();
 
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
     let rb = buffer(3, 2, 500, &mut rng);
@@ -71,27 +103,27 @@ fn parallel_update_matches_autograd() {
         ] {
             assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "step {step}: {name} {x} vs {y}");
         }
-        if step == 0 {
-            // After one Adam step the first moment is (1 − β1)·g: the gradients themselves,
-            // compared element by element (Adam's normalised steps would hide a wrong scale).
-            assert_first_moments_close(&fast, &reference);
-        }
+        // The moments are the gradients' running means, compared element by element after
+        // every step (Adam's normalised steps would hide a wrong scale).
+        assert_moments_close(&fast, &reference, step);
     }
     let (sd_fast, sd_ref) = (fast.state_dict(), reference.state_dict());
-    assert_eq!(sd_fast.len(), sd_ref.len());
-    for ((name, x), (_, y)) in sd_fast.iter().zip(&sd_ref) {
-        let d = (x - y).abs().max().double_value(&[]);
-        let scale = y.abs().max().double_value(&[]).max(1e-3);
-        assert!(d <= 2e-4 * scale, "{name}: differs by {d} (scale {scale})");
-    }
-    // The networks really moved, and the targets followed (τ = 0.005).
-    let initial = agent(false).state_dict();
-    let moved = |prefix: &str| {
-        sd_fast.iter().zip(&initial).any(|((n, x), (_, y))| n.starts_with(prefix) && !x.equal(y))
+    assert_changes_close(&initial, &sd_fast, &sd_ref, 1e-3);
+    // Update 7 is not a multiple of the interval: both leave the targets bit for bit as they are.
+    let targets = |sd: &[(String, Tensor)]| -> Vec<Tensor> {
+        sd.iter().filter(|(n, _)| n.starts_with("critic_target.")).map(|(_, t)| t.copy()).collect()
     };
-    assert!(
-        moved("critic.qf") && moved("critic_target.qf") && moved("actor.latent_pi") && moved("actor.log_std")
-    );
+    let before = targets(&sd_fast);
+    let batch = rb.sample(32, &mut rng, Device::Cpu);
+    tch::manual_seed(99);
+    fast.update(&batch);
+    tch::manual_seed(99);
+    reference.update(&batch);
+    for (a, b) in before.iter().zip(targets(&fast.state_dict())) {
+        assert!(a.equal(&b), "the targets moved on update 7 (interval 2)");
+    }
+    assert_moments_close(&fast, &reference, 6);
+    let sd_fast = fast.state_dict();
 
     // Loading a state (as `--resume` does) into a fresh agent: the two-thread update trains
     // the loaded parameters, so it continues exactly as the original agent does.
@@ -167,15 +199,11 @@ fn tied_critics_share_the_actor_gradient() {
         fast.update(&batch);
         tch::manual_seed(300 + step);
         reference.update(&batch);
-        if step == 0 {
-            assert_first_moments_close(&fast, &reference);
-        }
+        assert_moments_close(&fast, &reference, step);
     }
     let sd = fast.state_dict();
     let get = |name: &str| &sd.iter().find(|(n, _)| n == name).unwrap().1;
     assert!(get("critic.qf0.2.weight").equal(get("critic.qf1.2.weight")), "the critics stayed tied");
-    for ((name, x), (_, y)) in sd.iter().zip(&reference.state_dict()) {
-        let d = (x - y).abs().max().double_value(&[]);
-        assert!(d <= 2e-4 * y.abs().max().double_value(&[]).max(1e-3), "{name}: differs by {d}");
-    }
+    let initial: Vec<(String, Tensor)> = agent(false).state_dict();
+    assert_changes_close(&initial, &sd, &reference.state_dict(), 1e-3);
 }
