@@ -7,7 +7,6 @@
 //! - [`config`]: the checkpoint schema (`__metadata__.config`), typed; [`hyperparams`]: the
 //!   SAC and ProtoSAC hyperparameters it stores, and the one override path for `--hp`;
 //! - [`cnn`]: the CNN encoder of image observations (spec and forward);
-//! - [`distill_config`]: the distillation schema of a distilled checkpoint's config;
 //! - [`model`]: a pure-Rust forward over the checkpoint's interpretable tensors (eq. 8–11);
 //! - [`evaluate`]: batched deterministic evaluation;
 //! - [`breakdown`]: the explanation of one state ([`breakdown_json`]: the same as JSON, fast);
@@ -21,7 +20,6 @@ pub mod breakdown;
 pub mod breakdown_json;
 pub mod cnn;
 pub mod config;
-pub mod distill_config;
 pub mod error;
 pub mod evaluate;
 pub mod fidelity;

@@ -3,7 +3,7 @@
 //! every difference).
 
 use super::PROTOSAC_MOUNTAIN_CAR_GAMMA;
-use crate::config::Algo;
+use crate::config::algo::Algo;
 use crate::error::{ExplainError, Result};
 use serde::{Deserialize, Serialize};
 

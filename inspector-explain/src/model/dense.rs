@@ -6,18 +6,7 @@ use crate::model_file::ModelFile;
 
 /// The LayerNorm epsilon of f_s's output activation (PyTorch's default).
 pub const LAYERNORM_EPS: f32 = 1e-5;
-/// What follows a linear layer; checkpoints name it in `architecture` (`relu`,
-/// `layernorm_tanh`, `identity`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Activation {
-    #[serde(alias = "none")]
-    Identity,
-    Relu,
-    #[serde(rename = "layernorm_tanh")]
-    /// tanh((x − mean x) / sqrt(var x + 1e-5)) over the layer's outputs (f_s's last layer).
-    LayerNormTanh,
-}
+pub use crate::config::Activation;
 
 /// y = act(W x + b), W stored `[out, in]` as in `torch.nn.Linear`.
 #[derive(Clone, Debug)]

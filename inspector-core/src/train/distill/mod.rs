@@ -42,7 +42,7 @@ mod net;
 mod slots;
 mod train;
 
-pub use crate::explain::distill_config::{DistillHyperparams, DistillInfo, PredictionLayer};
+pub use crate::explain::config::distill::{DistillHyperparams, DistillInfo, PredictionLayer};
 pub use collect::{collect, teacher_agreement, DistillData, Teacher};
 pub use losses::{cluster_loss, imitation_loss, separation_loss, sigma_loss, slot_orthogonality_loss};
 pub use net::{Projection, SharedPwNet, StudentOutput};

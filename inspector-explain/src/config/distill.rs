@@ -3,7 +3,7 @@
 //! model came from. Torch-free, beside the rest of what a reader of the file needs; the
 //! training itself is inspector-core's `train::distill`.
 
-use crate::config::Algo;
+use super::Algo;
 use crate::error::ExplainError;
 use crate::hyperparams::overrides::{field_names, parse_override, set_field};
 use serde::{Deserialize, Serialize};
