@@ -9,7 +9,7 @@ use anyhow::Result;
 use inspector_core::envs::bridge::GymBridge;
 use inspector_core::envs::make_env;
 use inspector_core::envs::Env;
-use inspector_core::train::{MaintainContext, ReplayBuffer};
+use inspector_core::train::{PrototypeContext, ReplayBuffer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::{Duration, Instant};
@@ -111,8 +111,8 @@ pub fn run(a: BridgeBenchArgs) -> Result<()> {
             rb.add(&o, &o, &act, rng.gen_range(-10.0..0.0), false, i);
         }
         let mut ctx =
-            MaintainContext { buffer: &rb, step: 0, episodes: 0, episode_ended: false, rng: &mut rng };
-        agent.maintain(&mut ctx);
+            PrototypeContext { buffer: &rb, step: 0, episodes: 0, episode_ended: false, rng: &mut rng };
+        agent.manage_prototypes(&mut ctx);
         for _ in 0..20 {
             agent.update(&rb.sample(256, &mut rng, device));
         }

@@ -15,7 +15,7 @@ use inspector_core::envs::make_env;
 use inspector_core::policy::cnn::ImageEncoderSpec;
 use inspector_core::record::RecordSpec;
 use inspector_core::train::{
-    make_agent, train, Agent, MaintainContext, ReplayBuffer, SacAgent, TrainCallback, TrainOptions,
+    make_agent, train, Agent, PrototypeContext, ReplayBuffer, SacAgent, TrainCallback, TrainOptions,
     TrainProgress,
 };
 use protosac_cli::cli::args::Steps;
@@ -215,8 +215,8 @@ pub fn throughput(a: ThroughputArgs) -> Result<()> {
             rb.add(&o, &o, &a, rng.gen_range(-10.0..0.0), false, k);
         }
         let mut ctx =
-            MaintainContext { buffer: &rb, step: 0, episodes: 0, episode_ended: false, rng: &mut rng };
-        agent.maintain(&mut ctx);
+            PrototypeContext { buffer: &rb, step: 0, episodes: 0, episode_ended: false, rng: &mut rng };
+        agent.manage_prototypes(&mut ctx);
         // SAC: the same step through autograd too, for comparison with the two-thread update.
         let mut autograd = match algo.as_str() {
             "sac" if ImageEncoderSpec::of_env(env.as_ref()).is_none() => {

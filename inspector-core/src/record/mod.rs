@@ -38,6 +38,7 @@ pub mod rerun_sink;
 
 pub use fanout::FanOut;
 
+pub use crate::train::PrototypeSnapshot;
 use crate::train::{AgentEvent, PrototypeChange, UpdateStats};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -186,31 +187,6 @@ impl UpdateRecord {
 
 /// One deterministic evaluation, periodic or final: the row `evaluations.csv` has.
 pub use crate::explain::evaluate::Evaluation;
-
-/// Every prototype's interpretable values at one moment (ProtoSAC; `Agent::prototype_snapshot`).
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct PrototypeSnapshot {
-    /// Gradient updates so far.
-    pub updates: u64,
-    /// τ_i as used in eq. 10 [N].
-    pub tau: Vec<f32>,
-    /// μ_i before tanh [N][A].
-    pub mu: Vec<Vec<f32>>,
-    /// σ_i before tanh [N][A].
-    pub sigma: Vec<Vec<f32>>,
-    /// tanh(μ_i) in env units [N][A]: the action the prototype alone would take.
-    pub mean_action: Vec<Vec<f32>>,
-    /// Mean P_i (eq. 10) over the most recent replay states [N] (empty before any).
-    pub usage: Vec<f32>,
-    /// How many recent states `usage` averages over.
-    pub usage_states: usize,
-    /// The replay state each prototype was set from (`None` before initialisation) [N][obs].
-    pub source_states: Vec<Option<Vec<f32>>>,
-    /// The env step of that state [N].
-    pub source_steps: Vec<Option<u64>>,
-    /// Distance in latent space to the nearest encoded replay state [N] (`None` without data).
-    pub drift: Option<Vec<f32>>,
-}
 
 /// A rendered image of one prototype's new source state.
 #[derive(Clone, Debug)]

@@ -5,13 +5,12 @@ use super::replay_buffer::{Batch, ReplayBuffer};
 use crate::checkpoint::{Algo, Architecture, TensorMap};
 use crate::envs::BoxSpace;
 use crate::error::Result;
-use crate::record::PrototypeSnapshot;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use tch::Tensor;
 
-/// What [`Agent::maintain`] sees after every env step.
-pub struct MaintainContext<'a> {
+/// What [`Agent::manage_prototypes`] sees after every env step.
+pub struct PrototypeContext<'a> {
     pub buffer: &'a ReplayBuffer,
     /// Env steps so far.
     pub step: u64,
@@ -58,7 +57,7 @@ pub trait Agent {
     /// Draws a new gSDE noise matrix (no-op without gSDE).
     fn reset_noise(&mut self) {}
     /// Periodic structural work (prototype initialisation, replacement, projection).
-    fn maintain(&mut self, _ctx: &mut MaintainContext) -> Vec<AgentEvent> {
+    fn manage_prototypes(&mut self, _ctx: &mut PrototypeContext) -> Vec<AgentEvent> {
         Vec::new()
     }
     /// The prototypes' interpretable values for recordings (τ, μ, σ, mean action in
@@ -93,4 +92,29 @@ pub struct UpdateStats {
     pub tau_loss: Option<f64>,
     pub orth_loss: Option<f64>,
     pub ent_loss: Option<f64>,
+}
+
+/// Every prototype's interpretable values at one moment (ProtoSAC; `Agent::prototype_snapshot`).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct PrototypeSnapshot {
+    /// Gradient updates so far.
+    pub updates: u64,
+    /// τ_i as used in eq. 10 [N].
+    pub tau: Vec<f32>,
+    /// μ_i before tanh [N][A].
+    pub mu: Vec<Vec<f32>>,
+    /// σ_i before tanh [N][A].
+    pub sigma: Vec<Vec<f32>>,
+    /// tanh(μ_i) in env units [N][A]: the action the prototype alone would take.
+    pub mean_action: Vec<Vec<f32>>,
+    /// Mean P_i (eq. 10) over the most recent replay states [N] (empty before any).
+    pub usage: Vec<f32>,
+    /// How many recent states `usage` averages over.
+    pub usage_states: usize,
+    /// The replay state each prototype was set from (`None` before initialisation) [N][obs].
+    pub source_states: Vec<Option<Vec<f32>>>,
+    /// The env step of that state [N].
+    pub source_steps: Vec<Option<u64>>,
+    /// Distance in latent space to the nearest encoded replay state [N] (`None` without data).
+    pub drift: Option<Vec<f32>>,
 }

@@ -16,8 +16,9 @@
 //! own gradient, replacement and (optionally) projection. Target networks: f_s, f_a and the
 //! twin MLP all have Polyak-averaged copies; the Bellman target uses the target f_s.
 
+use super::agent::PrototypeSnapshot;
 use super::agent::UpdateStats;
-use super::agent::{Agent, AgentEvent, MaintainContext, PrototypeChange};
+use super::agent::{Agent, AgentEvent, PrototypeChange, PrototypeContext};
 use super::bellman::{critic_loss, soft_target};
 use super::entropy::EntropyCoef;
 use super::flat_adam::{FlatAdam, FlatParams};
@@ -33,7 +34,6 @@ use crate::policy::critic::TwinCritic;
 use crate::policy::encoders::{ActionEncoder, StateEncoder};
 use crate::policy::gsde::NoiseMatrix;
 use crate::policy::proto_actor::{ProtoActor, ProtoOutput};
-use crate::record::PrototypeSnapshot;
 use tch::nn;
 use tch::{Device, Kind, Tensor};
 
@@ -53,19 +53,28 @@ impl ProtoCritic {
         obs_dim: i64,
         act_dim: i64,
         hp: &SacHyperparams,
-        php: &ProtoHyperparams,
+        proto_hp: &ProtoHyperparams,
         image: Option<&ImageEncoderSpec>,
     ) -> Self {
         Self {
             encoder: StateEncoder::new(
                 &(path / "encoder"),
                 obs_dim,
-                &php.encoder_arch,
-                php.latent_dim,
+                &proto_hp.encoder_arch,
+                proto_hp.latent_dim,
                 image,
             ),
-            action_encoder: ActionEncoder::new(&(path / "action_encoder"), act_dim, php.action_latent_dim),
-            q: TwinCritic::new(&(path / "q"), php.latent_dim + php.action_latent_dim, &hp.net_arch, 2),
+            action_encoder: ActionEncoder::new(
+                &(path / "action_encoder"),
+                act_dim,
+                proto_hp.action_latent_dim,
+            ),
+            q: TwinCritic::new(
+                &(path / "q"),
+                proto_hp.latent_dim + proto_hp.action_latent_dim,
+                &hp.net_arch,
+                2,
+            ),
         }
     }
 
@@ -100,7 +109,7 @@ pub struct ProtoSacAgent {
     pub obs_dim: i64,
     pub act_dim: i64,
     pub hp: SacHyperparams,
-    pub php: ProtoHyperparams,
+    pub proto_hp: ProtoHyperparams,
     _actor_vs: nn::VarStore,
     pub actor: ProtoActor,
     actor_opt: FlatAdam,
@@ -130,20 +139,29 @@ impl ProtoSacAgent {
         obs_dim: i64,
         act_dim: i64,
         hp: &SacHyperparams,
-        php: &ProtoHyperparams,
+        proto_hp: &ProtoHyperparams,
         image: Option<&ImageEncoderSpec>,
         device: Device,
     ) -> Result<Self> {
         hp.validate()?;
-        php.validate()?;
+        proto_hp.validate()?;
         let actor_vs = nn::VarStore::new(device);
-        let actor = ProtoActor::new(&actor_vs.root(), php.n_prototypes, php.latent_dim, act_dim, php.sim_eps);
+        let actor = ProtoActor::new(
+            &actor_vs.root(),
+            proto_hp.n_prototypes,
+            proto_hp.latent_dim,
+            act_dim,
+            proto_hp.sim_eps,
+        );
         // gSDE over the latent z (see `sample`): log std [H, A] (or [H, 1]) in the actor's store.
         let sde = hp.use_sde.then(|| {
             let cols = if hp.full_std { act_dim } else { 1 };
-            let log_std =
-                actor_vs.root().var("sde_log_std", &[php.latent_dim, cols], nn::Init::Const(hp.log_std_init));
-            (log_std, NoiseMatrix::new(php.latent_dim, act_dim, device))
+            let log_std = actor_vs.root().var(
+                "sde_log_std",
+                &[proto_hp.latent_dim, cols],
+                nn::Init::Const(hp.log_std_init),
+            );
+            (log_std, NoiseMatrix::new(proto_hp.latent_dim, act_dim, device))
         });
         let mut actor_params =
             vec![actor.prototypes.shallow_clone(), actor.mu.shallow_clone(), actor.log_sigma.shallow_clone()];
@@ -157,21 +175,21 @@ impl ProtoSacAgent {
         // the actor phase begins, as they would under one torch optimiser.
         let tau_opt = FlatAdam::new(FlatParams::new(vec![actor.tau_raw.shallow_clone()]), hp.learning_rate);
         let critic_vs = nn::VarStore::new(device);
-        let critic = ProtoCritic::new(&critic_vs.root(), obs_dim, act_dim, hp, php, image);
+        let critic = ProtoCritic::new(&critic_vs.root(), obs_dim, act_dim, hp, proto_hp, image);
         let critic_opt = FlatAdam::new(FlatParams::new(critic.parameters()), hp.learning_rate);
         let mut target_vs = nn::VarStore::new(device);
-        let critic_target = ProtoCritic::new(&target_vs.root(), obs_dim, act_dim, hp, php, image);
+        let critic_target = ProtoCritic::new(&target_vs.root(), obs_dim, act_dim, hp, proto_hp, image);
         target_vs.freeze();
         // Same struct, same order: the flat buffers line up parameter by parameter.
         let target_flat = FlatParams::new(critic_target.parameters());
         tch::no_grad(|| target_flat.flat.shallow_clone().copy_(&critic_opt.group.flat));
-        let n = php.n_prototypes as usize;
+        let n = proto_hp.n_prototypes as usize;
         Ok(Self {
             device,
             obs_dim,
             act_dim,
             hp: hp.clone(),
-            php: php.clone(),
+            proto_hp: proto_hp.clone(),
             _actor_vs: actor_vs,
             actor,
             actor_opt,
@@ -212,7 +230,7 @@ impl ProtoSacAgent {
     }
 
     fn actor_phase(&self) -> bool {
-        self.n_updates >= self.php.warmup_updates
+        self.n_updates >= self.proto_hp.warmup_updates
     }
 
     /// A checkpoint written before τ had its own Adam state keeps τ̃'s moments inside
@@ -244,8 +262,8 @@ impl ProtoSacAgent {
     }
 
     /// A pool of distinct replay rows with their encoded latents.
-    fn candidate_pool(&self, ctx: &mut MaintainContext) -> (Vec<usize>, Tensor, Tensor) {
-        let idx = ctx.buffer.distinct_indices(self.php.candidate_pool, ctx.rng);
+    fn candidate_pool(&self, ctx: &mut PrototypeContext) -> (Vec<usize>, Tensor, Tensor) {
+        let idx = ctx.buffer.distinct_indices(self.proto_hp.candidate_pool, ctx.rng);
         let obs = ctx.buffer.observations(&idx, self.device);
         let z = self.encode(&obs);
         (idx, obs, z)
@@ -277,7 +295,7 @@ impl ProtoSacAgent {
         let change = self.change(i, buffer, row);
         match gaussian {
             Some((mu, sigma)) => {
-                let tau_range = (!keep_tau).then_some(self.php.tau_init);
+                let tau_range = (!keep_tau).then_some(self.proto_hp.tau_init);
                 self.actor.set_prototype(i as i64, z, mu, sigma, tau_range);
             }
             None => tch::no_grad(|| self.actor.prototypes.get(i as i64).copy_(z)),
@@ -289,9 +307,9 @@ impl ProtoSacAgent {
 
     /// Eq. 12 from an empty set: every prototype becomes an encoded replay state. `keep_tau`
     /// keeps the τ learned so far (the warm-up's, when τ learns there).
-    fn initialise(&mut self, ctx: &mut MaintainContext, reason: &str, keep_tau: bool) -> AgentEvent {
+    fn initialise(&mut self, ctx: &mut PrototypeContext, reason: &str, keep_tau: bool) -> AgentEvent {
         let (idx, _obs, z) = self.candidate_pool(ctx);
-        let n = self.php.n_prototypes as usize;
+        let n = self.proto_hp.n_prototypes as usize;
         let picks = select_least_similar(&self.actor, &z, None, n);
         let mut changes = Vec::new();
         for (i, &j) in picks.iter().enumerate() {
@@ -312,13 +330,13 @@ impl ProtoSacAgent {
     /// Replaces prototypes with τ below the q-quantile by the replay states least similar to
     /// the kept set (eq. 12); each gets μ, σ of the current mixture at that state (eq. 10–11)
     /// and a fresh random τ.
-    fn replace(&mut self, ctx: &mut MaintainContext) -> Option<AgentEvent> {
+    fn replace(&mut self, ctx: &mut PrototypeContext) -> Option<AgentEvent> {
         let tau: Vec<f64> = Vec::<f32>::try_from(self.actor.tau().detach().to_device(Device::Cpu))
             .expect("f32 tau")
             .into_iter()
             .map(f64::from)
             .collect();
-        let (threshold, low) = below_quantile(&tau, self.php.replace_quantile);
+        let (threshold, low) = below_quantile(&tau, self.proto_hp.replace_quantile);
         if low.is_empty() {
             return None;
         }
@@ -363,7 +381,7 @@ impl ProtoSacAgent {
             return None;
         }
         let idx: Vec<usize> =
-            (0..buffer.len()).step_by((buffer.len() / self.php.candidate_pool).max(1)).collect();
+            (0..buffer.len()).step_by((buffer.len() / self.proto_hp.candidate_pool).max(1)).collect();
         let z = self.encode(&buffer.observations(&idx, self.device));
         let (arg, dist) = self.nearest(&z);
         let nearest: Vec<f32> =
@@ -372,7 +390,7 @@ impl ProtoSacAgent {
     }
 
     /// ProtoPNet-style projection: each prototype moves onto its nearest encoded replay state.
-    fn project(&mut self, ctx: &mut MaintainContext) -> AgentEvent {
+    fn project(&mut self, ctx: &mut PrototypeContext) -> AgentEvent {
         let (idx, _obs, z) = self.candidate_pool(ctx);
         let (arg, _) = self.nearest(&z);
         let mut changes = Vec::new();
@@ -439,7 +457,7 @@ impl Agent for ProtoSacAgent {
             ..Default::default()
         };
         // During the warm-up only τ learns (paper, section 4), from the same objective.
-        let tau_phase = actor_phase || self.php.tau_in_warmup;
+        let tau_phase = actor_phase || self.proto_hp.tau_in_warmup;
         if tau_phase {
             let z_new = self.encode(&batch.obs);
             let min_q_pi = self.critic.q_values(&z_new, &actions_pi).amin(0, false);
@@ -447,12 +465,12 @@ impl Agent for ProtoSacAgent {
             let ent_loss = ProtoActor::neg_entropy_loss(&proto.weights);
             let orth_loss = self.actor.orth_loss();
             let tau_loss = self.actor.tau_loss();
-            let mut loss = &policy_loss + self.php.reg_gamma * &tau_loss;
-            if self.php.ent_loss {
+            let mut loss = &policy_loss + self.proto_hp.reg_gamma * &tau_loss;
+            if self.proto_hp.ent_loss {
                 loss += ent_coef * &ent_loss;
             }
-            if self.php.orth_loss {
-                loss += self.php.reg_gamma * &orth_loss;
+            if self.proto_hp.orth_loss {
+                loss += self.proto_hp.reg_gamma * &orth_loss;
             }
             if actor_phase {
                 // One backward pass for both groups, one Adam step each.
@@ -512,15 +530,15 @@ impl Agent for ProtoSacAgent {
             activation: Activation::Relu,
             encoder: Some(self.critic.encoder.spec()),
             action_encoder: Some(self.critic.action_encoder.spec()),
-            n_prototypes: Some(self.php.n_prototypes),
-            latent_dim: Some(self.php.latent_dim),
+            n_prototypes: Some(self.proto_hp.n_prototypes),
+            latent_dim: Some(self.proto_hp.latent_dim),
             image_encoder: self.critic.encoder.image.as_ref().map(|e| e.spec.clone()),
         }
     }
 
-    fn maintain(&mut self, ctx: &mut MaintainContext) -> Vec<AgentEvent> {
+    fn manage_prototypes(&mut self, ctx: &mut PrototypeContext) -> Vec<AgentEvent> {
         let mut events = Vec::new();
-        let n = self.php.n_prototypes as usize;
+        let n = self.proto_hp.n_prototypes as usize;
         if ctx.buffer.len() < n {
             return events;
         }
@@ -533,9 +551,9 @@ impl Agent for ProtoSacAgent {
         if self.actor_phase() && !self.initialised_after_warmup {
             self.initialised_after_warmup = true;
             self.last_replacement_episodes = ctx.episodes;
-            events.push(self.initialise(ctx, "warm-up end", self.php.tau_in_warmup));
+            events.push(self.initialise(ctx, "warm-up end", self.proto_hp.tau_in_warmup));
         }
-        let m = self.php.replace_every_episodes;
+        let m = self.proto_hp.replace_every_episodes;
         if ctx.episode_ended
             && self.initialised_after_warmup
             && m > 0
@@ -544,7 +562,7 @@ impl Agent for ProtoSacAgent {
             self.last_replacement_episodes = ctx.episodes;
             events.extend(self.replace(ctx));
         }
-        let k = self.php.project_every;
+        let k = self.proto_hp.project_every;
         if k > 0 && self.actor_phase() && self.n_updates > 0 && self.n_updates.is_multiple_of(k) {
             events.push(self.project(ctx));
         }
@@ -600,7 +618,7 @@ impl Agent for ProtoSacAgent {
         out.extend(self.actor_opt.state_dict("optimizer.actor"));
         out.extend(self.tau_opt.state_dict("optimizer.tau"));
         out.extend(self.critic_opt.state_dict("optimizer.critic"));
-        let n = self.php.n_prototypes;
+        let n = self.proto_hp.n_prototypes;
         let od = self.obs_dim as usize;
         let sources: Vec<f32> = self
             .source_states

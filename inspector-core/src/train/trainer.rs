@@ -16,7 +16,7 @@
 //!   unchanged, and a failing sink stops with a warning while training goes on.
 
 use super::agent::UpdateStats;
-use super::agent::{Agent, AgentEvent, MaintainContext};
+use super::agent::{Agent, AgentEvent, PrototypeContext};
 use super::evaluation::Evaluator;
 use super::protosac::ProtoSacAgent;
 use super::replay_buffer::ReplayBuffer;
@@ -329,8 +329,8 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             }
         }
         let mut ctx =
-            MaintainContext { buffer: &buffer, step: num_timesteps, episodes, episode_ended, rng: &mut rng };
-        let events = agent.maintain(&mut ctx);
+            PrototypeContext { buffer: &buffer, step: num_timesteps, episodes, episode_ended, rng: &mut rng };
+        let events = agent.manage_prototypes(&mut ctx);
         for event in &events {
             log_event(&events_path, event);
             cb.on_agent_event(event);

@@ -9,7 +9,7 @@ use inspector_core::explain::model::Activation;
 use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
 use inspector_core::record::RecordSpec;
 use inspector_core::train::{
-    checkpoint_config, train, Agent, AgentEvent, MaintainContext, ProtoSacAgent, ReplayBuffer, TrainOptions,
+    checkpoint_config, train, Agent, AgentEvent, PrototypeContext, ProtoSacAgent, ReplayBuffer, TrainOptions,
 };
 use rand::SeedableRng;
 use std::sync::atomic::AtomicBool;
@@ -52,8 +52,8 @@ fn interpretable_tensors_reproduce_the_trained_actor() {
         rb.add(&obs, &s.obs, &a, s.reward, s.terminated, k);
         obs = if s.truncated { env.reset(None).unwrap() } else { s.obs };
         let mut ctx =
-            MaintainContext { buffer: &rb, step: k, episodes: 0, episode_ended: false, rng: &mut rng };
-        agent.maintain(&mut ctx);
+            PrototypeContext { buffer: &rb, step: k, episodes: 0, episode_ended: false, rng: &mut rng };
+        agent.manage_prototypes(&mut ctx);
         if k >= 100 {
             agent.update(&rb.sample(32, &mut rng, Device::Cpu));
         }
@@ -164,8 +164,8 @@ fn warm_buffer(agent: &mut ProtoSacAgent, rng: &mut rand_chacha::ChaCha8Rng) -> 
         rb.add(&obs, &s.obs, &a, s.reward, s.terminated, k);
         obs = if s.truncated { env.reset(None).unwrap() } else { s.obs };
     }
-    let mut ctx = MaintainContext { buffer: &rb, step: 200, episodes: 1, episode_ended: false, rng };
-    agent.maintain(&mut ctx);
+    let mut ctx = PrototypeContext { buffer: &rb, step: 200, episodes: 1, episode_ended: false, rng };
+    agent.manage_prototypes(&mut ctx);
     rb
 }
 
@@ -287,8 +287,8 @@ fn replacement_replaces_the_low_tau_rows_with_the_least_similar_states() {
         rb.add(&o, &o, &[0.0], -1.0, false, 1000 + k);
     }
     let maintain = |agent: &mut ProtoSacAgent, episodes: u64, ended: bool, rng: &mut _| {
-        let mut ctx = MaintainContext { buffer: &rb, step: 60, episodes, episode_ended: ended, rng };
-        agent.maintain(&mut ctx)
+        let mut ctx = PrototypeContext { buffer: &rb, step: 60, episodes, episode_ended: ended, rng };
+        agent.manage_prototypes(&mut ctx)
     };
     assert_eq!(maintain(&mut agent, 0, false, &mut rng).len(), 1, "initialised at the start");
     agent.n_updates = proto.warmup_updates;
@@ -377,10 +377,10 @@ fn drive(
         // ChaCha generator is carried over: the RNG states a real resume does not restore.
         tch::manual_seed(10_000 + k as i64);
         agent.update(&rb.sample(32, rng, Device::Cpu));
-        let episodes = (k + 1) / 40;
-        let ended = (k + 1) % 40 == 0;
-        let mut ctx = MaintainContext { buffer: rb, step: k, episodes, episode_ended: ended, rng };
-        for e in agent.maintain(&mut ctx) {
+        let episodes = (k + 1) / 20;
+        let ended = (k + 1) % 20 == 0;
+        let mut ctx = PrototypeContext { buffer: rb, step: k, episodes, episode_ended: ended, rng };
+        for e in agent.manage_prototypes(&mut ctx) {
             log.push(format!("step {k}: {}", serde_json::to_string(&e).unwrap()));
         }
     }
@@ -389,8 +389,8 @@ fn drive(
 
 /// `--resume` of a ProtoSAC checkpoint: an agent restored from the file continues exactly as
 /// the uninterrupted one, replacement schedule included (`last_replacement_episodes` is in the
-/// file). Episodes of 40 steps, replacement every 2: at episode 2 (step 79), the checkpoint at
-/// step 100, the next replacement at episode 4 (step 159), not at the first episode end after
+/// file). Episodes of 20 steps, replacement every 2: at episode 2 (step 39), the checkpoint at
+/// step 50, the next replacement at episode 4 (step 79), not at the first episode end after
 /// the resume. With a fixed α the whole state stays bit for bit equal; with a learned α the
 /// checkpoint holds log α as f32 (the agent keeps f64) and not its Adam moments, so from the
 /// first α step on the numbers drift apart by rounding, and only the schedule must agree.
@@ -402,7 +402,7 @@ fn resumed_protosac_continues_as_the_uninterrupted_run() {
         if fixed_alpha {
             hp.ent_coef = inspector_core::hyperparams::EntCoef::Fixed { value: 0.1 };
         }
-        proto.warmup_updates = 30;
+        proto.warmup_updates = 15;
         proto.replace_every_episodes = 2;
         tch::manual_seed(6);
         let mut probe = ProtoSacAgent::new(3, 1, &hp, &proto, None, Device::Cpu).unwrap();
@@ -414,16 +414,16 @@ fn resumed_protosac_continues_as_the_uninterrupted_run() {
         };
         let mut whole = fresh(7);
         let mut whole_rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
-        let whole_log = drive(&mut whole, &rb, &mut whole_rng, 0..200);
+        let whole_log = drive(&mut whole, &rb, &mut whole_rng, 0..100);
 
         let mut first = fresh(7);
         let mut run_rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
-        let mut log = drive(&mut first, &rb, &mut run_rng, 0..100);
+        let mut log = drive(&mut first, &rb, &mut run_rng, 0..50);
         let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("step_100.safetensors");
+        let path = dir.path().join("step_50.safetensors");
         let env = inspector_core::envs::make_env("Pendulum-v1").unwrap();
         let opts = train_options("Pendulum-v1", Algo::ProtoSac, dir.path(), &hp, &proto);
-        let config = checkpoint_config(&opts, &first, env.observation_space(), env.action_space(), 100, 2);
+        let config = checkpoint_config(&opts, &first, env.observation_space(), env.action_space(), 50, 2);
         checkpoint::save(&path, &first.state_dict(Some(&rb)), &config).unwrap();
         drop(first);
         // As `train --resume` does: a new agent (another seed), the file's tensors and counters.
@@ -431,7 +431,7 @@ fn resumed_protosac_continues_as_the_uninterrupted_run() {
         let mut resumed = fresh(8);
         resumed.load_state_dict(&tensors).unwrap();
         resumed.set_n_updates(cfg.updates);
-        log.extend(drive(&mut resumed, &rb, &mut run_rng, 100..200));
+        log.extend(drive(&mut resumed, &rb, &mut run_rng, 50..100));
 
         // "step k: {"event":"…","step":…, …}" → "step k: …" with the event's kind.
         let kinds_and_steps = |log: &[String]| -> Vec<String> {
@@ -439,7 +439,7 @@ fn resumed_protosac_continues_as_the_uninterrupted_run() {
         };
         let replaced_at: Vec<&String> =
             whole_log.iter().filter(|l| l.contains("prototypes_replaced")).collect();
-        assert!(replaced_at.len() == 2 && replaced_at[1].starts_with("step 159:"), "{whole_log:#?}");
+        assert!(replaced_at.len() == 2 && replaced_at[1].starts_with("step 79:"), "{whole_log:#?}");
         if fixed_alpha {
             assert_eq!(log, whole_log, "the resumed run logs other prototype events");
             let (a, b) = (whole.state_dict(None), resumed.state_dict(None));

@@ -60,14 +60,15 @@ pub struct DistillSummary {
     pub seconds: f64,
 }
 
-/// Two Adam groups with their own learning rates over one backward pass.
-struct TwoRates {
+/// Adam on the body (encoder and prototypes, `learning_rate`) and on the head (`head_learning_rate`)
+/// with their own learning rates, from one backward pass.
+struct BodyAndHeadAdam {
     slow: FlatAdam,
     fast: FlatAdam,
     params: Vec<Tensor>,
 }
 
-impl TwoRates {
+impl BodyAndHeadAdam {
     fn new(slow: Vec<Tensor>, slow_lr: f64, fast: Vec<Tensor>, fast_lr: f64) -> Self {
         let slow = FlatAdam::new(FlatParams::new(slow), slow_lr);
         let fast = FlatAdam::new(FlatParams::new(fast), fast_lr);
@@ -84,7 +85,7 @@ impl TwoRates {
 }
 
 /// The data as tensors on the device, plus the train / validation split.
-struct Tensors {
+struct DeviceData {
     h: Tensor,
     actions: Tensor,
     stds: Tensor,
@@ -93,7 +94,7 @@ struct Tensors {
 }
 
 /// Imitation MSE of the noise-free argmax model on data rows `rows`.
-fn hard_mse(net: &SharedPwNet, t: &Tensors, rows: &[usize]) -> f64 {
+fn hard_mse(net: &SharedPwNet, t: &DeviceData, rows: &[usize]) -> f64 {
     if rows.is_empty() {
         return f64::NAN;
     }
@@ -137,7 +138,7 @@ pub fn distill(opts: &DistillOptions, on_epoch: &mut dyn FnMut(&EpochStats)) -> 
     let (mut val, mut train) = (perm[..n_val].to_vec(), perm[n_val..].to_vec());
     val.sort_unstable();
     train.sort_unstable();
-    let t = Tensors {
+    let t = DeviceData {
         h: h.shallow_clone(),
         actions: Tensor::from_slice(&data.actions).view([n as i64, ad as i64]).to_device(opts.device),
         stds: Tensor::from_slice(&data.stds).view([n as i64, ad as i64]).to_device(opts.device),
@@ -156,7 +157,7 @@ pub fn distill(opts: &DistillOptions, on_epoch: &mut dyn FnMut(&EpochStats)) -> 
     // `learning_rate` (μ_i must reach the teacher's saturated actions, |μ| of several units).
     let mut fast = net.head_parameters();
     fast.push(net.slot_logits.shallow_clone());
-    let mut opt = TwoRates::new(net.body_parameters(), hp.learning_rate, fast, hp.head_learning_rate);
+    let mut opt = BodyAndHeadAdam::new(net.body_parameters(), hp.learning_rate, fast, hp.head_learning_rate);
     let [t0, t1] = hp.gumbel_temperature;
     for epoch in 0..hp.epochs {
         let temperature = anneal_temperature(epoch, hp.epochs, t0, t1);
@@ -277,7 +278,7 @@ fn epoch_stats(
     sums: &[f64; 6],
     batches: usize,
     net: &SharedPwNet,
-    t: &Tensors,
+    t: &DeviceData,
     projected: bool,
 ) -> EpochStats {
     let b = batches.max(1) as f64;
