@@ -263,7 +263,10 @@ async function main() {
       check(close(shown.v, want.fidelity.mean, 1e-9), `fidelity shown ${shown.v}, API says ${want.fidelity.mean}`);
       check(/\d/.test(shown.t) && shown.t.includes("±"), `fidelity text "${shown.t}" is not "mean ± std"`);
       const rnd = await page.$eval('[data-testid="randomization"]', (e) => e.textContent);
-      check(/passed|FAILED/.test(rnd), `randomisation check not shown: ${rnd}`);
+      // A trained model passes the randomisation check (shuffling τ changes the actions), and the
+      // page says what the API says.
+      check(want.randomization.passed === true, `the trained fixture fails the randomisation check: ${JSON.stringify(want.randomization)}`);
+      check(rnd.includes("passed") && !rnd.includes("FAILED"), `randomisation shown as "${rnd.trim()}", the API says passed`);
       // Deletion, insertion and their random baselines: the server's fidelity.svg of these episodes.
       await waitFor(page, () => document.querySelectorAll('[data-testid="fidelity-curves"] svg polyline').length >= 4, null, "the deletion/insertion curves did not appear");
       const curves = await page.$$eval('[data-testid="fidelity-curves"] svg polyline', (ps) => ps.map((p) => p.getAttribute("points")));
