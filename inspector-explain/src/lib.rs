@@ -4,6 +4,7 @@
 //! `inspector_core::explain`).
 //!
 //! - [`model_file`]: the safetensors reader and the format-version check;
+//! - [`model_id`]: the id a checkpoint is shown under (server and reports alike);
 //! - [`config`]: the checkpoint schema (`__metadata__.config`), typed; [`hyperparams`]: the
 //!   SAC and ProtoSAC hyperparameters it stores, and the one override path for `--hp`;
 //! - [`cnn`]: the CNN encoder of image observations (spec and forward);
@@ -27,6 +28,7 @@ pub mod gallery;
 pub mod hyperparams;
 pub mod model;
 pub mod model_file;
+pub mod model_id;
 pub mod plots;
 pub mod pruning;
 pub mod report;

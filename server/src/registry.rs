@@ -5,7 +5,7 @@
 //! a deleted file is dropped. Readers take a snapshot (`Arc`) and never wait for a load.
 
 use inspector_explain::breakdown_json::JsonExplainer;
-use inspector_explain::report::model_id;
+use inspector_explain::model_id::model_id;
 use inspector_explain::Model;
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
