@@ -50,14 +50,21 @@ pub fn protosac(args: &[&str]) -> Output {
 
 /// Runs a command that must succeed; returns its stdout.
 pub fn ok(args: &[&str]) -> String {
+    succeeded(args).0
+}
+
+/// Runs a command that must succeed; returns its stdout followed by its stderr.
+pub fn ok_with_stderr(args: &[&str]) -> String {
+    let (stdout, stderr) = succeeded(args);
+    stdout + &stderr
+}
+
+fn succeeded(args: &[&str]) -> (String, String) {
     let out = protosac(args);
-    assert!(
-        out.status.success(),
-        "protosac {args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap()
+    let (stdout, stderr) =
+        (String::from_utf8(out.stdout).unwrap(), String::from_utf8_lossy(&out.stderr).into_owned());
+    assert!(out.status.success(), "protosac {args:?} failed:\n{stdout}\n{stderr}");
+    (stdout, stderr)
 }
 
 /// Runs a command that must fail; returns its stderr, which must be one `error:` line.

@@ -3,7 +3,7 @@
 //! in headless chromium with every image decoded, and `reproduce` trains, reuses finished runs
 //! and reports beside the paper's numbers.
 
-use crate::common::{get_json, post_json, protosac, read_json, repo, wait_until, Server};
+use crate::common::{get_json, ok_with_stderr as ok, post_json, read_json, repo, wait_until, Server};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -11,18 +11,6 @@ use std::time::Duration;
 
 fn fixtures() -> PathBuf {
     repo().join("tests/fixtures/models")
-}
-
-/// Runs `protosac`, which must succeed; returns its stdout and stderr.
-fn ok(args: &[&str]) -> String {
-    let out = protosac(args);
-    assert!(
-        out.status.success(),
-        "protosac {args:?} failed:\n{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).unwrap() + &String::from_utf8_lossy(&out.stderr)
 }
 
 #[test]
