@@ -8,6 +8,7 @@ mod cli;
 mod distill;
 mod gsde;
 mod image_obs;
+mod learning;
 mod numpy_reference;
 mod recordings;
 mod report;
