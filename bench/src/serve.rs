@@ -22,9 +22,9 @@ pub struct ServeBenchArgs {
     duration: u64,
     #[arg(long, default_value_t = 32)]
     connections: usize,
-    /// wrk threads. On this 2-core machine one: with two, wrk's threads and the server's
-    /// workers share the two cores and the scheduler's time slices (~4 ms) show up as p99 even
-    /// for the bare route.
+    /// wrk threads. One for a 2-core machine: with two, wrk's threads and the server's workers
+    /// share the two cores and the scheduler's time slices show up as p99 even for the bare
+    /// route (docs/server.md, "Performance").
     #[arg(long, default_value_t = 1)]
     wrk_threads: usize,
     /// Baseline/explain pairs to run.

@@ -4,9 +4,9 @@
 ///
 /// glibc serves allocations above its mmap threshold (128 KiB at start) with fresh `mmap`s
 /// and trims freed memory back to the OS; a training step allocates and frees many tensors of
-/// 0.25–2 MiB, so every step paid page faults to zero new pages (measured with perf:
-/// `clear_page_erms` / `exc_page_fault` among the top symbols). Raising both thresholds makes
-/// the allocator reuse that memory: a ProtoSAC MountainCar run took 25% less time.
+/// 0.25–2 MiB, so every step paid page faults to zero new pages. Raising both thresholds makes
+/// the allocator reuse that memory (the profile and the time saved: docs/training-speed.md,
+/// "Allocator thresholds").
 /// Call once at start-up, before the first tensor.
 pub fn tune_allocator() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]

@@ -1,23 +1,8 @@
 //! Native port of Gymnasium 1.4.0's `MountainCarContinuous-v0`
-//! (`gymnasium/envs/classic_control/continuous_mountain_car.py`).
-//!
-//! Gymnasium stores the state as a numpy array whose dtype changes: `reset` creates a float64
-//! array, every `step` stores a float32 one. Under numpy 2's promotion rules (NEP 50) a numpy
-//! scalar combined with a Python float keeps the scalar's precision, so the physics of a step
-//! runs in float64 right after a reset (or [`Env::set_state`], which mirrors reset) and in
-//! float32 afterwards, comparisons with the Python constants included. [`MountainCarContinuous`]
-//! tracks which precision the state has and replays the arithmetic in it, op by op:
-//!
-//! * the force is the float32 action when inside [-1, 1], else the Python float ±1.0;
-//! * `force * power - 0.0025 * math.cos(3 * position)` is float32 when the force is (the cosine
-//!   itself is always a float64 `math.cos`), a Python float otherwise;
-//! * the velocity/position updates and clips are in the state's precision;
-//! * the action penalty `0.1 * action²` uses the unclipped action, +100 on reaching the goal.
-//!
-//! `reset(Some(seed))` reseeds the env's own ChaCha8 generator and `reset(None)` continues it.
-//! The start distribution matches Gymnasium (position uniform in [-0.6, -0.4), velocity 0) but
-//! not numpy's PCG64 samples; use [`Env::set_state`] to start from a Gymnasium state exactly.
-//! Until the first reset the car rests at position -0.5.
+//! (`gymnasium/envs/classic_control/continuous_mountain_car.py`), with its renderer.
+//! [`MountainCarContinuous`] replays Gymnasium's arithmetic in the precision numpy 2 gives it:
+//! float64 right after a reset or [`Env::set_state`], float32 after a step. Details (the
+//! per-op precision, seeding, the start state): docs/envs.md, "MountainCarContinuous-v0".
 
 use std::ops::{Add, Mul};
 

@@ -1,18 +1,8 @@
-//! Native port of Gymnasium 1.4.0's `Pendulum-v1` (`gymnasium/envs/classic_control/pendulum.py`).
-//!
-//! The dynamics, clipping, cost and observation map follow the Python code operation by
-//! operation, including where numpy 2 (NEP 50) computes in float32: the clipped torque `u` is
-//! a float32 scalar, so `3.0 * u` and `0.001 * u**2` are float32 products added to float64
-//! terms. The state itself is float64, as in Gymnasium.
-//!
-//! `reset(Some(seed))` reseeds the env's own ChaCha8 generator and `reset(None)` continues it.
-//! The initial-state *distribution* matches Gymnasium (θ uniform in [-π, π), θdot uniform in
-//! [-1, 1)), but the samples do not: numpy's PCG64 stream is not reproduced, so a seed gives a
-//! different (still deterministic) start than `gymnasium.make(...).reset(seed=...)`. Use
-//! [`Env::set_state`] to start from a Gymnasium state exactly.
-//!
-//! Until the first reset the pendulum hangs at rest (θ = π, θdot = 0); Gymnasium would refuse
-//! to step instead.
+//! Native port of Gymnasium 1.4.0's `Pendulum-v1` (`gymnasium/envs/classic_control/pendulum.py`),
+//! with its renderer: dynamics, clipping, cost and observation map op by op, including numpy
+//! 2's float32 products of the torque. Seeding gives Gymnasium's start distribution but not its
+//! samples; [`Env::set_state`] starts from a Gymnasium state exactly. Details: docs/envs.md,
+//! "Pendulum-v1".
 
 use std::f64::consts::PI;
 

@@ -1,16 +1,8 @@
 //! A small software rasterizer that reproduces the pygame drawing calls Gymnasium's
 //! classic-control `render()` methods make, so native envs can produce `rgb_array` frames
-//! without Python.
-//!
-//! Coordinates follow pygame's surface convention: x to the right, y downwards, and the
-//! centre of pixel `(x, y)` at the integer point `(x, y)` (pixel `x` covers `[x - 0.5, x + 0.5]`).
-//! Filled shapes are anti-aliased by coverage: each pixel is sampled on an 8×8 grid and the
-//! colour is blended with the covered fraction ([`Coverage`]). The [`gfx`] module maps the
-//! individual pygame calls onto that: `gfxdraw.filled_polygon` + `aapolygon` and
-//! `filled_circle` + `aacircle` become coverage shapes (with pygame's integer truncation of
-//! vertices and the half pixel its anti-aliased outline adds), `gfxdraw.vline` sets pixels,
-//! and `draw.aalines` is drawn with Xiaolin Wu's algorithm in pygame's conventions, since thin
-//! lines are where a coverage rasterizer and pygame differ most.
+//! without Python: shapes anti-aliased by coverage on an 8×8 grid per pixel ([`Coverage`]), the
+//! pygame calls mapped onto it in [`gfx`]. Details (pygame's conventions, which call becomes
+//! what): docs/envs.md, "Rendering".
 
 use std::io::Cursor;
 

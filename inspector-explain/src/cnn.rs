@@ -1,17 +1,8 @@
-//! Image observations: the CNN encoder's description (shared with inspector-core, which trains
-//! it in tch) and its forward pass without libtorch.
-//!
-//! The network is Stable-Baselines3's `NatureCNN` (Mnih et al. 2015): three unpadded
-//! convolutions with ReLU, flattened in PyTorch's C·H·W order, then a linear layer with ReLU
-//! to `features_dim`. What it is given is the observation exactly as the env returns it — an
-//! H × W × C frame of 0–255 values, flattened row-major — transposed to C × H × W and scaled by
-//! `scale` (SB3's `normalize_images`: 1/255) inside the network, so replay buffers, prototype
-//! source states and the explanation API all carry raw frames and a source state *is* its
-//! image.
-//!
-//! Tensor names follow SB3's `features_extractor`: `{prefix}.cnn.{0,2,4}.weight`
-//! `[out, in, k, k]` and `.bias` `[out]`, `{prefix}.linear.0.weight` `[features_dim, flat]` and
-//! `.bias`.
+//! Image observations: the CNN encoder's forward pass without libtorch (its description,
+//! [`ImageEncoderSpec`], is the schema's; inspector-core trains the same network in tch).
+//! SB3's `NatureCNN` over the raw H × W × C frames the env returns, transposed and scaled
+//! inside the network, so a prototype's source state *is* its image. Layers, tensor names and
+//! a NumPy recipe: docs/checkpoint-format.md, "Image observations".
 
 pub use crate::config::image_encoder::{ConvSpec, ImageEncoderSpec};
 use crate::config::Activation;

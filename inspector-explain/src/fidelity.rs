@@ -1,16 +1,8 @@
-//! Fidelity of prototype explanations, over the states the deterministic policy visits.
-//!
-//! - The paper's metric (Table 3): remove the most active prototype and measure the mean
-//!   squared deviation of the action in normalised units [-1, 1]; mean ± std over the visited
-//!   states. ProtoSAC: argmax P_i, eq. 10's softmax renormalised over the rest. Shared-PW-Net:
-//!   the prototype with the largest similarity (the prototype layer's activation), its term
-//!   W_{·i}·sim_i dropped from eq. 9.
-//! - Beyond the paper: deletion and insertion curves over prototypes ordered by per-state
-//!   weight (as for saliency maps: deleting the prototypes an explanation ranks first should
-//!   move the action fastest, inserting them should restore it fastest), each with a
-//!   random-order baseline and their areas under the curve; the gap between removing the top-k
-//!   and the bottom-k prototypes; and a randomisation sanity check (Adebayo et al. 2018): with τ
-//!   shuffled across prototypes the explanations must change.
+//! Fidelity of prototype explanations over the states the deterministic policy visits: the
+//! paper's metric (Table 3: the mean squared action deviation in [-1, 1] when the most active
+//! prototype is removed, eq. 10 renormalised or its eq. 9 term dropped) and, beyond the paper,
+//! deletion/insertion curves with random baselines, the top-k vs bottom-k gap and a
+//! randomisation check (Adebayo et al. 2018). Definitions: docs/report.md, "Per model".
 
 use crate::breakdown::{squared_deviation, without_most_active};
 use crate::error::Result;

@@ -1,7 +1,8 @@
 //! The ProtoSAC Inspector explanation server: a REST API over the models in a directory and
-//! the browser dashboard (`web/index.html`). Handlers are thin: parse, call inspector-explain,
-//! serialise. This crate does not link libtorch, so the server stays small (≤ 150 MB RSS with
-//! ten models) and a single-state explanation is a few microseconds of arithmetic.
+//! the browser dashboard (`web/index.html`, `web/style.css` and the ES modules `web/js/*.js`,
+//! compiled in). Handlers are thin: parse, call inspector-explain, serialise. This crate does
+//! not link libtorch, so the server stays small and a single-state explanation costs only its
+//! arithmetic (memory and timings: docs/server.md, "Performance").
 
 pub mod auth;
 pub mod error;

@@ -3,8 +3,8 @@
 
 use clap::Parser;
 
-/// mimalloc: an explanation allocates ~100 small buffers; glibc's malloc was ~12% of the
-/// server's CPU under load.
+/// mimalloc: an explanation allocates ~100 small buffers, and glibc's malloc was a large share
+/// of the server's CPU under load (docs/server.md, "Performance").
 #[global_allocator]
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 use std::path::PathBuf;

@@ -1,6 +1,7 @@
 //! `protosac serve`: hands over to the `protosac-serve` binary installed beside this one (as
 //! `git` and `cargo` run their subcommands). The server is a separate binary because a process
-//! that links libtorch starts at ~400 MB RSS; the server needs none of it.
+//! that links libtorch starts hundreds of MB larger (docs/server.md, "Why a second binary"); the
+//! server needs none of it.
 
 use anyhow::{Context, Result};
 use std::ffi::OsString;

@@ -1,16 +1,7 @@
 //! An MLP (dense layers with ReLU between them and a linear output) evaluated without
-//! autograd, with its backward pass written out.
-//!
-//! Autograd runs one graph on one thread. The hand-differentiated SAC update
-//! (`train/sac/parallel_update.rs`) uses these pieces to split one gradient step over two
-//! threads: the two critics' passes, and the two GEMMs of each layer's backward, are
-//! independent. The layers are views of the networks' own parameters (no copies), so the
-//! optimiser's in-place steps are seen here.
-//!
-//! Layer k: z_k = x_k·W_k + b_k with W_k viewed [in, out]; x_{k+1} = relu(z_k) for all but the
-//! last layer. Backward, from g = ∂L/∂z_k:
-//! ∂L/∂W_k = x_kᵀ·g, ∂L/∂b_k = Σ_rows g, ∂L/∂x_k = g·W_kᵀ, and ∂L/∂z_{k−1} = ∂L/∂x_k ⊙ [x_k > 0]
-//! (torch's ReLU backward: the gradient passes where the ReLU's output is positive).
+//! autograd, with its backward pass written out, as views of the networks' own parameters:
+//! the pieces the two-thread SAC update (`train/sac/parallel_update.rs`) runs in parallel.
+//! The backward's formulas: docs/training-speed.md, "An MLP with its backward written out".
 
 use tch::{Kind, Tensor};
 

@@ -1,17 +1,8 @@
 //! Generalised state-dependent exploration (gSDE, Raffin et al. 2022) with the semantics of
-//! SB3's `StateDependentNoiseDistribution` (`use_expln=False`, `learn_features=False`,
-//! `squash_output=True`, as SB3's SAC actor builds it):
-//!
-//! - a noise matrix E = std ⊙ ξ, ξ ~ N(0, 1) of shape [F, A], kept between resamples (at each
-//!   rollout start, every `sde_sample_freq` env steps, and at each gradient step);
-//! - for features φ(s) [B, F] (detached) the perturbation of u is φ(s) E, and the Gaussian of
-//!   u has variance φ(s)² · std² (+1e-6): the same state gets the same perturbation until E is
-//!   resampled, which is what makes exploration smooth.
-//!
-//! As with SB3's `rsample`, E keeps its gradient with respect to std.
-//!
-//! SAC: φ = the actor's last hidden layer; ProtoSAC: φ = the latent z the ProtoActor reads.
-//! In both std = exp(log_std), a parameter [F, A] (or [F, 1] with `full_std=false`).
+//! SB3's `StateDependentNoiseDistribution` as SB3's SAC actor builds it: a noise matrix
+//! E = std ⊙ ξ kept between resamples, the perturbation φ(s) E of u for detached features φ
+//! (SAC: the actor's last hidden layer; ProtoSAC: the latent z). Details (the SB3 options,
+//! when E is resampled, the variance, the gradient): docs/protosac.md, "gSDE".
 
 use super::squashed_gaussian::SquashedGaussian;
 use tch::{Kind, Tensor};

@@ -1,17 +1,8 @@
 //! The ProtoActor (paper Section 4, Algorithm 1): N prototypes p_i in the encoder's latent
-//! space, each with an importance τ_i ≥ 0 and a Gaussian N(μ_i, σ_i) over u (before tanh).
-//!
-//! For a latent state z:
-//! - d_i = ‖z − p_i‖₂ and sim_i = log((d_i + 1) / (d_i + ε))            (eq. 8)
-//! - P_i = softmax_i(τ_i · sim_i)                                        (eq. 10)
-//! - μ_z = Σ_i P_i μ_i,  σ_z = Σ_i P_i σ_i                                (eq. 11)
-//! - a = tanh(u), u ~ N(μ_z, σ_z): SAC's squashed Gaussian.
-//!
-//! Parameterisation (training only; checkpoints store the values eq. 8–11 use): τ_i =
-//! softplus(τ̃_i) so τ ≥ 0 with a gradient everywhere; σ_i = exp(clamp(log σ̃_i, −20, 2)),
-//! the same range as SAC's log std, so σ_z stays in it too.
-//! The distance is sqrt(max(Σ(z − p)², 1e-30)): exact to float precision, and at z = p_i the
-//! clamp has zero gradient, so the gradient stays finite where ‖·‖₂ has none.
+//! space, each with an importance τ_i ≥ 0 and a Gaussian N(μ_i, σ_i) over u before tanh. For a
+//! latent z: sim_i = log((d_i + 1) / (d_i + ε)), d_i = ‖z − p_i‖₂ (eq. 8); P = softmax(τ ⊙ sim)
+//! (eq. 10); μ_z = Σ P_i μ_i, σ_z = Σ P_i σ_i (eq. 11); a = tanh(u), u ~ N(μ_z, σ_z). How τ, σ
+//! and d are parameterised for training: docs/protosac.md, "Model".
 
 use super::actor::{LOG_STD_MAX, LOG_STD_MIN};
 use super::squashed_gaussian::SquashedGaussian;

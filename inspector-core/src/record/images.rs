@@ -1,10 +1,11 @@
 //! Source-state images, rendered and PNG-encoded off the training thread.
 //!
-//! The env renderers reproduce Gymnasium's anti-aliased frames (Pendulum 500×500) at ~12 ms a
-//! frame, and an initialisation changes every prototype's source at once. A worker thread at
-//! the lowest scheduling priority (Linux `SCHED_IDLE`) renders them from a queue, so it runs
-//! when a core is idle and yields at once to training (and to its OpenMP workers); the
-//! [`super::FanOut`] hands finished images to the sinks and waits for the rest when it finishes.
+//! The env renderers reproduce Gymnasium's anti-aliased frames (Pendulum 500×500), which takes
+//! milliseconds a frame (measured: docs/recordings.md, "Cost"), and an initialisation changes
+//! every prototype's source at once. A worker thread at the lowest scheduling priority (Linux
+//! `SCHED_IDLE`) renders them from a queue, so it runs when a core is idle and yields at once to
+//! training (and to its OpenMP workers); the [`super::FanOut`] hands finished images to the
+//! sinks and waits for the rest when it finishes.
 
 use super::SourceImage;
 use std::sync::mpsc::{channel, Receiver, Sender};

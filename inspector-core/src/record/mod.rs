@@ -1,35 +1,8 @@
-//! Training recordings: the [`Recorder`] interface the trainer reports to, and its sinks.
-//!
-//! The trainer never sees a file format: it builds a [`FanOut`] from a [`RecordSpec`] with
-//! [`open`] and calls the [`Recorder`] methods on it, on a `step` timeline (env steps). The
-//! fan-out hands every record to each sink and, when one fails (disk full, unwritable path),
-//! stops that sink with one warning; training never stops for a recording.
-//!
-//! Sinks (files in the run directory; an existing recording is never overwritten, a second
-//! recording into the same directory, e.g. after `--resume`, is `run-1.mcap`, …):
-//! - [`mcap_sink::McapSink`], `run.mcap`: JSON messages with jsonschema schemas, source-state
-//!   images as `foxglove.CompressedImage` PNGs (Foxglove, Lichtblick). Topics:
-//!
-//!   | topic | message |
-//!   |---|---|
-//!   | `/train/episode` | `step`, `return`, `length` |
-//!   | `/train/update` | `step`, `updates`, `critic_loss`, `actor_loss`, `ent_coef` (α), `entropy`, `tau_loss`, `orth_loss`, `ent_loss` (ProtoSAC, eq. 13–15) |
-//!   | `/eval` | `step`, `mean`, `std`, `episodes`, `returns` |
-//!   | `/prototypes` | `step`, `updates`, arrays `tau`, `mu`, `sigma` (before tanh), `mean_action` (env units), `usage`, `source_states`, `source_steps`, `drift` |
-//!   | `/prototypes/{i}` | one prototype as scalars `tau`, `usage`, `drift`, `source_step` and per-action-dimension `mu`, `sigma`, `mean_action`: each plots as its own series |
-//!   | `/prototypes/replaced` | `step`, `kind` (`initialised`, `replaced`, `projected`), `indices`, `changes` with old and new source states and steps |
-//!   | `/prototypes/{i}/source_image` | `foxglove.CompressedImage`, PNG of prototype i's source state |
-//!
-//! - [`rerun_sink::RerunSink`], `run.rrd`: scalars under `train/episode/…`, `train/update/…`,
-//!   `train/eval/…`; `prototypes/tau`, `prototypes/usage` and `prototypes/drift` as bar charts;
-//!   `prototypes/{i}/tau`, `…/mu`, `…/sigma`, `…/action` scalars and `prototypes/{i}/state`
-//!   images; prototype events as text logs under `prototypes/events`.
-//!
-//! Both sinks flush every [`RecordSpec::flush_interval`], so a killed run leaves an MCAP file
-//! whose complete chunks are readable and an .rrd readable up to its last flush;
-//! [`Recorder::finish`] (also run on drop) writes the MCAP summary and footer and the .rrd
-//! footer. Source-state images are rendered off the training thread ([`images`]).
-//! `docs/recordings.md` describes it all for users.
+//! Training recordings: the [`Recorder`] interface the trainer reports to (on a `step`
+//! timeline, never a file format) and its sinks, [`mcap_sink`] (`run.mcap`, Foxglove) and
+//! [`rerun_sink`] (`run.rrd`). [`open`] builds a [`FanOut`] from a [`RecordSpec`]: a failing
+//! sink is stopped with one warning and training goes on; [`Recorder::finish`] (also run on
+//! drop) writes the footers. Topics, entities, flushing and cost: docs/recordings.md.
 
 pub mod fanout;
 pub mod images;

@@ -1,15 +1,8 @@
-//! The Rerun sink (`run.rrd`, open with `rerun run.rrd`, rerun-sdk 0.36.3). Everything is on
-//! the `step` timeline (env steps); entity paths are listed in [`super`].
-//!
-//! The SDK batches on its own threads and hands the encoded stream to [`RrdFile`], this
-//! module's file writer; [`Recorder::flush`] pushes everything logged so far to disk (what a
-//! killed run keeps), and [`Recorder::finish`] flushes and closes the stream, which writes the
-//! .rrd footer.
-//!
-//! Why not the SDK's own `FileSink`: its writer thread exits on the first write error, and a
-//! flush queued behind that write then waits forever (the queued command keeps its reply
-//! channel open), so a full disk would hang training. [`RrdFile`] writes on the SDK's
-//! forwarding thread, keeps the first error and reports it at the next flush.
+//! The Rerun sink (`run.rrd`, open with `rerun run.rrd`, rerun-sdk 0.36.3), on the `step`
+//! timeline (entities: docs/recordings.md, "Rerun"). The SDK encodes on its own threads;
+//! `RrdFile`, this module's file writer in place of the SDK's `FileSink`, writes on the SDK's
+//! forwarding thread and reports its first error at the next flush, so a full disk cannot hang
+//! training (why: docs/recordings.md, "Robustness").
 
 use super::{
     AgentEvent, EpisodeRecord, Evaluation, PrototypeSnapshot, RecordError, Recorder, RunInfo, SourceImage,

@@ -1,24 +1,9 @@
-//! The SAC agent and one gradient step, in Stable-Baselines3 2.9's order (`SAC.train`):
-//!
-//! 1. sample a = π(s) with log π(a|s) (reparameterised);
-//! 2. α = exp(log α) *before* its update; L_α = −log α · (log π + H̄) (detached), Adam step;
-//! 3. y = r + γ(1 − d)(min_i Q̄_i(s', a') − α log π(a'|s')), a' ~ π(s'), no grad (eq. 4);
-//! 4. L_Q = ½ Σ_i mse(Q_i(s, a), y) (eq. 5), critic Adam step;
-//! 5. L_π = mean(α log π(a|s) − min_i Q_i(s, a)) with the *updated* critics (eq. 6), actor step;
-//! 6. Polyak update of the targets every `target_update_interval` steps.
-//!
-//! Vector observations on the CPU (without gSDE) take the hand-differentiated two-thread
-//! update of [`parallel_update`], which computes the same step; everything else takes the
-//! autograd update here. What the autograd update does to save time (measured, see
-//! `protosac-bench`): the two critics run as one batched ensemble; in step 5 the critic weights
-//! stop tracking gradients, so backward computes only ∂Q/∂a instead of also the (discarded)
-//! critic weight gradients; log α has a closed-form gradient and a scalar Adam instead of an
-//! autograd graph.
-//!
-//! Image observations (SB3 `CnnPolicy`, `share_features_extractor=False`): the actor has its
-//! own CNN; the critics share one (`critic.features_extractor`, trained by the critic loss,
-//! Polyak-averaged into `critic_target.features_extractor`). In step 5 the critic's features
-//! are computed without gradients: they do not depend on the actor.
+//! The SAC agent and one gradient step in Stable-Baselines3 2.9's order (`SAC.train`): α, the
+//! soft Bellman target (eq. 4), the critic loss (eq. 5), the actor loss with the updated critics
+//! (eq. 6), the Polyak update. Vector observations on the CPU take `parallel_update`'s
+//! two-thread update; everything else the autograd update here. Details: the order step by
+//! step and image observations in docs/protosac.md, "SAC's update"; what saves time in
+//! docs/training-speed.md, "What the autograd update does to save time".
 
 use super::agent::Agent;
 use super::bellman::{critic_loss, soft_target};

@@ -3,11 +3,10 @@
 //! [`dense`]: layers and MLPs; [`sac`]: the SAC actor; [`proto`]: f_s, eq. 8 and the
 //! prediction layers. This file: the loader and the [`Policy`] implementations.
 //!
-//! Why not tch: one forward for one state through tch costs ~40 µs of dispatch and autograd
-//! bookkeeping, while the arithmetic (3 → 256 → 32 plus 30 prototypes on Pendulum) is ~85k
-//! multiply-adds, a few µs; and a process that links libtorch starts at ~400 MB RSS. The
-//! explanation server and the reports run on this; a test keeps it equal to the tch model to
-//! 1e-5.
+//! Why not tch: for one state, tch's dispatch and autograd bookkeeping cost several times the
+//! arithmetic (~85k multiply-adds on Pendulum), and a process that links libtorch starts
+//! hundreds of MB larger (figures: docs/server.md, "Why a second binary"). The explanation
+//! server and the reports run on this; a test keeps it equal to the tch model to 1e-5.
 
 pub mod dense;
 pub mod proto;

@@ -1,28 +1,8 @@
 //! SAC's gradient step for vector observations, with its gradients written out by hand and
-//! its work split over two threads.
-//!
-//! Why: with torch's two intra-op threads on this 2-core CPU, an autograd update spends about
-//! a third of its CPU time in OpenMP fork/join barriers around ~40 small parallel regions, and
-//! scales only 1.35× over one thread (measured with `perf` and `protosac-bench throughput`).
-//! But the two critics are independent networks, and each layer's backward is two
-//! independent GEMMs (∂W and ∂x). So here each of two threads runs torch with one intra-op
-//! thread (on 2 cores; `ParallelUpdate::pool` says how more cores are shared), and whole
-//! networks or whole GEMMs are the unit of parallel work.
-//!
-//! The math is the autograd update's (`SacAgent::update_autograd`), in SB3's order;
-//! `inspector-core/tests/integration/sac_parallel_update.rs` checks that the two give the same parameters. Each phase is a
-//! `rayon::join` of two halves:
-//! 1. π on s (kept for the actor step) | π on s' (for the target);
-//! 2. Q̄_1(s', a') | Q̄_2(s', a'), then y (eq. 4);
-//! 3. Q_1 forward and backward on (s, a) | Q_2 (eq. 5), then Adam in two halves of the buffer;
-//! 4. Q_1(s, a_π) | Q_2(s, a_π); then ∂Q_i/∂a over the rows where Q_i is the minimum only (the
-//!    other rows get no gradient from it) | the same for Q_2, with the critics frozen (no weight
-//!    gradients); then ∂L_π/∂a (eq. 6);
-//! 5. the actor's backward, each layer's two GEMMs in parallel | the Polyak update; Adam halves.
-//!
-//! Noise is drawn on one thread before the split, in the autograd update's order, and (with up
-//! to two torch threads) every op runs single-threaded, so the result does not depend on the
-//! threads' timing; with more, each op's own intra-op split is torch's, as in autograd.
+//! its work split over two threads (the two critics, and the two GEMMs of each layer's
+//! backward, are independent), so that an update does not wait in torch's OpenMP barriers.
+//! Same math as `SacAgent::update_autograd` (eq. 4–6, SB3's order; a test holds them equal).
+//! Details: docs/training-speed.md, "The two-thread SAC update".
 
 use super::SacAgent;
 use crate::policy::actor::SacActor;
