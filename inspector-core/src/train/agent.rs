@@ -1,5 +1,5 @@
 //! What the training loop needs from an algorithm. SAC and ProtoSAC implement [`Agent`]; the
-//! loop (`trainer.rs`) collects experience and calls it, never knowing which one it drives.
+//! loop (`trainer/`) collects experience and calls it, never knowing which one it drives.
 
 use super::replay_buffer::{Batch, ReplayBuffer};
 use crate::checkpoint::{Algo, Architecture, TensorMap};

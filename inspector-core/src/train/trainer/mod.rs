@@ -1,0 +1,272 @@
+//! The training loop (SB3 `OffPolicyAlgorithm.learn` / `collect_rollouts` semantics): random
+//! actions before `learning_starts`, `gradient_steps` updates every `train_freq` env steps,
+//! prototype management, checkpoints, periodic evaluations and recordings through the
+//! [`crate::record::Recorder`] interface. What it writes and when: docs/protosac.md ("The
+//! training loop"). Options and reports: options.rs; checkpoints: checkpoints.rs;
+//! `--resume`: resume.rs; recordings: recording.rs; monitor.csv and the event log: logs.rs.
+
+mod checkpoints;
+mod logs;
+mod options;
+mod recording;
+mod resume;
+
+pub use checkpoints::checkpoint_config;
+pub use options::{TrainCallback, TrainOptions, TrainProgress, TrainSummary, EVAL_SEED_OFFSET};
+
+use super::agent::{Agent, PrototypeContext};
+use super::evaluation::Evaluator;
+use super::protosac::ProtoSacAgent;
+use super::replay_buffer::ReplayBuffer;
+use super::sac::SacAgent;
+use crate::checkpoint::{Algo, Evaluation};
+use crate::envs::{make_env, Env};
+use crate::error::{CoreError, Result};
+use crate::eval::EvalResult;
+use crate::policy::cnn::ImageEncoderSpec;
+use crate::record::{EpisodeRecord, FanOut, Recorder};
+use checkpoints::{Saved, Saver};
+use logs::{log_event, Monitor};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use recording::{one_thread, record_state};
+use resume::Start;
+use std::sync::atomic::Ordering;
+use std::time::Instant;
+use tch::{Device, Tensor};
+
+/// The agent `opts` asks for on `env`'s spaces; frames (H × W × C in [0, 255], e.g.
+/// CarRacing-v3) get a CNN encoder (policy/cnn.rs).
+pub fn make_agent(opts: &TrainOptions, env: &dyn Env) -> Result<Box<dyn Agent>> {
+    let (od, ad) = (env.observation_space().dim() as i64, env.action_space().dim() as i64);
+    let image = ImageEncoderSpec::of_env(env);
+    let (hp, image) = (&opts.hyperparams, image.as_ref());
+    Ok(match opts.algo {
+        Algo::Sac => Box::new(SacAgent::new(od, ad, hp, image, opts.device)?),
+        Algo::ProtoSac => Box::new(ProtoSacAgent::new(od, ad, hp, &opts.proto, image, opts.device)?),
+        other => {
+            return Err(CoreError::Invalid(format!(
+                "`{other}` is distilled, not trained by RL (`protosac distill`); train sac or protosac"
+            )))
+        }
+    })
+}
+
+pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSummary> {
+    let hp = &opts.hyperparams;
+    hp.validate()?;
+    let mut env = make_env(&opts.env_id)?;
+    let obs_space = env.observation_space().clone();
+    let act_space = env.action_space().clone();
+    let (od, ad) = (obs_space.dim(), act_space.dim());
+
+    tch::manual_seed(opts.seed as i64);
+    let mut agent = make_agent(opts, env.as_ref())?;
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5ac0_5ac0);
+    let cpu = crate::runtime::cpu_model();
+    let start = match &opts.resume {
+        Some(path) => resume::resume(path, opts, agent.as_mut())?,
+        None => Start::fresh(),
+    };
+    let (mut num_timesteps, mut episodes, min_buffer) =
+        (start.num_timesteps, start.episodes, start.min_buffer);
+
+    cb.on_start(opts);
+    let saver = Saver::new(opts, &obs_space, &act_space, start.prior_train_seconds, cpu)?;
+    let events_path = opts.out_dir.join("prototype_events.jsonl");
+    let mut recorder = recording::open(opts, num_timesteps)?;
+    let record_every = opts.record.every_updates;
+    let mut recorded_block = agent.n_updates().checked_div(record_every).unwrap_or(0);
+    let mut evaluator = (opts.eval_episodes > 0).then(|| {
+        let seed = opts.seed + EVAL_SEED_OFFSET;
+        Evaluator::new(&opts.out_dir, opts.eval_freq as u64, opts.eval_episodes, seed, opts.resume.is_some())
+    });
+    let evaluate_saved = |ev: &mut Evaluator,
+                          saved: &Saved,
+                          recorder: &mut FanOut,
+                          cb: &mut dyn TrainCallback,
+                          run_seconds: f64|
+     -> Result<Evaluation> {
+        let e = ev.evaluate(&saver.latest, &saved.tensors, &saved.config, opts.device, run_seconds)?;
+        let _ = recorder.eval(e.step, &e);
+        cb.on_evaluation(&e);
+        Ok(e)
+    };
+
+    let mut buffer = ReplayBuffer::new(hp.buffer_size, od, ad);
+    if agent.architecture().image_encoder.is_some() {
+        // Frames are bytes: a quarter of the memory, as SB3 keeps the space's uint8.
+        buffer = buffer.with_pixel_storage();
+    }
+    let mut obs = env.reset(Some(opts.seed))?;
+    let (mut ep_return, mut ep_len) = (0.0f64, 0usize);
+    let mut progress = TrainProgress {
+        step: num_timesteps,
+        total_run_steps: opts.steps as u64,
+        episodes,
+        updates: agent.n_updates(),
+        ..Default::default()
+    };
+    let mut episode_returns = Vec::new();
+    let learning_starts = hp.learning_starts as u64;
+    let started = Instant::now();
+    let mut monitor = Monitor::open(&opts.out_dir.join("monitor.csv"));
+    let mut stopped_early = false;
+    // The latest checkpoint written in the loop, so that the end need not write it again.
+    let mut last_save: Option<Saved> = None;
+    if opts.resume.is_some() && recorder.is_active() {
+        recording::resumed_prototypes(&mut recorder, agent.as_ref(), &buffer, &act_space, num_timesteps);
+    }
+
+    for run_step in 0..opts.steps as u64 {
+        if opts.stop.load(Ordering::Relaxed) {
+            stopped_early = true;
+            break;
+        }
+        // gSDE (SB3 `collect_rollouts`): a new noise matrix at each rollout start (a rollout is
+        // `train_freq` steps) and every `sde_sample_freq` steps within it.
+        if hp.use_sde {
+            let in_rollout = run_step % hp.train_freq as u64;
+            let every = hp.sde_sample_freq;
+            if in_rollout == 0 || (every > 0 && in_rollout.is_multiple_of(every as u64)) {
+                agent.reset_noise();
+            }
+        }
+        // SB3 `_sample_action`: random before learning_starts (fresh runs only).
+        let buffer_action: Vec<f32> = if num_timesteps < learning_starts
+            && opts.resume.is_none()
+            && !(hp.use_sde && hp.use_sde_at_warmup)
+        {
+            let a: Vec<f32> =
+                act_space.low.iter().zip(&act_space.high).map(|(&lo, &hi)| rng.gen_range(lo..=hi)).collect();
+            act_space.scale(&a)
+        } else {
+            let x = Tensor::from_slice(&obs).view([1, od as i64]).to_device(opts.device);
+            Vec::<f32>::try_from(agent.act(&x, false).to_device(Device::Cpu).flatten(0, -1))
+                .expect("f32 action")
+        };
+        let step = env.step(&act_space.unscale(&buffer_action))?;
+        num_timesteps += 1;
+        buffer.add(&obs, &step.obs, &buffer_action, step.reward, step.terminated, num_timesteps - 1);
+        ep_return += step.reward;
+        ep_len += 1;
+        progress.step = num_timesteps;
+        progress.run_steps = run_step + 1;
+        let episode_ended = step.terminated || step.truncated;
+        if episode_ended {
+            episodes += 1;
+            episode_returns.push(ep_return);
+            progress.episodes = episodes;
+            progress.last_episode_return = Some(ep_return);
+            cb.on_episode(&progress, ep_return, ep_len);
+            monitor.episode(ep_return, ep_len, started.elapsed().as_secs_f64());
+            if recorder.is_active() {
+                let _ = recorder.episode(num_timesteps, &EpisodeRecord { ret: ep_return, length: ep_len });
+            }
+            ep_return = 0.0;
+            ep_len = 0;
+            obs = env.reset(None)?;
+        } else {
+            obs = step.obs;
+        }
+
+        if num_timesteps % hp.train_freq as u64 == 0
+            && num_timesteps > learning_starts
+            && buffer.len() >= min_buffer
+        {
+            for _ in 0..hp.gradient_steps {
+                let batch = buffer.sample(hp.batch_size, &mut rng, opts.device);
+                progress.last_update = Some(agent.update(&batch));
+            }
+            progress.updates = agent.n_updates();
+            if record_every > 0 && progress.updates / record_every > recorded_block && recorder.is_active() {
+                recorded_block = progress.updates / record_every;
+                record_state(&mut recorder, agent.as_ref(), &progress, &buffer, &act_space);
+            }
+        }
+        let mut ctx =
+            PrototypeContext { buffer: &buffer, step: num_timesteps, episodes, episode_ended, rng: &mut rng };
+        let events = agent.manage_prototypes(&mut ctx);
+        for event in &events {
+            log_event(&events_path, event);
+            cb.on_agent_event(event);
+            if recorder.is_active() {
+                let _ = recorder.prototype_event(num_timesteps, event);
+                for c in event.changes() {
+                    recorder.source_state(num_timesteps, c.index, c.new_source_step, &c.new_source_state);
+                }
+            }
+        }
+        if !events.is_empty() && recorder.is_active() {
+            if let Some(p) = one_thread(|| agent.prototype_snapshot(&buffer, &act_space)) {
+                let _ = recorder.prototypes(num_timesteps, &p);
+            }
+        }
+        recorder.tick();
+        cb.on_step(&progress);
+
+        let checkpoint_due =
+            opts.checkpoint_every > 0 && (run_step + 1).is_multiple_of(opts.checkpoint_every as u64);
+        let eval_due = evaluator.as_ref().is_some_and(|e| e.due(num_timesteps));
+        if checkpoint_due || eval_due {
+            let trained = started.elapsed().as_secs_f64() - evaluator.as_ref().map_or(0.0, |e| e.seconds);
+            let saved =
+                saver.save(agent.as_ref(), &buffer, num_timesteps, episodes, checkpoint_due, trained)?;
+            if let Some(p) = &saved.step_path {
+                cb.on_checkpoint(p);
+            }
+            if let (true, Some(ev)) = (eval_due, evaluator.as_mut()) {
+                evaluate_saved(ev, &saved, &mut recorder, cb, started.elapsed().as_secs_f64())?;
+            }
+            last_save = Some(saved);
+        }
+    }
+    let run_seconds = started.elapsed().as_secs_f64();
+    let loop_eval_seconds = evaluator.as_ref().map_or(0.0, |e| e.seconds);
+    if recorder.is_active() {
+        // The state the final checkpoint holds.
+        record_state(&mut recorder, agent.as_ref(), &progress, &buffer, &act_space);
+        let _ = recorder.flush();
+    }
+    // The final model: the checkpoint the last step wrote, or one written now.
+    let saved = match last_save {
+        Some(s) if s.config.step == num_timesteps && s.step_path.is_some() => s,
+        _ => {
+            let trained = run_seconds - loop_eval_seconds;
+            let s = saver.save(agent.as_ref(), &buffer, num_timesteps, episodes, true, trained)?;
+            if let Some(p) = &s.step_path {
+                cb.on_checkpoint(p);
+            }
+            s
+        }
+    };
+    // The final evaluation: the periodic one at this step if it just ran, else one more.
+    let eval = match (evaluator.as_mut(), stopped_early) {
+        (Some(ev), false) => Some(match ev.at(num_timesteps).cloned() {
+            Some(e) => e,
+            None => {
+                cb.on_eval_start(opts.eval_episodes);
+                evaluate_saved(ev, &saved, &mut recorder, cb, run_seconds)?
+            }
+        }),
+        _ => None,
+    };
+    // MCAP summary and footer, .rrd footer (dropping the recorder on an error path does too).
+    let _ = recorder.finish();
+    let recordings = recorder.names();
+    Ok(TrainSummary {
+        checkpoint: saver.latest.clone(),
+        steps: num_timesteps,
+        episodes,
+        episode_returns,
+        run_seconds,
+        steps_per_second: progress.run_steps as f64 / (run_seconds - loop_eval_seconds).max(1e-9),
+        eval: eval.map(|e| EvalResult::from_returns(e.returns, e.lengths)),
+        wall_seconds: started.elapsed().as_secs_f64(),
+        evaluations: evaluator.as_ref().map_or(0, |e| e.count),
+        eval_seconds: evaluator.as_ref().map_or(0.0, |e| e.seconds),
+        best: evaluator.as_ref().and_then(|e| e.best.clone()),
+        stopped_early,
+        recordings,
+    })
+}

@@ -1,0 +1,99 @@
+//! What a training run is asked for ([`TrainOptions`]), what it reports while it runs
+//! ([`TrainProgress`], [`TrainCallback`]) and what it returns ([`TrainSummary`]).
+
+use crate::checkpoint::{Algo, Evaluation};
+use crate::eval::EvalResult;
+use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
+use crate::record::RecordSpec;
+use crate::train::agent::{AgentEvent, UpdateStats};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use tch::Device;
+
+pub struct TrainOptions {
+    pub env_id: String,
+    pub algo: Algo,
+    /// Env steps to take in this run (added to a resumed checkpoint's steps, as SB3's
+    /// `reset_num_timesteps=False`).
+    pub steps: usize,
+    pub seed: u64,
+    pub out_dir: PathBuf,
+    pub hyperparams: SacHyperparams,
+    /// ProtoSAC's own hyperparameters (ignored by SAC).
+    pub proto: ProtoHyperparams,
+    pub device: Device,
+    /// Write `checkpoints/step_N.safetensors` every this many env steps (0: only at the end).
+    pub checkpoint_every: usize,
+    /// Evaluate every this many env steps (0: only at the end), as SB3's `EvalCallback`.
+    pub eval_freq: usize,
+    /// Deterministic episodes of each evaluation, the periodic ones and the final one
+    /// (0: no evaluation at all).
+    pub eval_episodes: usize,
+    pub resume: Option<PathBuf>,
+    /// Set by the caller (e.g. on Ctrl-C) to stop after the current step and save.
+    pub stop: Arc<AtomicBool>,
+    /// Recordings to write into `out_dir` ([`RecordSpec::default`]: MCAP and Rerun).
+    pub record: RecordSpec,
+}
+
+/// Evaluation episodes are reset with seeds from `seed + EVAL_SEED_OFFSET` on: apart from the
+/// training env's (`seed`), and the same at every evaluation of a run.
+pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
+
+/// What a callback sees after every env step.
+#[derive(Clone, Debug, Default)]
+pub struct TrainProgress {
+    pub step: u64,
+    pub run_steps: u64,
+    pub total_run_steps: u64,
+    pub episodes: u64,
+    pub last_episode_return: Option<f64>,
+    pub updates: u64,
+    pub last_update: Option<UpdateStats>,
+}
+
+pub trait TrainCallback {
+    /// Called once the options are validated and the env and agent are built.
+    fn on_start(&mut self, _opts: &TrainOptions) {}
+    fn on_step(&mut self, _p: &TrainProgress) {}
+    fn on_episode(&mut self, _p: &TrainProgress, _episode_return: f64, _length: usize) {}
+    fn on_checkpoint(&mut self, _path: &Path) {}
+    fn on_eval_start(&mut self, _episodes: usize) {}
+    /// After each evaluation, periodic or final.
+    fn on_evaluation(&mut self, _e: &Evaluation) {}
+    fn on_agent_event(&mut self, _event: &AgentEvent) {}
+}
+
+impl TrainCallback for () {}
+
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    pub checkpoint: PathBuf,
+    pub steps: u64,
+    pub episodes: u64,
+    pub episode_returns: Vec<f64>,
+    /// Wall time of the training loop, evaluations during it included.
+    pub run_seconds: f64,
+    /// Env steps per second of training alone (the loop's time less its evaluations').
+    pub steps_per_second: f64,
+    /// The final model's evaluation.
+    pub eval: Option<EvalResult>,
+    /// Wall time of the whole call, the final evaluation included.
+    pub wall_seconds: f64,
+    /// Evaluations run (the final one included) and the wall time they took.
+    pub evaluations: usize,
+    pub eval_seconds: f64,
+    /// The best evaluation of this run so far (`best.safetensors`).
+    pub best: Option<Evaluation>,
+    pub stopped_early: bool,
+    /// The recordings written to the end (a sink that failed is not listed).
+    pub recordings: Vec<String>,
+}
+
+impl TrainSummary {
+    /// Evaluation's share of the whole call's wall time, in percent.
+    pub fn eval_percent(&self) -> f64 {
+        100.0 * self.eval_seconds / self.wall_seconds.max(1e-9)
+    }
+}
