@@ -4,6 +4,11 @@
 //! pygame calls mapped onto it in [`gfx`]. Details (pygame's conventions, which call becomes
 //! what): docs/envs.md, "Rendering".
 
+mod coverage;
+pub mod gfx;
+
+pub use coverage::Coverage;
+pub(crate) use gfx::rotate_rad;
 use std::io::Cursor;
 
 /// An RGB8 image, row-major, 3 bytes per pixel (what Gymnasium's `rgb_array` holds).
@@ -73,7 +78,7 @@ impl RgbImage {
 
     /// Paints a coverage mask in one colour (each pixel blended with its covered fraction).
     pub fn paint(&mut self, mask: &Coverage, color: Rgb) {
-        let Some((x0, y0, x1, y1)) = mask.bbox else {
+        let Some((x0, y0, x1, y1)) = mask.bounds() else {
             return;
         };
         for y in y0..=y1 {
@@ -174,242 +179,6 @@ impl RgbImage {
         let n = (self.data.len() / 3) as f64;
         Some(sum.map(|s| s as f64 / n))
     }
-}
-
-/// Samples per pixel side; `N * N` must fit the `u64` mask.
-const N: usize = 8;
-
-/// Offset of sample `i` of the supersampling grid from the pixel centre.
-fn sub(i: usize) -> f64 {
-    (i as f64 + 0.5) / N as f64 - 0.5
-}
-
-/// Sub-pixel coverage of a shape (or a union of shapes): a bit mask of the 8×8 samples per
-/// pixel, so overlapping parts of one union are not blended twice.
-pub struct Coverage {
-    width: u32,
-    height: u32,
-    bits: Vec<u64>,
-    /// Inclusive pixel bounds of everything set so far.
-    bbox: Option<(u32, u32, u32, u32)>,
-}
-
-impl Coverage {
-    pub fn new(width: u32, height: u32) -> Self {
-        Self { width, height, bits: vec![0; width as usize * height as usize], bbox: None }
-    }
-
-    /// Covered fraction of pixel `(x, y)`, 0 outside the mask.
-    pub fn coverage(&self, x: u32, y: u32) -> f64 {
-        if x >= self.width || y >= self.height {
-            return 0.0;
-        }
-        self.bits[y as usize * self.width as usize + x as usize].count_ones() as f64 / (N * N) as f64
-    }
-
-    /// Adds every sample inside `inside` within the bounds `(xmin, ymin, xmax, ymax)`.
-    /// Non-finite bounds (a shape thrown to infinity by extreme states) add nothing.
-    pub fn add_where(&mut self, bounds: (f64, f64, f64, f64), inside: impl Fn(f64, f64) -> bool) {
-        let (xmin, ymin, xmax, ymax) = bounds;
-        if ![xmin, ymin, xmax, ymax].iter().all(|v| v.is_finite()) || self.bits.is_empty() {
-            return;
-        }
-        let clamp_x = |v: f64| v.clamp(0.0, (self.width - 1) as f64) as u32;
-        let clamp_y = |v: f64| v.clamp(0.0, (self.height - 1) as f64) as u32;
-        if xmax < -1.0 || ymax < -1.0 || xmin > self.width as f64 || ymin > self.height as f64 {
-            return;
-        }
-        let (x0, x1) = (clamp_x((xmin - 0.5).floor()), clamp_x((xmax + 0.5).ceil()));
-        let (y0, y1) = (clamp_y((ymin - 0.5).floor()), clamp_y((ymax + 0.5).ceil()));
-        for py in y0..=y1 {
-            for px in x0..=x1 {
-                let mut m = 0u64;
-                for j in 0..N {
-                    for i in 0..N {
-                        if inside(px as f64 + sub(i), py as f64 + sub(j)) {
-                            m |= 1 << (j * N + i);
-                        }
-                    }
-                }
-                if m != 0 {
-                    self.bits[py as usize * self.width as usize + px as usize] |= m;
-                    self.bbox = Some(match self.bbox {
-                        None => (px, py, px, py),
-                        Some((a, b, c, d)) => (a.min(px), b.min(py), c.max(px), d.max(py)),
-                    });
-                }
-            }
-        }
-    }
-
-    /// A convex polygon grown by `grow` pixels (a rounded dilation: the points within `grow`
-    /// of the outline count too). Degenerate polygons become their outline of width 2·`grow`.
-    pub fn add_convex_polygon(&mut self, pts: &[(f64, f64)], grow: f64) {
-        if pts.is_empty() {
-            return;
-        }
-        let area2: f64 = edges(pts).map(|(a, b)| a.0 * b.1 - b.0 * a.1).sum();
-        let bounds = bounds_of(pts, grow);
-        self.add_where(bounds, |x, y| {
-            // Strictly inside: on the interior side of every edge (sign follows orientation).
-            let interior = area2 != 0.0
-                && edges(pts).all(|(a, b)| {
-                    let cross = (b.0 - a.0) * (y - a.1) - (b.1 - a.1) * (x - a.0);
-                    cross * area2.signum() >= 0.0
-                });
-            interior || edges(pts).any(|(a, b)| segment_distance((x, y), a, b) <= grow)
-        });
-    }
-
-    /// A disk of radius `r` around `(cx, cy)`.
-    pub fn add_disk(&mut self, cx: f64, cy: f64, r: f64) {
-        let r2 = r * r;
-        self.add_where((cx - r, cy - r, cx + r, cy + r), |x, y| (x - cx).powi(2) + (y - cy).powi(2) <= r2);
-    }
-}
-
-/// The closed polygon's edges as (start, end) pairs.
-fn edges(pts: &[(f64, f64)]) -> impl Iterator<Item = ((f64, f64), (f64, f64))> + '_ {
-    pts.iter().copied().zip(pts.iter().copied().cycle().skip(1))
-}
-
-fn bounds_of(pts: &[(f64, f64)], grow: f64) -> (f64, f64, f64, f64) {
-    pts.iter().fold(
-        (f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY),
-        |(a, b, c, d), &(x, y)| (a.min(x - grow), b.min(y - grow), c.max(x + grow), d.max(y + grow)),
-    )
-}
-
-fn segment_distance(p: (f64, f64), a: (f64, f64), b: (f64, f64)) -> f64 {
-    let (dx, dy) = (b.0 - a.0, b.1 - a.1);
-    let len2 = dx * dx + dy * dy;
-    let t = if len2 > 0.0 { (((p.0 - a.0) * dx + (p.1 - a.1) * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
-    ((p.0 - a.0 - t * dx).powi(2) + (p.1 - a.1 - t * dy).powi(2)).sqrt()
-}
-
-/// pygame's drawing calls as Gymnasium's classic-control renderers use them.
-pub mod gfx {
-    use super::{Coverage, Rgb, RgbImage};
-
-    /// `gfxdraw.aapolygon` followed by `gfxdraw.filled_polygon`: pygame truncates the
-    /// vertices to integers, fills the pixels whose centres are inside, and the anti-aliased
-    /// outline adds half a pixel all round, hence the 0.5 growth. Convex polygons only.
-    pub fn aa_filled_polygon(img: &mut RgbImage, pts: &[(f64, f64)], color: Rgb) {
-        let pts: Vec<(f64, f64)> = pts.iter().map(|&(x, y)| (x.trunc(), y.trunc())).collect();
-        let mut mask = Coverage::new(img.width, img.height);
-        mask.add_convex_polygon(&pts, 0.5);
-        img.paint(&mask, color);
-    }
-
-    /// `gfxdraw.aacircle` followed by `gfxdraw.filled_circle` at an integer centre and radius:
-    /// the filled pixels reach radius `r` and the anti-aliased rim half a pixel beyond.
-    pub fn aa_filled_circle(img: &mut RgbImage, x: i64, y: i64, r: i64, color: Rgb) {
-        if r < 0 {
-            return;
-        }
-        let mut mask = Coverage::new(img.width, img.height);
-        mask.add_disk(x as f64, y as f64, r as f64 + 0.5);
-        img.paint(&mask, color);
-    }
-
-    /// `pygame.draw.aalines(closed=False)`: the segments are drawn one after the other, so
-    /// the pixels at shared endpoints are blended twice, as in pygame.
-    pub fn aalines(img: &mut RgbImage, pts: &[(f64, f64)], color: Rgb) {
-        for w in pts.windows(2) {
-            aaline(img, w[0], w[1], color);
-        }
-    }
-
-    /// `pygame.draw.aaline` (blend on): Xiaolin Wu's line with the conventions pygame uses:
-    /// pixel centres on integers, single precision (pygame takes the points as C floats),
-    /// every column along the major axis gets one pixel of ink split between the two pixels the
-    /// line passes between, the end columns are weighted by how much of them the segment spans,
-    /// and colours blend with truncation.
-    pub fn aaline(img: &mut RgbImage, from: (f64, f64), to: (f64, f64), color: Rgb) {
-        let (mut p0, mut p1) = ((from.0 as f32, from.1 as f32), (to.0 as f32, to.1 as f32));
-        if ![p0.0, p0.1, p1.0, p1.1].iter().all(|v| v.is_finite()) {
-            return;
-        }
-        if (p1.0 - p0.0).abs() < 1e-4 && (p1.1 - p0.1).abs() < 1e-4 {
-            // A zero-length line is one pixel at full strength.
-            blend_trunc(img, (p0.0 + 0.5).floor() as i64, (p0.1 + 0.5).floor() as i64, color, 1.0);
-            return;
-        }
-        // Walk along the major axis; `steep` lines swap the roles of x and y.
-        let steep = (p1.1 - p0.1).abs() > (p1.0 - p0.0).abs();
-        if steep {
-            p0 = (p0.1, p0.0);
-            p1 = (p1.1, p1.0);
-        }
-        if p0.0 > p1.0 {
-            std::mem::swap(&mut p0, &mut p1);
-        }
-        let gradient = (p1.1 - p0.1) / (p1.0 - p0.0);
-        // Splits `weight` between the two pixels of `column` around the minor coordinate.
-        let mut column = |major: i64, minor: f32, weight: f32| {
-            let below = minor.floor();
-            let frac = minor - below;
-            for (m, w) in [(below as i64, 1.0 - frac), (below as i64 + 1, frac)] {
-                if w > 0.0 {
-                    let (x, y) = if steep { (m, major) } else { (major, m) };
-                    blend_trunc(img, x, y, color, w * weight);
-                }
-            }
-        };
-
-        let first = p0.0.floor();
-        let mut minor = p0.1 + gradient * (first - p0.0);
-        column(first as i64, minor, 1.0 - (p0.0 - first));
-        let last = p1.0.ceil();
-        column(last as i64, p1.1 + gradient * (last - p1.0), 1.0 - (last - p1.0));
-        // Accumulated in f32 like the reference, which decides a few rounding ties.
-        minor += gradient;
-        for major in first as i64 + 1..last as i64 {
-            column(major, minor, 1.0);
-            minor += gradient;
-        }
-    }
-
-    /// Blends with opacity `b` and truncates, as pygame's anti-aliased lines do.
-    fn blend_trunc(img: &mut RgbImage, x: i64, y: i64, color: Rgb, brightness: f32) {
-        let Some(bg) = img.get(x, y) else { return };
-        let mut out = [0u8; 3];
-        for ((o, &c), &b) in out.iter_mut().zip(&color).zip(&bg) {
-            *o = (brightness * c as f32 + (1.0 - brightness) * b as f32).clamp(0.0, 255.0) as u8;
-        }
-        img.set(x, y, out);
-    }
-
-    /// `gfxdraw.vline`: the pixels of column `x` from row `y1` to `y2` inclusive, no blending.
-    pub fn vline(img: &mut RgbImage, x: i64, y1: i64, y2: i64, color: Rgb) {
-        let (lo, hi) = (y1.min(y2), y1.max(y2));
-        // Clip first so an absurd range cannot loop for long.
-        for y in lo.max(0)..=hi.min(img.height as i64 - 1) {
-            img.set(x, y, color);
-        }
-    }
-}
-
-/// pygame's `Vector2.rotate_rad`: the angle is reduced to [0, 2π) and multiples of 90° (within
-/// pygame's epsilon 1e-6) rotate exactly, which decides where truncated vertices land.
-pub(crate) fn rotate_rad((x, y): (f64, f64), angle: f64) -> (f64, f64) {
-    const EPS: f64 = 1e-6;
-    let tau = 2.0 * std::f64::consts::PI;
-    let mut a = angle % tau;
-    if a < 0.0 {
-        a += tau;
-    }
-    let half_pi = std::f64::consts::FRAC_PI_2;
-    if (a + EPS) % half_pi < 2.0 * EPS {
-        match ((a + EPS) / half_pi) as i64 {
-            1 => return (-y, x),
-            2 => return (-x, -y),
-            3 => return (y, -x),
-            _ => return (x, y),
-        }
-    }
-    let (s, c) = a.sin_cos();
-    (c * x - s * y, s * x + c * y)
 }
 
 #[cfg(test)]
