@@ -2,14 +2,15 @@
 //! deterministic return; k = 0 … N−1 or given ks. ProtoSAC: the k smallest τ, eq. 10
 //! renormalised over the rest. Shared-PW-Net: the k smallest columns ‖W_{·i}‖₂ of eq. 9's
 //! prediction layer, their terms dropped ([`crate::model::ProtoNet::importance`]). Each k runs
-//! its E episodes as one batch; ks are spread over the machine's cores.
+//! its E episodes as one batch; ks run in parallel on a rayon pool of its own ([`sweep_pool`]).
 
 use crate::error::{ExplainError, Result};
 use crate::evaluate::evaluate;
 use crate::model::{Masked, Model};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::Mutex;
+use std::sync::OnceLock;
 
 /// The most episodes per k one sweep may run (the server's documented limit).
 pub const MAX_EPISODES: usize = 100;
@@ -94,38 +95,54 @@ pub fn pruning_sweep(
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&i, &j| importance[i].total_cmp(&importance[j]).then(i.cmp(&j)));
 
-    let next = AtomicUsize::new(0);
+    let cancelled = || ExplainError::invalid("the pruning sweep was cancelled");
     let done = AtomicUsize::new(0);
-    let results: Mutex<Vec<Result<PruningPoint>>> = Mutex::new(Vec::new());
-    let workers = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1).min(ks.len());
-    std::thread::scope(|scope| {
-        for _ in 0..workers {
-            scope.spawn(|| loop {
-                let j = next.fetch_add(1, Ordering::Relaxed);
-                if j >= ks.len() || cancel.load(Ordering::Relaxed) {
-                    break;
-                }
-                let k = ks[j];
-                let keep = keep_mask(&order, k);
-                let policy = Masked { net, keep: &keep, obs_dim: model.obs_dim() };
-                let r = evaluate(&policy, &model.info.env_id, episodes, seed).map(|e| PruningPoint {
-                    removed: k,
-                    kept: n - k,
-                    mean: e.mean,
-                    std: e.std,
-                });
-                results.lock().expect("results lock").push(r);
-                progress(done.fetch_add(1, Ordering::Relaxed) + 1, ks.len());
-            });
+    // Every k evaluates the same episodes from the same seed, independently of the others, so
+    // a point does not depend on which thread runs it or when; collect keeps the order of `ks`.
+    let point = |&k: &usize| -> Result<PruningPoint> {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(cancelled());
         }
-    });
+        let keep = keep_mask(&order, k);
+        let policy = Masked { net, keep: &keep, obs_dim: model.obs_dim() };
+        let e = evaluate(&policy, &model.info.env_id, episodes, seed)?;
+        progress(done.fetch_add(1, Ordering::Relaxed) + 1, ks.len());
+        Ok(PruningPoint { removed: k, kept: n - k, mean: e.mean, std: e.std })
+    };
+    let points: Result<Vec<PruningPoint>> = match sweep_pool() {
+        Some(pool) => pool.install(|| ks.par_iter().map(point).collect()),
+        None => ks.iter().map(point).collect(),
+    };
     if cancel.load(Ordering::Relaxed) {
-        return Err(ExplainError::invalid("the pruning sweep was cancelled"));
+        return Err(cancelled());
     }
-    let mut points = results.into_inner().expect("results lock").into_iter().collect::<Result<Vec<_>>>()?;
-    points.sort_by_key(|p| p.removed);
+    let points = points?;
     let smallest_kept_95 = smallest_kept(&points, KEEP_FRACTION);
     Ok(PruningSweep { episodes, seed, n_prototypes: n, removal_order: order, points, smallest_kept_95 })
+}
+
+/// The pool every sweep runs its ks on: one thread per core, built on the first sweep and kept
+/// (`None` if its threads cannot be started: the sweep then runs its ks one after another).
+///
+/// Its own pool, not rayon's global one, so that nothing else that uses rayon queues behind a
+/// k's evaluation (seconds each). In the server, request handling such as `/explain` runs on
+/// tokio's workers, never on this pool, so a request never waits for a k to finish: it shares
+/// the cores with the sweep through the OS scheduler, which delays it by scheduling latency
+/// (milliseconds), and one sweep runs at a time (`server/src/jobs.rs`, `MAX_RUNNING`).
+/// One thread per core, as the hand-written pool before it had: one core fewer would leave a
+/// core to requests but halve a sweep on a 2-core machine, where `protosac report` runs nothing
+/// else beside it.
+fn sweep_pool() -> Option<&'static rayon::ThreadPool> {
+    static POOL: OnceLock<Option<rayon::ThreadPool>> = OnceLock::new();
+    POOL.get_or_init(|| {
+        let threads = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("pruning-{i}"))
+            .build()
+            .ok()
+    })
+    .as_ref()
 }
 
 #[cfg(test)]
