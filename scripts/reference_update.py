@@ -22,7 +22,7 @@ optimiser, SB3's order (α loss and step with α read first; the target without 
 critic step; the actor loss through the updated critics; Polyak). Computed in float64.
 
 Where the project fixes what SB3 and the paper leave open, this follows the project's documented
-choice (inspector-core/src/train/protosac.rs module doc, docs/protosac.md):
+choice (inspector-core/src/train/protosac/, docs/protosac.md):
 - targets are Polyak-averaged after update number k (k = n_updates + 1) when k is a multiple of
   target_update_interval (SB3 counts the gradient step within one train() call instead);
 - ProtoSAC: z = f_s(s) with LayerNorm (no affine) + tanh after the last layer; the actor reads z
