@@ -2,7 +2,7 @@
 //! deterministic return; k = 0 … N−1 or given ks. ProtoSAC: the k smallest τ, eq. 10
 //! renormalised over the rest. Shared-PW-Net: the k smallest columns ‖W_{·i}‖₂ of eq. 9's
 //! prediction layer, their terms dropped ([`crate::model::ProtoNet::importance`]). Each k runs
-//! its E episodes as one batch; ks run in parallel on a rayon pool of its own ([`sweep_pool`]).
+//! its E episodes as one batch; ks run in parallel on a rayon pool of its own (`sweep_pool`).
 
 use crate::error::{ExplainError, Result};
 use crate::evaluate::evaluate;

@@ -133,7 +133,7 @@ pub struct Figures {
 pub struct PrototypeFigure {
     pub index: usize,
     pub state_png: Option<Vec<u8>>,
-    /// [`plots::gaussian_svg`], as the server's `gaussian.svg` (none without per-prototype
+    /// [`crate::plots::gaussian_svg`], as the server's `gaussian.svg` (none without per-prototype
     /// Gaussians that the agent samples from).
     pub gaussian_svg: Option<String>,
 }

@@ -11,7 +11,7 @@ pub fn to_json(report: &Report) -> String {
     serde_json::to_string_pretty(report).expect("a report serialises")
 }
 
-/// The files [`write`] wrote.
+/// The files [`write()`] wrote.
 #[derive(Clone, Debug)]
 pub struct Written {
     pub html: PathBuf,
