@@ -1,7 +1,7 @@
 //! report.html: one self-contained file (inline CSS, inline SVG figures, PNG source states as
 //! `data:` URIs, no scripts and no external resources), so it opens offline and can be mailed.
 
-use super::{card_facts, fmt_f, fmt_ms, opt_ms, paper, ModelReport, ProtoSection, Report};
+use super::{card_facts, fmt_f, fmt_ms, opt_ms, paper, scope, vec_text, ModelReport, ProtoSection, Report};
 use crate::fidelity::MeanStd;
 use std::fmt::Write;
 
@@ -18,11 +18,6 @@ pub fn base64(bytes: &[u8]) -> String {
 pub fn anchor(id: &str) -> String {
     let s: String = id.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' }).collect();
     format!("model-{s}")
-}
-
-fn vec_f(v: &[f32], d: usize) -> String {
-    let parts: Vec<String> = v.iter().map(|x| format!("{x:.d$}")).collect();
-    format!("[{}]", parts.join(", "))
 }
 
 const STYLE: &str = r#"
@@ -49,16 +44,9 @@ pub fn render(r: &Report) -> String {
     );
     let _ = write!(
         h,
-        "<header><h1>{}</h1><p class=\"note\">{} model(s); evaluation and fidelity over {} deterministic episodes (episode i reset with seed {} + i); {}; top {} prototypes by importance (τ, or ‖W·i‖₂ for a Shared-PW-Net). Every number is in report.json; docs/report.md says how each is computed.</p><p>",
+        "<header><h1>{}</h1><p class=\"note\">{}. Every number is in report.json; docs/report.md says how each is computed.</p><p>",
         esc(&o.title),
-        r.models.len(),
-        o.episodes,
-        o.seed,
-        match o.pruning_episodes {
-            Some(e) => format!("pruning sweep over {e} episodes per k"),
-            None => "no pruning sweep".into(),
-        },
-        o.top
+        esc(&scope(r))
     );
     for m in &r.models {
         let _ = write!(h, "<a href=\"#{}\">{}</a> · ", anchor(&m.id), esc(&m.id));
@@ -345,7 +333,7 @@ fn state_text(s: &[f32]) -> String {
     if s.len() > 64 {
         format!("{} values (the frame shown)", s.len())
     } else {
-        vec_f(s, 3)
+        vec_text(s, 3)
     }
 }
 

@@ -1,7 +1,7 @@
 //! report.md: the same tables as the HTML in Markdown, with the figures as files under
 //! `assets/<model>/` (the HTML embeds them instead).
 
-use super::{card_facts, fmt_f, fmt_ms, html::anchor, opt_ms, paper, ModelReport, Report};
+use super::{card_facts, fmt_f, fmt_ms, html::anchor, opt_ms, paper, scope, ModelReport, Report};
 use crate::fidelity::MeanStd;
 use std::fmt::Write;
 
@@ -50,15 +50,8 @@ pub fn render(r: &Report) -> String {
     let _ = writeln!(s, "# {}\n", o.title);
     let _ = writeln!(
         s,
-        "{} model(s); evaluation and fidelity over {} deterministic episodes (episode i reset with seed {} + i); {}; top {} prototypes by importance (τ, or ‖W·i‖₂ for a Shared-PW-Net). Every number is in `report.json`; `docs/report.md` says how each is computed.\n",
-        r.models.len(),
-        o.episodes,
-        o.seed,
-        match o.pruning_episodes {
-            Some(e) => format!("pruning sweep over {e} episodes per k"),
-            None => "no pruning sweep".into(),
-        },
-        o.top
+        "{}. Every number is in `report.json`; `docs/report.md` says how each is computed.\n",
+        scope(r)
     );
     for sk in &r.skipped {
         let _ = writeln!(s, "- skipped {}: {}", sk.path, sk.error);

@@ -33,6 +33,6 @@ pub use data::{
 pub use gather::{build, model_report, Quiet, ReportProgress};
 pub use sources::{dedup_ids, discover, ModelSource, ReportOptions};
 pub use text::{
-    card_facts, fmt_across, fmt_f, fmt_ms, opt_ms, training_time_cells, vec_text, TRAINING_TIME_HEADER,
+    card_facts, fmt_across, fmt_f, fmt_ms, opt_ms, scope, training_time_cells, vec_text, TRAINING_TIME_HEADER,
 };
 pub use write::{to_json, write, Written};

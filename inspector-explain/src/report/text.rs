@@ -2,7 +2,7 @@
 //! facts and the Table 5 cells, so that report.html and report.md show the same values.
 
 use super::compare;
-use super::data::ProtoSection;
+use super::data::{ProtoSection, Report};
 use crate::breakdown::HeadKind;
 use crate::fidelity::MeanStd;
 use crate::gallery::PrototypeCard;
@@ -34,6 +34,22 @@ pub fn card_facts(p: &ProtoSection, c: &PrototypeCard) -> Vec<(&'static str, Str
     out.push(("drift", c.drift.map(|d| format!("{d:.4}")).unwrap_or_else(|| "—".into())));
     out.push(("source step", c.source_step.map(|s| s.to_string()).unwrap_or_else(|| "—".into())));
     out
+}
+
+/// What the report covers, as its opening sentence says it (without the closing full stop).
+pub fn scope(r: &Report) -> String {
+    let o = &r.options;
+    format!(
+        "{} model(s); evaluation and fidelity over {} deterministic episodes (episode i reset with seed {} + i); {}; top {} prototypes by importance (τ, or ‖W·i‖₂ for a Shared-PW-Net)",
+        r.models.len(),
+        o.episodes,
+        o.seed,
+        match o.pruning_episodes {
+            Some(e) => format!("pruning sweep over {e} episodes per k"),
+            None => "no pruning sweep".into(),
+        },
+        o.top
+    )
 }
 
 /// `[a, b, …]` with `d` decimals.
