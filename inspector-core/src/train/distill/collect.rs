@@ -11,6 +11,7 @@ use crate::eval::{evaluate_collect, EvalResult, Policy};
 use crate::policy::actor::SacActor;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use std::path::{Path, PathBuf};
 use tch::{nn, Device, Tensor};
 
@@ -154,7 +155,6 @@ pub fn collect(teacher: &Teacher, env_id: &str, hp: &DistillHyperparams, seed: u
         steps: Vec::with_capacity(hp.states),
         episodes: 0,
     };
-    let normal = rand_distr_normal();
     while data.len() < hp.states {
         let remaining = hp.states - data.len();
         let n_envs = remaining.div_ceil(max_steps).clamp(1, COLLECT_ENVS);
@@ -195,7 +195,8 @@ pub fn collect(teacher: &Teacher, env_id: &str, hp: &DistillHyperparams, seed: u
                         behaviour.iter_mut().for_each(|v| *v = r.rng.gen_range(-1.0..=1.0));
                     } else {
                         for v in behaviour.iter_mut() {
-                            *v = (*v + (hp.explore_noise * normal(&mut r.rng)) as f32).clamp(-1.0, 1.0);
+                            let z: f64 = r.rng.sample(StandardNormal);
+                            *v = (*v + (hp.explore_noise * z) as f32).clamp(-1.0, 1.0);
                         }
                     }
                 }
@@ -209,15 +210,6 @@ pub fn collect(teacher: &Teacher, env_id: &str, hp: &DistillHyperparams, seed: u
         }
     }
     Ok(data)
-}
-
-/// A standard normal draw by Box–Muller (rand 0.8 without rand_distr).
-fn rand_distr_normal() -> impl Fn(&mut ChaCha8Rng) -> f64 {
-    |rng: &mut ChaCha8Rng| {
-        let u1: f64 = rng.gen_range(f64::MIN_POSITIVE..1.0);
-        let u2: f64 = rng.gen();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
 }
 
 /// Deterministic returns of `student` and the mean squared deviation (in [-1, 1], over action

@@ -3,17 +3,14 @@
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use rand_distr::Gumbel;
 use tch::{Device, Kind, Tensor};
 
-/// Gumbel(0, 1) noise of `shape` from `rng`: g = −log(−log u), u ~ U(0, 1).
+/// Gumbel(0, 1) noise of `shape` from `rng` (rand_distr's g = −log(−log u), u ~ U(0, 1]).
 pub fn gumbel_noise(shape: [i64; 2], rng: &mut ChaCha8Rng, device: Device) -> Tensor {
     let n = (shape[0] * shape[1]) as usize;
-    let g: Vec<f32> = (0..n)
-        .map(|_| {
-            let u: f64 = rng.gen_range(f64::MIN_POSITIVE..1.0);
-            -(-u.ln()).ln() as f32
-        })
-        .collect();
+    let gumbel = Gumbel::new(0.0, 1.0).expect("scale 1 is positive");
+    let g: Vec<f32> = (0..n).map(|_| rng.sample::<f64, _>(gumbel) as f32).collect();
     Tensor::from_slice(&g).view(shape).to_device(device)
 }
 
