@@ -22,8 +22,6 @@ use protosac_cli::cli::args::Steps;
 use protosac_cli::cli::train::hyperparams;
 use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 use std::time::Instant;
 
 #[derive(clap::Args)]
@@ -167,22 +165,8 @@ pub(crate) fn throughput_options(
     over.extend_from_slice(extra);
     let algo: inspector_core::checkpoint::Algo = algo.parse().map_err(anyhow::Error::msg)?;
     let (hp, proto) = hyperparams(env_id, algo, None, &over)?;
-    Ok(TrainOptions {
-        env_id: env_id.into(),
-        algo,
-        steps: hp.learning_starts + steps,
-        seed: 0,
-        out_dir: out,
-        hyperparams: hp,
-        proto,
-        device,
-        checkpoint_every: 0,
-        eval_freq: 0,
-        eval_episodes: 0,
-        resume: None,
-        stop: Arc::new(AtomicBool::new(false)),
-        record: RecordSpec::none(),
-    })
+    let steps = hp.learning_starts + steps;
+    Ok(TrainOptions { steps, device, ..TrainOptions::new(env_id, algo, out, hp, proto) })
 }
 
 pub fn throughput(a: ThroughputArgs) -> Result<()> {
@@ -298,21 +282,16 @@ pub fn learn(a: LearnArgs) -> Result<()> {
     let eval_freq = eval_freq.unwrap_or(inspector_core::hyperparams::default_eval_freq(&hp));
     let mut rows = Vec::new();
     for &seed in &seeds {
+        let dir = out.join(format!("{env_id}-{algo}-seed{seed}"));
         let opts = TrainOptions {
-            env_id: env_id.into(),
-            algo,
             steps,
             seed,
-            out_dir: out.join(format!("{env_id}-{algo}-seed{seed}")),
-            hyperparams: hp.clone(),
-            proto: proto.clone(),
             device,
             checkpoint_every,
             eval_freq,
             eval_episodes: episodes,
-            resume: None,
-            stop: Arc::new(AtomicBool::new(false)),
             record: RecordSpec::default(),
+            ..TrainOptions::new(env_id, algo, dir, hp.clone(), proto.clone())
         };
         let s = train(&opts, &mut ())?;
         let e = s.eval.clone().context("--episodes 0: nothing evaluated")?;

@@ -3,12 +3,10 @@
 
 use inspector_core::checkpoint::Algo;
 use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
-use inspector_core::record::RecordSpec;
 use inspector_core::train::TrainOptions;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::AtomicBool;
-use std::sync::{Arc, Mutex, MutexGuard};
-use tch::{Device, Tensor};
+use std::sync::{Mutex, MutexGuard};
+use tch::Tensor;
 
 /// A checkpoint of the workspace's tests/fixtures/models.
 pub fn fixture_model(file: &str) -> PathBuf {
@@ -45,20 +43,5 @@ pub fn train_options(
     hp: &SacHyperparams,
     proto: &ProtoHyperparams,
 ) -> TrainOptions {
-    TrainOptions {
-        env_id: env_id.into(),
-        algo,
-        steps: 0,
-        seed: 0,
-        out_dir: dir.into(),
-        hyperparams: hp.clone(),
-        proto: proto.clone(),
-        device: Device::Cpu,
-        checkpoint_every: 0,
-        eval_freq: 0,
-        eval_episodes: 0,
-        resume: None,
-        stop: Arc::new(AtomicBool::new(false)),
-        record: RecordSpec::none(),
-    }
+    TrainOptions::new(env_id, algo, dir.into(), hp.clone(), proto.clone())
 }

@@ -7,13 +7,10 @@ use inspector_core::checkpoint::Algo;
 use inspector_core::eval::{evaluate, Policy, ProtoPolicy};
 use inspector_core::explain::model::Activation;
 use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
-use inspector_core::record::RecordSpec;
 use inspector_core::train::{
-    checkpoint_config, train, Agent, AgentEvent, PrototypeContext, ProtoSacAgent, ReplayBuffer, TrainOptions,
+    checkpoint_config, train, Agent, AgentEvent, ProtoSacAgent, PrototypeContext, ReplayBuffer, TrainOptions,
 };
 use rand::SeedableRng;
-use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
 use tch::{Device, Tensor};
 
 fn small() -> (SacHyperparams, ProtoHyperparams) {
@@ -112,20 +109,10 @@ fn training_run_logs_initialisation_and_replacement_and_evaluates() {
     let dir = tempfile::tempdir().unwrap();
     let (hp, proto) = small();
     let opts = TrainOptions {
-        env_id: "Pendulum-v1".into(),
-        algo: Algo::ProtoSac,
         steps: 700,
         seed: 1,
-        out_dir: dir.path().join("run"),
-        hyperparams: hp,
-        proto,
-        device: Device::Cpu,
-        checkpoint_every: 0,
-        eval_freq: 0,
         eval_episodes: 2,
-        resume: None,
-        stop: Arc::new(AtomicBool::new(false)),
-        record: RecordSpec::none(),
+        ..TrainOptions::new("Pendulum-v1", Algo::ProtoSac, dir.path().join("run"), hp, proto)
     };
     let summary = train(&opts, &mut ()).unwrap();
     assert_eq!(summary.steps, 700);

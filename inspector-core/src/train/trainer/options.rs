@@ -37,6 +37,36 @@ pub struct TrainOptions {
     pub record: RecordSpec,
 }
 
+impl TrainOptions {
+    /// A run of `algo` on `env_id` into `out_dir` with these hyperparameters, and nothing else
+    /// asked for: 0 steps, seed 0, the CPU, no periodic checkpoints, no evaluation, no resume,
+    /// no recording. Callers set what they need with struct update syntax.
+    pub fn new(
+        env_id: &str,
+        algo: Algo,
+        out_dir: PathBuf,
+        hyperparams: SacHyperparams,
+        proto: ProtoHyperparams,
+    ) -> Self {
+        Self {
+            env_id: env_id.into(),
+            algo,
+            steps: 0,
+            seed: 0,
+            out_dir,
+            hyperparams,
+            proto,
+            device: Device::Cpu,
+            checkpoint_every: 0,
+            eval_freq: 0,
+            eval_episodes: 0,
+            resume: None,
+            stop: Arc::new(AtomicBool::new(false)),
+            record: RecordSpec::none(),
+        }
+    }
+}
+
 /// Evaluation episodes are reset with seeds from `seed + EVAL_SEED_OFFSET` on: apart from the
 /// training env's (`seed`), and the same at every evaluation of a run.
 pub const EVAL_SEED_OFFSET: u64 = 1_000_000;
