@@ -57,7 +57,7 @@ pub(super) fn record_state(
 
 /// Runs recording-only tensor work on one intra-op thread. Those ops are small; split over
 /// OpenMP threads on a busy machine, each parallel region can wait a whole scheduler slice for
-/// its worker (measured: 4x the training's own CPU time on 2 loaded cores).
+/// its worker (the measurement: docs/training-speed.md, "Recording work on one thread").
 pub(super) fn one_thread<T>(f: impl FnOnce() -> T) -> T {
     let threads = tch::get_num_threads();
     if threads <= 1 {
