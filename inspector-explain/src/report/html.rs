@@ -1,8 +1,8 @@
 //! report.html: one self-contained file (inline CSS, inline SVG figures, PNG source states as
 //! `data:` URIs, no scripts and no external resources), so it opens offline and can be mailed.
 
-use super::{card_facts, fmt_f, fmt_ms, opt_ms, paper, scope, vec_text, ModelReport, ProtoSection, Report};
-use crate::fidelity::MeanStd;
+use super::text::{self, verdict, Cell, Table};
+use super::{card_facts, scope, vec_text, ModelReport, ProtoSection, Report};
 use std::fmt::Write;
 
 /// The one HTML/SVG text escape (the plots use it too).
@@ -76,73 +76,66 @@ pub fn render(r: &Report) -> String {
     h
 }
 
+/// A [`Table`] as an HTML `<table>` (with `class` when not empty): text columns left-aligned,
+/// verdicts coloured, models linked to their sections; every text escaped.
+fn to_html(t: &Table, class: &str) -> String {
+    let align = |k: usize| if t.numeric.get(k).copied().unwrap_or(false) { "" } else { " class=\"l\"" };
+    let mut h =
+        if class.is_empty() { "<table><tr>".to_string() } else { format!("<table class=\"{class}\"><tr>") };
+    for (k, c) in t.header.iter().enumerate() {
+        let _ = write!(h, "<th{}>{}</th>", align(k), esc(c));
+    }
+    h.push_str("</tr>");
+    for row in &t.rows {
+        h.push_str("<tr>");
+        for (k, c) in row.iter().enumerate() {
+            let _ = match c {
+                Cell::Text(s) => write!(h, "<td{}>{}</td>", align(k), esc(s)),
+                Cell::Verdict(v) => {
+                    write!(h, "<td class=\"{}\">{}</td>", if *v { "pass" } else { "fail" }, verdict(*v))
+                }
+                Cell::Models(ms) => {
+                    let links: Vec<String> = ms
+                        .iter()
+                        .map(|(m, s)| format!("<a href=\"#{}\">{}</a> ({s})", anchor(m), esc(m)))
+                        .collect();
+                    write!(h, "<td{}>{}</td>", align(k), links.join("<br>"))
+                }
+            };
+        }
+        h.push_str("</tr>");
+    }
+    h.push_str("</table>");
+    h
+}
+
+/// A note paragraph.
+fn note(s: &str) -> String {
+    format!("<p class=\"note\">{}</p>", esc(s))
+}
+
 fn comparison(h: &mut String, r: &Report) {
     h.push_str("<section id=\"comparison\"><h2>Comparison across models (paper Tables 2–3)</h2>");
-    h.push_str(
-        "<div class=\"scroll\"><table class=\"cmp\"><tr><th class=\"l\">Env</th><th class=\"l\">Algo</th><th class=\"l\">Models (seed)</th><th>Steps</th>\
-         <th>Return, across seeds</th><th>Return, all episodes</th><th>Paper return (Table 2)</th>\
-         <th>Fidelity, across seeds</th><th>Fidelity, all states</th><th>Paper fidelity (Table 3)</th>\
-         <th>Deletion AUC (random)</th><th>Insertion AUC (random)</th><th>Gap top-1 − bottom-1</th>\
-         <th>Prototypes kept for 95%</th><th>Paper (Fig. 5)</th><th>Randomisation passed</th></tr>",
+    let _ = write!(
+        h,
+        "<div class=\"scroll\">{}</div>{}",
+        to_html(&text::comparison_table(r), "cmp"),
+        note(text::COMPARISON_NOTE)
     );
-    for c in &r.comparison {
-        let models: Vec<String> = c
-            .models
-            .iter()
-            .zip(&c.seeds)
-            .map(|(m, s)| format!("<a href=\"#{}\">{}</a> ({s})", anchor(m), esc(m)))
-            .collect();
-        let values: String = c.value_cells().iter().map(|v| format!("<td>{v}</td>")).collect();
-        let _ = write!(
-            h,
-            "<tr><td class=\"l\">{}</td><td class=\"l\">{}</td><td class=\"l\">{}</td><td>{}</td>{values}</tr>",
-            esc(&c.env),
-            esc(c.algo.as_str()),
-            models.join("<br>"),
-            c.steps_cell(),
-        );
-    }
-    h.push_str("</table></div><p class=\"note\">Across seeds: mean ± std (population) over the group's models of each model's mean. All episodes / all states: mean ± std pooled over every episode (return) or visited state (fidelity) of the group — for a single model exactly its own mean ± std, the form of the paper's Tables 2 and 3. AUCs: deletion/insertion curves over prototypes by per-state weight, random order in parentheses. Prototypes kept for 95%: the smallest number kept (least important removed first: smallest τ, or ‖W·i‖₂) whose return is ≥ R₀ − 0.05·|R₀|.</p>");
     if !r.paper.is_empty() {
-        h.push_str("<h3>The paper's values</h3><table><tr><th class=\"l\">Env</th><th>SAC</th><th>Shared-PW-Net</th><th>ProtoSAC</th><th>Fidelity Shared-PW-Net</th><th>Fidelity ProtoSAC</th><th>Prototypes sufficient</th><th>Training timesteps</th></tr>");
-        for p in &r.paper {
-            let _ = write!(
-                h,
-                "<tr><td class=\"l\">{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-                esc(&p.env),
-                opt_ms(&p.return_sac, 2),
-                opt_ms(&p.return_shared_pw_net, 2),
-                opt_ms(&p.return_protosac, 2),
-                opt_ms(&p.fidelity_shared_pw_net, 3),
-                opt_ms(&p.fidelity_protosac, 3),
-                p.prototypes_sufficient.map(|k| k.to_string()).unwrap_or_else(|| "—".into()),
-                p.timesteps.map(|k| k.to_string()).unwrap_or_else(|| "—".into()),
-            );
-        }
         let _ = write!(
             h,
-            "</table><p class=\"note\">Source: {}. Returns: Table 2 (30 simulations); fidelity: Table 3; prototypes sufficient: Section 5 on Figure 5; timesteps: Table 4.</p>",
-            esc(paper::SOURCE)
+            "<h3>The paper's values</h3>{}{}",
+            to_html(&text::paper_table(r), ""),
+            note(&text::paper_note())
         );
     }
     if !r.training_times.is_empty() {
-        h.push_str("<h3 id=\"table5\">Training time (paper Table 5)</h3><table><tr>");
-        for (k, c) in super::TRAINING_TIME_HEADER.iter().enumerate() {
-            let _ = write!(h, "<th{}>{}</th>", if k == 0 || k == 8 { " class=\"l\"" } else { "" }, esc(c));
-        }
-        h.push_str("</tr>");
-        for t in &r.training_times {
-            h.push_str("<tr>");
-            for (k, c) in super::training_time_cells(t).iter().enumerate() {
-                let _ =
-                    write!(h, "<td{}>{}</td>", if k == 0 || k == 8 { " class=\"l\"" } else { "" }, esc(c));
-            }
-            h.push_str("</tr>");
-        }
         let _ = write!(
             h,
-            "</table><p class=\"note\">Ours: wall time of each run's training loop (config.train_seconds, evaluations during training left out) on the CPU named. The paper's: Table 5 on {}, at Table 4's timesteps. Compare the ratios, not the minutes: machines and step budgets differ.</p>",
-            esc(paper::TABLE5_MACHINE)
+            "<h3 id=\"table5\">Training time (paper Table 5)</h3>{}{}",
+            to_html(&text::training_time_table(r), ""),
+            note(&text::training_time_note())
         );
     }
     h.push_str("</section>\n");
@@ -162,21 +155,8 @@ fn model(h: &mut String, m: &ModelReport, r: &Report) {
         esc(&m.which),
         esc(&m.path)
     );
-    let e = &m.evaluation;
-    let (lo, hi) =
-        e.returns.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
-    let len = e.lengths.iter().sum::<usize>() as f64 / e.lengths.len().max(1) as f64;
-    let _ = write!(
-        h,
-        "<h3>Evaluation (Table 2)</h3><table><tr><th class=\"l\">Return, mean ± std</th><td>{}</td></tr><tr><th class=\"l\">Episodes (seeds)</th><td>{} ({}…{})</td></tr><tr><th class=\"l\">Min / max return</th><td>{:.2} / {:.2}</td></tr><tr><th class=\"l\">Mean episode length</th><td>{:.1}</td></tr></table>",
-        fmt_ms(&MeanStd { mean: e.mean, std: e.std }, 2),
-        e.returns.len(),
-        r.options.seed,
-        r.options.seed + e.returns.len() as u64 - 1,
-        lo,
-        hi,
-        len
-    );
+    let _ =
+        write!(h, "<h3>Evaluation (Table 2)</h3>{}", to_html(&text::evaluation_table(m, r.options.seed), ""));
     match &m.protosac {
         None => h.push_str("<p class=\"note\">No prototypes (SAC): returns only.</p>"),
         Some(p) => proto(h, m, p),
@@ -185,45 +165,12 @@ fn model(h: &mut String, m: &ModelReport, r: &Report) {
 }
 
 fn proto(h: &mut String, m: &ModelReport, p: &ProtoSection) {
-    let f = &p.fidelity;
-    let rz = &f.randomization;
     let _ = write!(
         h,
-        "<h3>Fidelity (Table 3)</h3><div class=\"figs\"><table>\
-         <tr><th class=\"l\">Deviation without the most active prototype (paper metric)</th><td>{}</td></tr>\
-         <tr><th class=\"l\">States (visited by the deterministic policy)</th><td>{}</td></tr>\
-         <tr><th class=\"l\">Deletion AUC (by weight / random order)</th><td>{} / {}</td></tr>\
-         <tr><th class=\"l\">Insertion AUC (by weight / random order)</th><td>{} / {}</td></tr>\
-         <tr><th class=\"l\">Randomisation: mean TV of the weights with {} shuffled</th><td>{} (needs ≥ {})</td></tr>\
-         <tr><th class=\"l\">Randomisation: most active prototype changed</th><td>{:.1}% of states</td></tr>\
-         <tr><th class=\"l\">Randomisation: action deviation</th><td>{}</td></tr>\
-         <tr><th class=\"l\">Randomisation check</th><td class=\"{}\">{}</td></tr></table>",
-        if p.head == crate::breakdown::HeadKind::Linear { "the prototypes against W's columns" } else { "τ" },
-        fmt_ms(&f.fidelity, 4),
-        f.n_states,
-        fmt_f(f.deletion.auc, 4),
-        fmt_f(f.deletion_random.auc, 4),
-        fmt_f(f.insertion.auc, 4),
-        fmt_f(f.insertion_random.auc, 4),
-        fmt_f(rz.mean_weight_tv, 4),
-        rz.min_tv,
-        100.0 * rz.most_active_changed,
-        fmt_f(rz.action_deviation, 4),
-        if rz.passed { "pass" } else { "fail" },
-        if rz.passed { "passed" } else { "failed" },
+        "<h3>Fidelity (Table 3)</h3><div class=\"figs\">{}{}",
+        to_html(&text::fidelity_table(p), ""),
+        to_html(&text::gap_table(&p.fidelity), "")
     );
-    h.push_str("<table><tr><th>k</th><th>Remove top-k</th><th>Remove bottom-k</th><th>Gap</th></tr>");
-    for g in &f.top_bottom {
-        let _ = write!(
-            h,
-            "<tr><td>{}</td><td>{}</td><td>{}</td><td>{}</td></tr>",
-            g.k,
-            fmt_f(g.remove_top, 4),
-            fmt_f(g.remove_bottom, 4),
-            fmt_f(g.gap, 4)
-        );
-    }
-    h.push_str("</table>");
     if let Some(svg) = &m.figures.curves_svg {
         h.push_str(svg);
     }
@@ -233,34 +180,23 @@ fn proto(h: &mut String, m: &ModelReport, p: &ProtoSection) {
     match &p.pruning {
         None => h.push_str("<p class=\"note\">No pruning sweep in this report.</p>"),
         Some(s) => {
-            let full = s.points.first().filter(|pt| pt.removed == 0);
             let _ = write!(
                 h,
-                "<p>Smallest number of prototypes keeping 95% of the return: <b>{}</b> of {} (full model {}; threshold R₀ − 0.05·|R₀| = {}).</p><div class=\"figs\">",
-                s.smallest_kept_95.map(|k| k.to_string()).unwrap_or_else(|| "—".into()),
-                s.n_prototypes,
-                full.map(|pt| fmt_ms(&MeanStd { mean: pt.mean, std: pt.std }, 2)).unwrap_or_else(|| "—".into()),
-                full.map(|pt| format!("{:.2}", pt.mean - 0.05 * pt.mean.abs())).unwrap_or_else(|| "—".into()),
+                "<p>{}</p><div class=\"figs\">",
+                text::pruning_summary(s, |n| format!("<b>{n}</b>"))
             );
             if let Some(svg) = &m.figures.pruning_svg {
                 h.push_str(svg);
             }
-            h.push_str("<details><summary>Every k</summary><table><tr><th>Removed</th><th>Kept</th><th>Return</th></tr>");
-            for pt in &s.points {
-                let _ = write!(
-                    h,
-                    "<tr><td>{}</td><td>{}</td><td>{}</td></tr>",
-                    pt.removed,
-                    pt.kept,
-                    fmt_ms(&MeanStd { mean: pt.mean, std: pt.std }, 2)
-                );
-            }
-            h.push_str("</table></details></div>");
+            let _ = write!(
+                h,
+                "<details><summary>Every k</summary>{}</details></div>",
+                to_html(&text::pruning_table(s), "")
+            );
         }
     }
 
-    let t = &p.importance;
-    let sym = t.symbol();
+    let sym = p.importance.symbol();
     let _ =
         write!(h, "<h3>Top {} prototypes by {sym} (Figures 3, 4, 8)</h3><div class=\"cards\">", p.top.len());
     for fig in &m.figures.prototypes {
@@ -292,18 +228,8 @@ fn proto(h: &mut String, m: &ModelReport, p: &ProtoSection) {
 
     let _ = write!(
         h,
-        "<h3>{sym} distribution and drift</h3><p>{sym}: min {:.4}, mean {:.4}, max {:.4}; the top {} hold {:.1}% of the sum; effective number (Σ v)²/Σ v² = {:.2} of {}.{}</p><div class=\"figs\">",
-        t.min,
-        t.mean,
-        t.max,
-        p.top.len(),
-        100.0 * t.top_share,
-        t.effective_number,
-        t.values.len(),
-        match &p.drift {
-            Some(d) => format!(" Drift from the nearest real state: mean {:.4} ± {:.4}, max {:.4} over {} prototypes.", d.mean, d.std, d.max, d.n),
-            None => " The checkpoint records no drift.".into(),
-        }
+        "<h3>{sym} distribution and drift</h3><p>{}</p><div class=\"figs\">",
+        esc(&text::importance_summary(p))
     );
     if let Some(svg) = &m.figures.tau_svg {
         h.push_str(svg);
@@ -311,20 +237,11 @@ fn proto(h: &mut String, m: &ModelReport, p: &ProtoSection) {
     if let Some(svg) = &m.figures.drift_svg {
         h.push_str(svg);
     }
-    h.push_str("</div><details><summary>Every prototype</summary><table><tr><th>Index</th>");
-    let header = p.prototypes.first().map(|c| card_facts(p, c)).unwrap_or_default();
-    for (k, _) in &header {
-        let _ = write!(h, "<th class=\"l\">{k}</th>");
-    }
-    h.push_str("</tr>");
-    for c in &p.prototypes {
-        let _ = write!(h, "<tr><td>{}</td>", c.index);
-        for (_, v) in card_facts(p, c) {
-            let _ = write!(h, "<td class=\"l\">{}</td>", esc(&v));
-        }
-        h.push_str("</tr>");
-    }
-    h.push_str("</table></details>");
+    let _ = write!(
+        h,
+        "</div><details><summary>Every prototype</summary>{}</details>",
+        to_html(&text::prototype_table(p), "")
+    );
 }
 
 /// A state as numbers, or for an image observation (thousands of pixel values) what it is: the
