@@ -278,4 +278,17 @@ mod tests {
         assert_eq!(anchor("a:agent#2"), "model-a_agent_2");
         assert_eq!(esc("<a href=\"x\">&"), "&lt;a href=&quot;x&quot;&gt;&amp;");
     }
+
+    #[test]
+    fn tables_escape_text_colour_verdicts_and_link_models() {
+        let t = Table {
+            header: vec!["<Name>".into(), "Value".into()],
+            numeric: vec![false, true],
+            rows: vec![vec![Cell::Models(vec![("a:b".into(), 1)]), Cell::Verdict(true)]],
+        };
+        assert_eq!(
+            to_html(&t, "cmp"),
+            "<table class=\"cmp\"><tr><th class=\"l\">&lt;Name&gt;</th><th>Value</th></tr><tr><td class=\"l\"><a href=\"#model-a_b\">a:b</a> (1)</td><td class=\"pass\">passed</td></tr></table>"
+        );
+    }
 }

@@ -158,3 +158,25 @@ fn model(s: &mut String, m: &ModelReport, r: &Report) {
     }
     s.push_str(&to_markdown(&text::prototype_table(p)));
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::text::{Cell, Table};
+    use super::*;
+
+    #[test]
+    fn tables_align_numbers_right_and_escape_pipes() {
+        let t = Table {
+            header: vec!["Name".into(), "Value".into()],
+            numeric: vec![false, true],
+            rows: vec![
+                vec![Cell::Text("a|b".into()), Cell::Verdict(false)],
+                vec![Cell::Models(vec![("m".into(), 3), ("n".into(), 4)]), Cell::Text("1.5".into())],
+            ],
+        };
+        assert_eq!(
+            to_markdown(&t),
+            "| Name | Value |\n| --- | --: |\n| a\\|b | failed |\n| m (3), n (4) | 1.5 |\n"
+        );
+    }
+}
