@@ -14,7 +14,7 @@ pub mod replay_buffer;
 pub mod sac;
 pub mod trainer;
 
-pub use agent::{Agent, AgentEvent, PrototypeContext, PrototypeChange, PrototypeSnapshot, UpdateStats};
+pub use agent::{Agent, AgentEvent, PrototypeChange, PrototypeContext, PrototypeSnapshot, UpdateStats};
 pub use distill::{distill, DistillHyperparams, DistillOptions, DistillSummary};
 pub use protosac::ProtoSacAgent;
 pub use replay_buffer::{Batch, ReplayBuffer};
