@@ -13,27 +13,25 @@ fn fixtures() -> PathBuf {
     repo().join("tests/fixtures/models")
 }
 
+/// `protosac report` on the two fixture models (ProtoSAC, SAC) into `out`, with `extra` options.
+fn report_on_fixtures(out: &Path, extra: &[&str]) -> String {
+    let (proto, sac) = (
+        fixtures().join("pendulum-protosac-seed0.safetensors"),
+        fixtures().join("pendulum-sac-seed0.safetensors"),
+    );
+    let mut args = vec!["report", "--model", proto.to_str().unwrap(), "--model", sac.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    args.extend(["--out", out.to_str().unwrap()]);
+    ok(&args)
+}
+
 #[test]
 fn report_json_equals_the_server() {
     let (episodes, seed) = (3, 11);
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("report");
-    let proto = fixtures().join("pendulum-protosac-seed0.safetensors");
-    let sac = fixtures().join("pendulum-sac-seed0.safetensors");
     let (e, s) = (episodes.to_string(), seed.to_string());
-    let stdout = ok(&[
-        "report",
-        "--model",
-        proto.to_str().unwrap(),
-        "--model",
-        sac.to_str().unwrap(),
-        "--episodes",
-        &e,
-        "--seed",
-        &s,
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let stdout = report_on_fixtures(&out, &["--episodes", &e, "--seed", &s]);
     assert!(stdout.contains("report on 2 model(s) in "), "{stdout}");
     for f in ["report.html", "report.json", "report.md"] {
         assert!(out.join(f).is_file(), "missing {f}");
@@ -112,21 +110,7 @@ fn report_html_renders_in_headless_chromium() {
     );
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("report");
-    let proto = fixtures().join("pendulum-protosac-seed0.safetensors");
-    let sac = fixtures().join("pendulum-sac-seed0.safetensors");
-    ok(&[
-        "report",
-        "--model",
-        proto.to_str().unwrap(),
-        "--model",
-        sac.to_str().unwrap(),
-        "--episodes",
-        "2",
-        "--top",
-        "4",
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    report_on_fixtures(&out, &["--episodes", "2", "--top", "4"]);
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
     // Self-contained: nothing fetched from elsewhere.
     for needle in ["http://", "https://", "src=\"assets", "<script", "<link"] {
