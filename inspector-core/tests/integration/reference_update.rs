@@ -185,22 +185,23 @@ fn proto_hp(warmup: u64, tau_in_warmup: bool, orth: bool, ent: bool) -> ProtoHyp
 
 /// Our ProtoSAC step from a crafted θ₀ at update count `n`: prototypes at encoded states,
 /// distinct μ_i and σ_i (all-equal ones would give P no gradient), another seed's targets.
-fn proto_case(name: &str, hp: &SacHyperparams, php: &ProtoHyperparams, n: u64) -> Case {
+fn proto_case(name: &str, hp: &SacHyperparams, proto_hp: &ProtoHyperparams, n: u64) -> Case {
     tch::manual_seed(202);
-    let other = named(ProtoSacAgent::new(OBS, ACT, hp, php, None, Device::Cpu).unwrap().state_dict(None));
+    let other =
+        named(ProtoSacAgent::new(OBS, ACT, hp, proto_hp, None, Device::Cpu).unwrap().state_dict(None));
     tch::manual_seed(2);
-    let mut agent = ProtoSacAgent::new(OBS, ACT, hp, php, None, Device::Cpu).unwrap();
+    let mut agent = ProtoSacAgent::new(OBS, ACT, hp, proto_hp, None, Device::Cpu).unwrap();
     let opts = (Kind::Float, Device::Cpu);
-    let probe = Tensor::rand([php.n_prototypes, OBS], opts) * 2.0 - 1.0;
+    let probe = Tensor::rand([proto_hp.n_prototypes, OBS], opts) * 2.0 - 1.0;
     let z = agent.encode(&probe);
     tch::no_grad(|| {
         agent.actor.prototypes.shallow_clone().copy_(&z);
-        agent.actor.mu.shallow_clone().copy_(&(Tensor::randn([php.n_prototypes, ACT], opts) * 0.5));
+        agent.actor.mu.shallow_clone().copy_(&(Tensor::randn([proto_hp.n_prototypes, ACT], opts) * 0.5));
         agent
             .actor
             .log_sigma
             .shallow_clone()
-            .copy_(&(Tensor::randn([php.n_prototypes, ACT], opts) * 0.3 - 0.5));
+            .copy_(&(Tensor::randn([proto_hp.n_prototypes, ACT], opts) * 0.3 - 0.5));
     });
     let theta0 = crafted(named(agent.state_dict(None)), &other);
     agent.load_state_dict(&tensor_map(&theta0)).unwrap();
@@ -210,9 +211,9 @@ fn proto_case(name: &str, hp: &SacHyperparams, php: &ProtoHyperparams, n: u64) -
     let stats = agent.update(&b);
     let ours = named(agent.state_dict(None));
     let proto = json!({
-        "warmup_updates": php.warmup_updates, "tau_in_warmup": php.tau_in_warmup,
-        "reg_gamma": php.reg_gamma, "orth_loss": php.orth_loss, "ent_loss": php.ent_loss,
-        "sim_eps": php.sim_eps,
+        "warmup_updates": proto_hp.warmup_updates, "tau_in_warmup": proto_hp.tau_in_warmup,
+        "reg_gamma": proto_hp.reg_gamma, "orth_loss": proto_hp.orth_loss, "ent_loss": proto_hp.ent_loss,
+        "sim_eps": proto_hp.sim_eps,
     });
     Case { name: name.into(), algo: "protosac", theta0, ours, stats, hp: hp_json(hp, n), proto, batch }
 }
