@@ -1,18 +1,9 @@
-//! Batch fidelity reports (`protosac report`, `protosac reproduce`): for each checkpoint its
-//! evaluation return and, for ProtoSAC, the fidelity metrics, the pruning sweep, the top-τ
-//! prototypes with their source states and Gaussians, τ and drift; across checkpoints one
-//! comparison table grouped by env and algo (the paper's Tables 2–3) with the paper's values
-//! beside ours. Written as `report.json` (every number), `report.md` and a self-contained
-//! `report.html`.
-//!
-//! Nothing here computes a metric of its own: the numbers come from [`crate::evaluate`],
-//! [`crate::fidelity`], [`crate::pruning`] and [`crate::gallery`], the figures from
-//! [`crate::plots`], exactly as the server serves them. `sources` says what to report on,
-//! `gather` computes each model's [`ModelReport`] (the types: `data`), [`compare`] aggregates
-//! across seeds beside the [`paper`]'s values, and `write` writes the files that [`html`] and
-//! [`markdown`] render (the text they share: `text`). Everything is re-exported here.
-//!
-//! What each number means: `docs/report.md`.
+//! Batch fidelity reports (`protosac report`, `protosac reproduce`): per checkpoint its return
+//! and, for prototype models, fidelity, pruning and prototypes; across checkpoints the paper's
+//! Tables 2, 3 and 5 beside the paper's values; written as report.json, report.md and
+//! report.html. No metric is computed here: the numbers are the library's, as the server serves
+//! them. Files: sources, gather, data, compare, paper, text, html, markdown, write; what each
+//! number means: docs/report.md.
 
 pub mod compare;
 mod data;
