@@ -2,10 +2,8 @@
 //! workspace's fixtures and scripts, the managed venv, one HTTP client (ureq), and a real
 //! `protosac-serve` that binds `127.0.0.1:0` and says in its log which port it got.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Output, Stdio};
-use std::sync::{mpsc, Arc, Mutex};
+use std::process::{Child, Command, ExitStatus, Output};
 use std::time::{Duration, Instant};
 
 /// The workspace root (fixtures, scripts and browser checks live there).
@@ -112,14 +110,7 @@ impl Drop for Kill {
 impl Kill {
     /// Waits for the process to exit on its own, failing after `deadline`.
     pub fn wait_exit(&mut self, what: &str, deadline: Duration) -> ExitStatus {
-        let t = Instant::now();
-        loop {
-            if let Some(s) = self.0.try_wait().unwrap() {
-                return s;
-            }
-            assert!(t.elapsed() < deadline, "{what}: did not exit within {deadline:?}");
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        crate::serve_process::wait_exit(&mut self.0, what, deadline)
     }
 }
 
@@ -153,70 +144,21 @@ pub fn get_json(url: &str) -> serde_json::Value {
     serde_json::from_str(&body).unwrap()
 }
 
-/// A real `protosac-serve` (built beside `protosac`), killed when dropped. It binds
-/// `127.0.0.1:0`; the port comes from its `serving … on http://ADDR/` line, so no port number
-/// is ever guessed and reused.
-pub struct Server {
-    pub process: Kill,
-    /// `http://127.0.0.1:PORT`
-    pub base: String,
-    log: Arc<Mutex<String>>,
-}
+/// A real `protosac-serve` (the shared [`crate::serve_process::ServeProcess`]).
+pub use crate::serve_process::ServeProcess as Server;
 
-impl Server {
-    pub fn start(models: &Path, extra: &[&str]) -> Server {
-        let bin = Path::new(env!("CARGO_BIN_EXE_protosac")).with_file_name("protosac-serve");
-        assert!(
-            bin.is_file(),
-            "{} is missing: `cargo build --release` (and `make test`) build it",
-            bin.display()
-        );
-        let mut child = Command::new(&bin)
-            .args(["--models", models.to_str().unwrap(), "--addr", "127.0.0.1:0"])
-            .args(extra)
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("start protosac-serve");
-        let stderr = child.stderr.take().unwrap();
-        let log = Arc::new(Mutex::new(String::new()));
-        let (tx, rx) = mpsc::channel();
-        let sink = log.clone();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                if let Some(addr) = served_addr(&line) {
-                    let _ = tx.send(addr);
-                }
-                let mut log = sink.lock().unwrap();
-                log.push_str(&line);
-                log.push('\n');
-            }
-        });
-        let process = Kill(child);
-        let addr = match rx.recv_timeout(Duration::from_secs(60)) {
-            Ok(a) => a,
-            Err(_) => panic!(
-                "protosac-serve did not print `serving … on http://…` within 60 s:\n{}",
-                log.lock().unwrap()
-            ),
-        };
-        Server { process, base: format!("http://{addr}"), log }
-    }
-
-    /// `base` + `path`.
-    pub fn url(&self, path: &str) -> String {
-        format!("{}{path}", self.base)
-    }
-
-    /// Everything the server wrote to stderr so far.
-    pub fn log(&self) -> String {
-        self.log.lock().unwrap().clone()
-    }
-}
-
-/// `serving N model(s) from DIR on http://ADDR/ (…)` → `ADDR`.
-fn served_addr(line: &str) -> Option<String> {
-    let rest = line.strip_prefix("serving ")?;
-    let url = rest.split(" on http://").nth(1)?;
-    Some(url.split('/').next()?.to_string())
+/// Starts `protosac-serve` (built beside `protosac`) on `models` with `extra` options and
+/// returns once `/readyz` answers 200.
+pub fn start_server(models: &Path, extra: &[&str]) -> Server {
+    let bin = Path::new(env!("CARGO_BIN_EXE_protosac")).with_file_name("protosac-serve");
+    assert!(
+        bin.is_file(),
+        "{} is missing: `cargo build --release` (and `make test`) build it",
+        bin.display()
+    );
+    let mut cmd = Command::new(&bin);
+    cmd.args(["--models", models.to_str().unwrap(), "--addr", "127.0.0.1:0"]).args(extra);
+    let mut server = Server::spawn(cmd);
+    server.wait_ready(|url| Some(get(url).0).filter(|&s| s != 0));
+    server
 }

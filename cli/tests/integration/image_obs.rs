@@ -4,7 +4,7 @@
 //! PNG frame; the real server explains a frame over POST, says how to when a GET is too long,
 //! and serves a prototype's source frame as its image.
 
-use crate::common::{close, protosac_command, repo, script, venv_command, Kill, Server};
+use crate::common::{close, protosac_command, repo, script, start_server, venv_command, Kill};
 use inspector_core::envs::{make_env, RgbImage};
 use inspector_core::eval::{load_policy, Policy, ProtoPolicy};
 use inspector_core::explain::Model;
@@ -138,12 +138,9 @@ fn carracing_cnn_models_train_explain_and_serve() {
     );
 
     // The real server on both runs.
-    let server = Server::start(&models, &[]);
-    let base = server.base.clone();
+    let server = start_server(&models, &[]);
+    let base = server.url.clone();
     let agent = crate::common::http();
-    crate::common::wait_until("server ready", Duration::from_secs(60), || {
-        crate::common::get(&format!("{base}/readyz")).0 == 200
-    });
     let body = serde_json::json!({ "states": [frame] }).to_string();
     let mut r = agent
         .post(&format!("{base}/api/models/proto:agent/explain"))

@@ -3,6 +3,8 @@
 //! the helpers they share.
 
 mod common;
+#[path = "../../../tests/support/serve_process.rs"]
+mod serve_process;
 
 mod cli;
 mod distill;

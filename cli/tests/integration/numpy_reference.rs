@@ -2,7 +2,7 @@
 //! with the managed venv's Python) must recompute the deterministic actions of a checkpoint
 //! that the Rust trainer wrote.
 
-use crate::common::{fixture_model, get_json, protosac_command, script, venv_command, Server};
+use crate::common::{fixture_model, get_json, protosac_command, script, start_server, venv_command};
 
 #[test]
 fn numpy_recomputes_the_sac_action() {
@@ -105,7 +105,7 @@ fn numpy_recomputes_the_shared_pw_net_explanation() {
     // The plain action recipe reads a Shared-PW-Net too (it is not sent to the SAC branch).
     let actions = numpy_run(&[]);
 
-    let server = Server::start(&models, &[]);
+    let server = start_server(&models, &[]);
     let close = |a: &serde_json::Value, b: &serde_json::Value, what: &str| {
         let (a, b) = (a.as_f64().unwrap(), b.as_f64().unwrap());
         assert!((a - b).abs() < 1e-5, "{what}: {a} vs numpy {b}");
@@ -120,7 +120,7 @@ fn numpy_recomputes_the_shared_pw_net_explanation() {
         assert!(cli.status.success(), "{}", String::from_utf8_lossy(&cli.stderr));
         let from_cli: serde_json::Value = serde_json::from_slice(&cli.stdout).unwrap();
         let from_server =
-            get_json(&server.url(&format!("/explain?model=spw:agent&state={}", state.join(","))));
+            get_json(&server.at(&format!("/explain?model=spw:agent&state={}", state.join(","))));
         for e in [&from_cli, &from_server] {
             assert_eq!(e["head"], "linear");
             assert_eq!(e["most_active"], n["most_active"]);

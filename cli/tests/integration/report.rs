@@ -3,7 +3,7 @@
 //! in headless chromium with every image decoded, and `reproduce` trains, reuses finished runs
 //! and reports beside the paper's numbers.
 
-use crate::common::{get_json, ok_with_stderr as ok, post_json, read_json, repo, wait_until, Server};
+use crate::common::{get_json, ok_with_stderr as ok, post_json, read_json, repo, start_server, wait_until};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -46,13 +46,13 @@ fn report_json_equals_the_server() {
     assert!(rs["protosac"].is_null(), "SAC gets returns only");
     assert_eq!(rs["evaluation"]["returns"].as_array().unwrap().len(), episodes);
 
-    let server = Server::start(&fixtures(), &[]);
-    let listed = get_json(&server.url("/api/models"));
+    let server = start_server(&fixtures(), &[]);
+    let listed = get_json(&server.at("/api/models"));
     assert!(listed.as_array().unwrap().iter().any(|m| m["id"] == "pendulum-protosac-seed0"), "{listed}");
 
     // Fidelity: the whole FidelityReport, number for number.
     let fid = get_json(
-        &server.url(&format!("/api/models/pendulum-protosac-seed0/fidelity?episodes={episodes}&seed={seed}")),
+        &server.at(&format!("/api/models/pendulum-protosac-seed0/fidelity?episodes={episodes}&seed={seed}")),
     );
     assert_eq!(rp["protosac"]["fidelity"], fid, "report.json fidelity differs from the server's");
     // The report's evaluation is the same episodes' return.
@@ -61,13 +61,13 @@ fn report_json_equals_the_server() {
 
     // Pruning: submit, poll the job, compare the sweep.
     let body = format!("{{\"episodes\": {episodes}, \"seed\": {seed}}}");
-    let (status, job) = post_json(&server.url("/api/models/pendulum-protosac-seed0/pruning"), &body);
+    let (status, job) = post_json(&server.at("/api/models/pendulum-protosac-seed0/pruning"), &body);
     assert_eq!(status, 202, "{job}");
     let job: Value = serde_json::from_str(&job).unwrap();
     let id = job["id"].as_u64().unwrap();
     let mut job = Value::Null;
     wait_until("the pruning job", Duration::from_secs(120), || {
-        job = get_json(&server.url(&format!("/api/jobs/{id}")));
+        job = get_json(&server.at(&format!("/api/jobs/{id}")));
         assert_ne!(job["status"], "failed", "pruning job failed: {job}");
         job["status"] == "done"
     });
@@ -76,7 +76,7 @@ fn report_json_equals_the_server() {
     assert!(sweep["smallest_kept_95"].as_u64().is_some());
 
     // Prototypes: the server's gallery (its image URL aside) is the report's, in the same order.
-    let gallery = get_json(&server.url("/api/models/pendulum-protosac-seed0/prototypes"));
+    let gallery = get_json(&server.at("/api/models/pendulum-protosac-seed0/prototypes"));
     let ours = rp["protosac"]["prototypes"].as_array().unwrap();
     let theirs =
         gallery.as_array().or_else(|| gallery["prototypes"].as_array()).expect("a list of prototypes");

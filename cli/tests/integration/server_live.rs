@@ -1,7 +1,7 @@
 //! The real server process: a run that is still training shows up live (new checkpoints are
 //! loaded while serving, versions increase), and SIGTERM shuts it down gracefully.
 
-use crate::common::{get, protosac_command, wait_until, Server};
+use crate::common::{get, protosac_command, start_server, wait_until};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
@@ -10,9 +10,8 @@ fn training_run_shows_up_live_and_sigterm_drains() {
     let dir = tempfile::tempdir().unwrap();
     let models = dir.path().join("models");
     std::fs::create_dir_all(&models).unwrap();
-    let mut server = Server::start(&models, &["--poll-ms", "100"]);
-    let base = server.base.clone();
-    wait_until("server ready", Duration::from_secs(60), || get(&format!("{base}/readyz")).0 == 200);
+    let mut server = start_server(&models, &["--poll-ms", "100"]);
+    let base = server.url.clone();
     assert_eq!(get(&format!("{base}/api/models")).1, "[]");
 
     let run = models.join("live");
@@ -74,10 +73,9 @@ fn training_run_shows_up_live_and_sigterm_drains() {
     assert!(e.contains("\"n_prototypes\":6"), "{e}");
 
     // SIGTERM: the server stops accepting, finishes, exits 0.
-    let ok =
-        Command::new("kill").args(["-TERM", &server.process.0.id().to_string()]).status().unwrap().success();
+    let ok = Command::new("kill").args(["-TERM", &server.child.id().to_string()]).status().unwrap().success();
     assert!(ok);
-    let code = server.process.wait_exit("the server after SIGTERM", Duration::from_secs(10));
+    let code = server.wait_exit("the server after SIGTERM", Duration::from_secs(10));
     assert!(code.success(), "exit status {code}");
     // The log reader thread sees the last lines once the pipe closes.
     wait_until("the shutdown line in the log", Duration::from_secs(10), || {

@@ -3,11 +3,11 @@
 //! tests, and a real `protosac-serve` that binds `127.0.0.1:0` and says in its log which port
 //! it got (so no port number is ever guessed and reused).
 
-use std::io::{BufRead, BufReader};
+use crate::serve_process::ServeProcess;
 use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::sync::{mpsc, Arc, Mutex, MutexGuard};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::sync::{Mutex, MutexGuard};
+use std::time::Duration;
 
 /// The two checkpoints of tests/fixtures/models most tests serve.
 pub const MODELS: [&str; 2] = ["pendulum-protosac-seed0", "pendulum-sac-seed0"];
@@ -67,18 +67,10 @@ pub fn get_status(url: &str) -> Option<u16> {
 /// A running `protosac-serve` on copies of some checkpoints; killed when dropped, also when
 /// the test panics.
 pub struct Server {
-    child: Child,
+    process: ServeProcess,
     /// `http://127.0.0.1:PORT`
     pub url: String,
-    log: Arc<Mutex<String>>,
     _models: tempfile::TempDir,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
 }
 
 impl Server {
@@ -104,65 +96,13 @@ impl Server {
         if let Some(t) = token {
             cmd.args(["--token", t]);
         }
-        let mut child = cmd
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("start protosac-serve");
-        let stderr = child.stderr.take().expect("stderr");
-        let log = Arc::new(Mutex::new(String::new()));
-        let (tx, rx) = mpsc::channel();
-        let sink = log.clone();
-        // Keeps draining stderr for the server's lifetime, so it never blocks on a full pipe.
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                if let Some(url) = served_url(&line) {
-                    let _ = tx.send(url);
-                }
-                let mut log = sink.lock().unwrap_or_else(|p| p.into_inner());
-                log.push_str(&line);
-                log.push('\n');
-            }
-        });
-        let mut server = Server { child, url: String::new(), log, _models: models };
-        match rx.recv_timeout(Duration::from_secs(120)) {
-            Ok(url) => server.url = url,
-            Err(_) => panic!("protosac-serve did not print its address in 120 s; stderr:\n{}", server.log()),
-        }
-        server.wait_ready();
-        server
+        let mut process = ServeProcess::spawn(cmd);
+        process.wait_ready(get_status);
+        Server { url: process.url.clone(), process, _models: models }
     }
 
     /// What the server wrote to stderr so far.
     pub fn log(&self) -> String {
-        self.log.lock().unwrap_or_else(|p| p.into_inner()).clone()
+        self.process.log()
     }
-
-    fn wait_ready(&mut self) {
-        let deadline = Instant::now() + Duration::from_secs(120);
-        let readyz = format!("{}/readyz", self.url);
-        loop {
-            if let Ok(Some(status)) = self.child.try_wait() {
-                panic!("protosac-serve exited ({status}) before it was ready; stderr:\n{}", self.log());
-            }
-            if get_status(&readyz) == Some(200) {
-                return;
-            }
-            assert!(
-                Instant::now() < deadline,
-                "{} never answered /readyz with 200 in 120 s; stderr:\n{}",
-                self.url,
-                self.log()
-            );
-            std::thread::sleep(Duration::from_millis(50));
-        }
-    }
-}
-
-/// `serving 2 model(s) from DIR on http://127.0.0.1:PORT/ (…)` → `http://127.0.0.1:PORT`.
-fn served_url(line: &str) -> Option<String> {
-    let rest = &line[line.find(" on http://")? + 4..];
-    let end = rest.find(' ').unwrap_or(rest.len());
-    Some(rest[..end].trim_end_matches('/').to_string())
 }

@@ -3,6 +3,8 @@
 //! schemathesis), and `common` holds what they share. Nothing here links libtorch.
 
 mod common;
+#[path = "../../../tests/support/serve_process.rs"]
+mod serve_process;
 
 mod api;
 mod dashboard;
