@@ -23,9 +23,7 @@ pub fn script(file: &str) -> PathBuf {
 
 /// The managed venv (`make setup-test` provisions it; tests only read it).
 pub fn venv() -> PathBuf {
-    std::env::var_os("PROTOSAC_VENV")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(std::env::var("HOME").unwrap()).join(".cache/protosac/torch-2.13.0"))
+    inspector_core::envs::bridge::venv_dir()
 }
 
 /// A program of the venv; `CI` keeps the rerun CLI's usage analytics off.

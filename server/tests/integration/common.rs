@@ -25,9 +25,7 @@ pub fn fixtures() -> PathBuf {
 /// The managed venv that `make setup-test` provisions (scripts/setup-venv.sh picks the same
 /// path). Tests only read it: a missing venv fails the test with the command that makes it.
 pub fn venv() -> PathBuf {
-    let venv = std::env::var_os("PROTOSAC_VENV").map(PathBuf::from).unwrap_or_else(|| {
-        PathBuf::from(std::env::var_os("HOME").expect("HOME is set")).join(".cache/protosac/torch-2.13.0")
-    });
+    let venv = inspector_envs::bridge::venv_dir();
     assert!(
         venv.join("bin/python").exists(),
         "the venv {} is missing: run `make setup-test`",
