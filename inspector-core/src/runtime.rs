@@ -1,4 +1,4 @@
-//! Process-wide settings that make libtorch's CPU path faster.
+//! Process-wide and per-thread settings that make libtorch's CPU path faster.
 
 /// Keeps freed tensor buffers in the heap instead of returning them to the OS.
 ///
@@ -31,4 +31,67 @@ pub fn cpu_model() -> String {
         .unwrap_or_else(|| format!("unknown {} CPU", std::env::consts::ARCH));
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     format!("{name}, {cores} cores")
+}
+
+/// Sets the number of intra-op threads torch ops use on this thread, leaving other threads
+/// alone.
+///
+/// `at::set_num_threads` would also change the process-wide count that threads started later
+/// take on their first torch op; so after that first initialisation (which `get_num_threads`
+/// triggers), only this thread's OpenMP and MKL counts are set. Both functions are looked up in
+/// the loaded libtorch: libgomp's `void omp_set_num_threads(int)`, and
+/// `int MKL_Set_Num_Threads_Local(int)`, the by-value C entry that mkl_service.h maps
+/// `mkl_set_num_threads_local` to (the lowercase symbol is the Fortran one, which takes a
+/// pointer). A libtorch without OpenMP has neither; it falls back to `at::set_num_threads`,
+/// which also sets the process-wide default.
+pub fn set_torch_threads_of_this_thread(n: i32) {
+    let _ = tch::get_num_threads();
+    let lookup = |name: &std::ffi::CStr| {
+        // SAFETY: dlsym with RTLD_DEFAULT only reads the loaded objects' symbol tables.
+        let f = unsafe { libc::dlsym(libc::RTLD_DEFAULT, name.as_ptr()) };
+        (!f.is_null()).then_some(f)
+    };
+    let (omp, mkl) = (lookup(c"omp_set_num_threads"), lookup(c"MKL_Set_Num_Threads_Local"));
+    if let Some(f) = omp {
+        // SAFETY: libgomp's `void omp_set_num_threads(int)`.
+        unsafe { std::mem::transmute::<*mut libc::c_void, extern "C" fn(libc::c_int)>(f)(n) };
+    }
+    if let Some(f) = mkl {
+        // SAFETY: MKL's `int MKL_Set_Num_Threads_Local(int)` (returns the previous count).
+        let _ = unsafe {
+            std::mem::transmute::<*mut libc::c_void, extern "C" fn(libc::c_int) -> libc::c_int>(f)(n)
+        };
+    }
+    if omp.is_none() {
+        tch::set_num_threads(n);
+    }
+}
+
+/// This thread runs torch ops on one intra-op thread until the guard drops (then on the
+/// process-wide count again).
+///
+/// For the training loop's thread while the update runs on a thread pool of its own: the
+/// loop's ops (an action for one observation, a few per step) are tiny, but MKL still splits
+/// its GEMV over an OpenMP team, whose idle worker then spins on a core for milliseconds and
+/// takes it from the update's threads (docs/training-speed.md, "One thread for the loop").
+pub struct OneTorchThread(i32);
+
+impl OneTorchThread {
+    pub fn new() -> Self {
+        let before = tch::get_num_threads();
+        set_torch_threads_of_this_thread(1);
+        Self(before)
+    }
+}
+
+impl Default for OneTorchThread {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Drop for OneTorchThread {
+    fn drop(&mut self) {
+        set_torch_threads_of_this_thread(self.0);
+    }
 }

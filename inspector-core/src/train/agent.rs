@@ -54,6 +54,11 @@ pub trait Agent {
     fn set_n_updates(&mut self, n: u64);
     fn ent_coef(&self) -> f64;
     fn architecture(&self) -> Architecture;
+    /// Whether [`Self::update`] runs on a thread pool of the agent's own (then the caller's
+    /// thread should keep its torch ops on one thread: `runtime::OneTorchThread`).
+    fn updates_on_own_threads(&self) -> bool {
+        false
+    }
     /// Draws a new gSDE noise matrix (no-op without gSDE).
     fn reset_noise(&mut self) {}
     /// Periodic structural work (prototype initialisation, replacement, projection).

@@ -74,6 +74,12 @@ impl FlatParams {
 
     /// Polyak averaging θ' ← (1 − τ) θ' + τ θ over the whole buffer (SB3 `polyak_update`).
     pub fn polyak_update_from(&self, online: &FlatParams, tau: f64) {
+        if let Some([t, o]) = cpu_f32_slices([&self.flat, &online.flat]) {
+            // SAFETY: two distinct contiguous f32 CPU buffers of one length (a target and its
+            // online network), not written elsewhere while this runs.
+            unsafe { fused::polyak(t, o, tau as f32) };
+            return;
+        }
         tch::no_grad(|| {
             let _ = self.flat.shallow_clone().lerp_(&online.flat, tau);
         });
@@ -188,6 +194,15 @@ impl AdamSlice {
     pub fn run(mut self) {
         let bias_correction1 = 1.0 - BETA1.powi(self.step as i32);
         let bias_correction2 = 1.0 - BETA2.powi(self.step as i32);
+        if let Some([param, exp_avg, exp_avg_sq, grad]) =
+            cpu_f32_slices([&self.param, &self.exp_avg, &self.exp_avg_sq, &self.grad])
+        {
+            // SAFETY: four distinct contiguous f32 CPU buffers of one length (`cpu_f32_slices`),
+            // which this slice alone touches while it runs (the parts of a step are disjoint).
+            let c = AdamConsts::new(self.lr, bias_correction1, bias_correction2);
+            unsafe { fused::adam(param, exp_avg, exp_avg_sq, grad, &c) };
+            return;
+        }
         tch::no_grad(|| {
             // m ← β1 m + (1 − β1) g and v ← β2 v + (1 − β2) g², as lerps (torch uses lerp_ for m).
             let _ = self.exp_avg.lerp_(&self.grad, 1.0 - BETA1);
@@ -195,6 +210,145 @@ impl AdamSlice {
             let denom = (self.exp_avg_sq.sqrt() / bias_correction2.sqrt()) + EPS;
             let _ = self.param.addcdiv_(&(&self.exp_avg * (-self.lr / bias_correction1)), &denom);
         });
+    }
+}
+
+/// Adam's per-step constants in float32, as torch's kernels apply them to float tensors.
+struct AdamConsts {
+    one_minus_beta1: f32,
+    one_minus_beta2: f32,
+    /// −lr / (1 − β1ᵗ).
+    step_size: f32,
+    /// √(1 − β2ᵗ).
+    bias_correction2_sqrt: f32,
+    eps: f32,
+}
+
+impl AdamConsts {
+    fn new(lr: f64, bias_correction1: f64, bias_correction2: f64) -> Self {
+        Self {
+            one_minus_beta1: (1.0 - BETA1) as f32,
+            one_minus_beta2: (1.0 - BETA2) as f32,
+            step_size: (-lr / bias_correction1) as f32,
+            bias_correction2_sqrt: bias_correction2.sqrt() as f32,
+            eps: EPS as f32,
+        }
+    }
+}
+
+/// Raw views of tensors that are contiguous float32 buffers on the CPU, all of one length;
+/// `None` otherwise (CUDA, another dtype), where the torch ops run instead.
+fn cpu_f32_slices<const N: usize>(ts: [&Tensor; N]) -> Option<[(*mut f32, usize); N]> {
+    let n = ts[0].numel();
+    let ok = ts.iter().all(|t| {
+        t.device() == tch::Device::Cpu && t.kind() == tch::Kind::Float && t.is_contiguous() && t.numel() == n
+    });
+    ok.then(|| ts.map(|t| (t.data_ptr() as *mut f32, n)))
+}
+
+/// The optimiser's elementwise passes as single loops over the flat buffers, in place of
+/// torch's six kernels over the whole buffer per step (lerp, square, lerp, sqrt, div, addcdiv
+/// and a temporary each): a 2-core profile of SAC on Pendulum-v1 had those kernels at ~18% of
+/// the CPU time (docs/training-speed.md, "Adam and Polyak in one pass"). tch 0.26 does not bind
+/// torch's own fused CPU Adam (`_fused_adam_`). The loops are compiled for AVX-512 and for
+/// AVX2 + FMA and chosen at run time, so one binary is fast on Intel and AMD.
+mod fused {
+    use super::AdamConsts;
+
+    /// # Safety
+    /// Each pair is a live f32 buffer of the given length; the four do not overlap.
+    pub(super) unsafe fn adam(
+        p: (*mut f32, usize),
+        m: (*mut f32, usize),
+        v: (*mut f32, usize),
+        g: (*mut f32, usize),
+        c: &AdamConsts,
+    ) {
+        let n = p.1;
+        let (p, m, v) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(p.0, n),
+                std::slice::from_raw_parts_mut(m.0, n),
+                std::slice::from_raw_parts_mut(v.0, n),
+            )
+        };
+        let g = unsafe { std::slice::from_raw_parts(g.0 as *const f32, n) };
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return unsafe { adam_avx512(p, m, v, g, c) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                return unsafe { adam_avx2(p, m, v, g, c) };
+            }
+        }
+        adam_loop(p, m, v, g, c)
+    }
+
+    /// torch's float32 Adam step (single-tensor path): m ← m + (1 − β1)(g − m),
+    /// v ← v + (1 − β2)(g² − v) (its lerps, weight < 0.5), θ ← θ + step_size · m / (√v / √bc2 + ε).
+    #[inline(always)]
+    fn adam_loop(p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], c: &AdamConsts) {
+        for (((p, m), v), &g) in p.iter_mut().zip(m.iter_mut()).zip(v.iter_mut()).zip(g) {
+            *m += c.one_minus_beta1 * (g - *m);
+            *v += c.one_minus_beta2 * (g * g - *v);
+            let denom = v.sqrt() / c.bias_correction2_sqrt + c.eps;
+            *p += (*m * c.step_size) / denom;
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn adam_avx512(p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], c: &AdamConsts) {
+        adam_loop(p, m, v, g, c)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn adam_avx2(p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32], c: &AdamConsts) {
+        adam_loop(p, m, v, g, c)
+    }
+
+    /// θ' ← θ' + τ(θ − θ') (torch's lerp for τ < 0.5; SB3 `polyak_update`).
+    /// # Safety
+    /// Both are live f32 buffers of the given length that do not overlap.
+    pub(super) unsafe fn polyak(target: (*mut f32, usize), online: (*mut f32, usize), tau: f32) {
+        let n = target.1;
+        let (t, o) = unsafe {
+            (
+                std::slice::from_raw_parts_mut(target.0, n),
+                std::slice::from_raw_parts(online.0 as *const f32, n),
+            )
+        };
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                return unsafe { polyak_avx512(t, o, tau) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                return unsafe { polyak_avx2(t, o, tau) };
+            }
+        }
+        polyak_loop(t, o, tau)
+    }
+
+    #[inline(always)]
+    fn polyak_loop(t: &mut [f32], o: &[f32], tau: f32) {
+        for (t, &o) in t.iter_mut().zip(o) {
+            *t += tau * (o - *t);
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn polyak_avx512(t: &mut [f32], o: &[f32], tau: f32) {
+        polyak_loop(t, o, tau)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn polyak_avx2(t: &mut [f32], o: &[f32], tau: f32) {
+        polyak_loop(t, o, tau)
     }
 }
 

@@ -13,6 +13,7 @@ pub mod prototypes;
 pub mod replay_buffer;
 pub mod sac;
 pub mod trainer;
+pub(crate) mod two_thread;
 
 pub use agent::{Agent, AgentEvent, PrototypeChange, PrototypeContext, PrototypeSnapshot, UpdateStats};
 pub use distill::{distill, DistillHyperparams, DistillOptions, DistillSummary};

@@ -241,6 +241,9 @@ impl Agent for SacAgent {
     fn update(&mut self, batch: &Batch) -> UpdateStats {
         SacAgent::update(self, batch)
     }
+    fn updates_on_own_threads(&self) -> bool {
+        self.uses_parallel_update()
+    }
     fn n_updates(&self) -> u64 {
         self.n_updates
     }

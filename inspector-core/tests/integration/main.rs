@@ -7,6 +7,6 @@ mod common;
 mod checkpoints;
 mod distill;
 mod explain_parity;
+mod parallel_update;
 mod protosac;
 mod reference_update;
-mod sac_parallel_update;

@@ -15,7 +15,8 @@ use tch::Tensor;
 pub(super) struct ProtoCritic {
     pub encoder: StateEncoder,
     pub action_encoder: ActionEncoder,
-    q: TwinCritic,
+    /// The twin MLP (the two-thread update takes views of its members).
+    pub q: TwinCritic,
 }
 
 impl ProtoCritic {

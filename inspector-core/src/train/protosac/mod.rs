@@ -7,6 +7,7 @@
 
 mod critic;
 mod manage;
+mod parallel_update;
 mod state_dict;
 mod update;
 
@@ -23,6 +24,7 @@ use crate::policy::cnn::ImageEncoderSpec;
 use crate::policy::gsde::NoiseMatrix;
 use crate::policy::proto_actor::{ProtoActor, ProtoOutput};
 use critic::ProtoCritic;
+use parallel_update::ParallelUpdate;
 use tch::nn;
 use tch::{Device, Tensor};
 
@@ -54,6 +56,8 @@ pub struct ProtoSacAgent {
     initialised_at_start: bool,
     initialised_after_warmup: bool,
     last_replacement_episodes: u64,
+    /// The two-thread update, where it applies (see [`parallel_update`]).
+    parallel: Option<ParallelUpdate>,
 }
 
 impl ProtoSacAgent {
@@ -106,7 +110,7 @@ impl ProtoSacAgent {
         let target_flat = FlatParams::new(critic_target.parameters());
         tch::no_grad(|| target_flat.flat.shallow_clone().copy_(&critic_opt.group.flat));
         let n = proto_hp.n_prototypes as usize;
-        Ok(Self {
+        let mut agent = Self {
             device,
             obs_dim,
             act_dim,
@@ -130,7 +134,21 @@ impl ProtoSacAgent {
             initialised_at_start: false,
             initialised_after_warmup: false,
             last_replacement_episodes: 0,
-        })
+            parallel: None,
+        };
+        agent.set_parallel_update(true);
+        Ok(agent)
+    }
+
+    /// Whether updates use the two-thread update where it applies (the default) or always the
+    /// autograd one (for comparisons: both compute the same step).
+    pub fn set_parallel_update(&mut self, on: bool) {
+        self.parallel = if on { ParallelUpdate::new(self) } else { None };
+    }
+
+    /// Whether updates take the two-thread update (see [`Self::set_parallel_update`]).
+    pub fn uses_parallel_update(&self) -> bool {
+        self.parallel.is_some()
     }
 
     /// z = f_s(s) without gradients.
@@ -174,7 +192,14 @@ impl Agent for ProtoSacAgent {
     }
 
     fn update(&mut self, batch: &Batch) -> UpdateStats {
-        self.gradient_step(batch)
+        match self.update_parallel(batch) {
+            Some(stats) => stats,
+            None => self.gradient_step(batch),
+        }
+    }
+
+    fn updates_on_own_threads(&self) -> bool {
+        self.uses_parallel_update()
     }
 
     fn reset_noise(&mut self) {

@@ -4,14 +4,14 @@
 //! critic-only warm-up (Korenkevych et al. 2024) only τ learns from L.
 
 use super::ProtoSacAgent;
-use crate::policy::proto_actor::ProtoActor;
+use crate::policy::proto_actor::{ProtoActor, ProtoOutput};
 use crate::train::agent::{Agent, UpdateStats};
 use crate::train::bellman::{critic_loss, soft_target};
 use crate::train::replay_buffer::Batch;
 use tch::{Kind, Tensor};
 
 impl ProtoSacAgent {
-    /// [`crate::train::Agent::update`]: one step on `batch`.
+    /// [`crate::train::Agent::update`] through autograd: one step on `batch`.
     pub(super) fn gradient_step(&mut self, batch: &Batch) -> UpdateStats {
         let actor_phase = self.actor_phase();
         // 1. a ~ π(z) on the detached latent of s (gSDE: a new noise matrix per step, as SB3).
@@ -51,51 +51,70 @@ impl ProtoSacAgent {
             ..Default::default()
         };
         // During the warm-up only τ learns (paper, section 4), from the same objective.
-        let tau_phase = actor_phase || self.proto_hp.tau_in_warmup;
-        if tau_phase {
+        if actor_phase || self.proto_hp.tau_in_warmup {
             let z_new = self.encode(&batch.obs);
             let min_q_pi = self.critic.q_values(&z_new, &actions_pi).amin(0, false);
-            // L_π (eq. 6), L_ent (eq. 15), L_orth (eq. 14), L_τ (eq. 13), summed as eq. 16.
+            // L_π (eq. 6).
             let policy_loss = (log_prob.unsqueeze(-1) * ent_coef - min_q_pi).mean(Kind::Float);
-            let ent_loss = ProtoActor::neg_entropy_loss(&proto.weights);
-            let orth_loss = self.actor.orth_loss();
-            let tau_loss = self.actor.tau_loss();
-            let mut loss = &policy_loss + self.proto_hp.reg_gamma * &tau_loss;
-            if self.proto_hp.ent_loss {
-                loss += ent_coef * &ent_loss;
-            }
-            if self.proto_hp.orth_loss {
-                loss += self.proto_hp.reg_gamma * &orth_loss;
-            }
-            if actor_phase {
-                // One backward pass for both groups, one Adam step each.
-                let n = self.actor_opt.group.params.len();
-                let params: Vec<Tensor> = self
-                    .actor_opt
-                    .group
-                    .params
-                    .iter()
-                    .chain(&self.tau_opt.group.params)
-                    .map(|p| p.shallow_clone())
-                    .collect();
-                let grads = Tensor::run_backward(&[&loss], &params, false, false);
-                self.actor_opt.step_with_grads(&grads[..n]);
-                self.tau_opt.step_with_grads(&grads[n..]);
-            } else {
-                self.tau_opt.backward_step(&loss);
-            }
-            stats.actor_loss = policy_loss.double_value(&[]);
-            stats.actor_updated = actor_phase;
-            stats.tau_loss = Some(tau_loss.double_value(&[]));
-            stats.orth_loss = Some(orth_loss.double_value(&[]));
-            stats.ent_loss = Some(ent_loss.double_value(&[]));
+            let value = policy_loss.double_value(&[]);
+            self.actor_step(policy_loss, value, &proto, ent_coef, actor_phase, &mut stats);
         }
+        self.count_update_and_polyak();
+        stats
+    }
 
-        // 6. Targets.
+    /// 6. Counts the update; every `target_update_interval` updates the targets move by
+    /// Polyak averaging (SB3 `polyak_update`).
+    pub(super) fn count_update_and_polyak(&mut self) {
         self.n_updates += 1;
         if self.n_updates.is_multiple_of(self.hp.target_update_interval as u64) {
             self.target_flat.polyak_update_from(&self.critic_opt.group, self.hp.tau);
         }
-        stats
+    }
+
+    /// The actor's step from L_π (or a loss with its gradient, `policy_loss`; its value
+    /// `policy_loss_value`): L = L_π + α L_ent + γ L_orth + γ L_τ (eq. 13–16), one backward
+    /// pass, then Adam on the actor and on τ̃ (τ̃ alone during the warm-up).
+    pub(super) fn actor_step(
+        &mut self,
+        policy_loss: Tensor,
+        policy_loss_value: f64,
+        proto: &ProtoOutput,
+        ent_coef: f64,
+        actor_phase: bool,
+        stats: &mut UpdateStats,
+    ) {
+        let ent_loss = ProtoActor::neg_entropy_loss(&proto.weights);
+        let orth_loss = self.actor.orth_loss();
+        let tau_loss = self.actor.tau_loss();
+        let mut loss = policy_loss + self.proto_hp.reg_gamma * &tau_loss;
+        if self.proto_hp.ent_loss {
+            loss += ent_coef * &ent_loss;
+        }
+        if self.proto_hp.orth_loss {
+            loss += self.proto_hp.reg_gamma * &orth_loss;
+        }
+        if actor_phase {
+            // One backward pass for both groups, one Adam step each.
+            let n = self.actor_opt.group.params.len();
+            let params: Vec<Tensor> = self
+                .actor_opt
+                .group
+                .params
+                .iter()
+                .chain(&self.tau_opt.group.params)
+                .map(|p| p.shallow_clone())
+                .collect();
+            let grads = Tensor::run_backward(&[&loss], &params, false, false);
+            self.actor_opt.step_with_grads(&grads[..n]);
+            self.tau_opt.step_with_grads(&grads[n..]);
+        } else {
+            self.tau_opt.backward_step(&loss);
+        }
+        stats.actor_loss = policy_loss_value;
+        stats.actor_updated = actor_phase;
+        stats.tau_loss = Some(tau_loss.double_value(&[]));
+        stats.orth_loss = Some(orth_loss.double_value(&[]));
+        stats.ent_loss = Some(ent_loss.double_value(&[]));
     }
 }

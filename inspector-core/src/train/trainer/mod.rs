@@ -4,6 +4,7 @@
 //! [`crate::record::Recorder`] interface. What it writes and when: docs/protosac.md ("The
 //! training loop"). Options and reports: options.rs; checkpoints: checkpoints.rs;
 //! `--resume`: resume.rs; recordings: recording.rs; monitor.csv and the event log: logs.rs.
+//! The loop times its phases ([`PhaseTimes`]) for the summary and the benchmarks.
 
 mod checkpoints;
 mod logs;
@@ -12,7 +13,7 @@ mod recording;
 mod resume;
 
 pub use checkpoints::checkpoint_config;
-pub use options::{TrainCallback, TrainOptions, TrainProgress, TrainSummary, EVAL_SEED_OFFSET};
+pub use options::{PhaseTimes, TrainCallback, TrainOptions, TrainProgress, TrainSummary, EVAL_SEED_OFFSET};
 
 use super::agent::{Agent, PrototypeContext};
 use super::evaluation::Evaluator;
@@ -27,6 +28,7 @@ use crate::policy::cnn::ImageEncoderSpec;
 use crate::record::{EpisodeRecord, FanOut, Recorder};
 use checkpoints::{Saved, Saver};
 use logs::{log_event, Monitor};
+use options::time;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use recording::{one_thread, record_state};
@@ -118,36 +120,48 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         recording::resumed_prototypes(&mut recorder, agent.as_ref(), &buffer, &act_space, num_timesteps);
     }
 
+    // The update's own threads do the parallel work; this thread's few small ops stay on one.
+    let _one_thread = agent.updates_on_own_threads().then(crate::runtime::OneTorchThread::new);
+    // Each phase's time: `time(&mut phases.X, || ...)`.
+    let mut phases = PhaseTimes::default();
     for run_step in 0..opts.steps as u64 {
         if opts.stop.load(Ordering::Relaxed) {
             stopped_early = true;
             break;
         }
-        // gSDE (SB3 `collect_rollouts`): a new noise matrix at each rollout start (a rollout is
-        // `train_freq` steps) and every `sde_sample_freq` steps within it.
-        if hp.use_sde {
-            let in_rollout = run_step % hp.train_freq as u64;
-            let every = hp.sde_sample_freq;
-            if in_rollout == 0 || (every > 0 && in_rollout.is_multiple_of(every as u64)) {
-                agent.reset_noise();
+        let buffer_action: Vec<f32> = time(&mut phases.act, || {
+            // gSDE (SB3 `collect_rollouts`): a new noise matrix at each rollout start (a rollout
+            // is `train_freq` steps) and every `sde_sample_freq` steps within it.
+            if hp.use_sde {
+                let in_rollout = run_step % hp.train_freq as u64;
+                let every = hp.sde_sample_freq;
+                if in_rollout == 0 || (every > 0 && in_rollout.is_multiple_of(every as u64)) {
+                    agent.reset_noise();
+                }
             }
-        }
-        // SB3 `_sample_action`: random before learning_starts (fresh runs only).
-        let buffer_action: Vec<f32> = if num_timesteps < learning_starts
-            && opts.resume.is_none()
-            && !(hp.use_sde && hp.use_sde_at_warmup)
-        {
-            let a: Vec<f32> =
-                act_space.low.iter().zip(&act_space.high).map(|(&lo, &hi)| rng.gen_range(lo..=hi)).collect();
-            act_space.scale(&a)
-        } else {
-            let x = Tensor::from_slice(&obs).view([1, od as i64]).to_device(opts.device);
-            Vec::<f32>::try_from(agent.act(&x, false).to_device(Device::Cpu).flatten(0, -1))
-                .expect("f32 action")
-        };
-        let step = env.step(&act_space.unscale(&buffer_action))?;
+            // SB3 `_sample_action`: random before learning_starts (fresh runs only).
+            if num_timesteps < learning_starts
+                && opts.resume.is_none()
+                && !(hp.use_sde && hp.use_sde_at_warmup)
+            {
+                let a: Vec<f32> = act_space
+                    .low
+                    .iter()
+                    .zip(&act_space.high)
+                    .map(|(&lo, &hi)| rng.gen_range(lo..=hi))
+                    .collect();
+                act_space.scale(&a)
+            } else {
+                let x = Tensor::from_slice(&obs).view([1, od as i64]).to_device(opts.device);
+                Vec::<f32>::try_from(agent.act(&x, false).to_device(Device::Cpu).flatten(0, -1))
+                    .expect("f32 action")
+            }
+        });
+        let step = time(&mut phases.env_step, || env.step(&act_space.unscale(&buffer_action)))?;
         num_timesteps += 1;
-        buffer.add(&obs, &step.obs, &buffer_action, step.reward, step.terminated, num_timesteps - 1);
+        time(&mut phases.buffer_add, || {
+            buffer.add(&obs, &step.obs, &buffer_action, step.reward, step.terminated, num_timesteps - 1)
+        });
         ep_return += step.reward;
         ep_len += 1;
         progress.step = num_timesteps;
@@ -161,11 +175,12 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             cb.on_episode(&progress, ep_return, ep_len);
             monitor.episode(ep_return, ep_len, started.elapsed().as_secs_f64());
             if recorder.is_active() {
-                let _ = recorder.episode(num_timesteps, &EpisodeRecord { ret: ep_return, length: ep_len });
+                let record = EpisodeRecord { ret: ep_return, length: ep_len };
+                let _ = time(&mut phases.recording, || recorder.episode(num_timesteps, &record));
             }
             ep_return = 0.0;
             ep_len = 0;
-            obs = env.reset(None)?;
+            obs = time(&mut phases.env_step, || env.reset(None))?;
         } else {
             obs = step.obs;
         }
@@ -175,40 +190,55 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             && buffer.len() >= min_buffer
         {
             for _ in 0..hp.gradient_steps {
-                let batch = buffer.sample(hp.batch_size, &mut rng, opts.device);
-                progress.last_update = Some(agent.update(&batch));
+                let batch = time(&mut phases.sample, || buffer.sample(hp.batch_size, &mut rng, opts.device));
+                progress.last_update = Some(time(&mut phases.update, || agent.update(&batch)));
             }
             progress.updates = agent.n_updates();
             if record_every > 0 && progress.updates / record_every > recorded_block && recorder.is_active() {
                 recorded_block = progress.updates / record_every;
-                record_state(&mut recorder, agent.as_ref(), &progress, &buffer, &act_space);
+                time(&mut phases.recording, || {
+                    record_state(&mut recorder, agent.as_ref(), &progress, &buffer, &act_space)
+                });
             }
         }
-        let mut ctx =
-            PrototypeContext { buffer: &buffer, step: num_timesteps, episodes, episode_ended, rng: &mut rng };
-        let events = agent.manage_prototypes(&mut ctx);
-        for event in &events {
-            log_event(&events_path, event);
-            cb.on_agent_event(event);
-            if recorder.is_active() {
-                let _ = recorder.prototype_event(num_timesteps, event);
-                for c in event.changes() {
-                    recorder.source_state(num_timesteps, c.index, c.new_source_step, &c.new_source_state);
+        let events = time(&mut phases.prototypes, || {
+            let mut ctx = PrototypeContext {
+                buffer: &buffer,
+                step: num_timesteps,
+                episodes,
+                episode_ended,
+                rng: &mut rng,
+            };
+            let events = agent.manage_prototypes(&mut ctx);
+            for event in &events {
+                log_event(&events_path, event);
+                cb.on_agent_event(event);
+                if recorder.is_active() {
+                    let _ = recorder.prototype_event(num_timesteps, event);
+                    for c in event.changes() {
+                        recorder.source_state(num_timesteps, c.index, c.new_source_step, &c.new_source_state);
+                    }
                 }
             }
-        }
-        if !events.is_empty() && recorder.is_active() {
-            if let Some(p) = one_thread(|| agent.prototype_snapshot(&buffer, &act_space)) {
-                let _ = recorder.prototypes(num_timesteps, &p);
+            events
+        });
+        time(&mut phases.recording, || {
+            if !events.is_empty() && recorder.is_active() {
+                if let Some(p) = one_thread(|| agent.prototype_snapshot(&buffer, &act_space)) {
+                    let _ = recorder.prototypes(num_timesteps, &p);
+                }
             }
-        }
-        recorder.tick();
+            recorder.tick();
+        });
+        progress.phases = phases;
+        progress.phases.close(started.elapsed().as_secs_f64());
         cb.on_step(&progress);
 
         let checkpoint_due =
             opts.checkpoint_every > 0 && (run_step + 1).is_multiple_of(opts.checkpoint_every as u64);
         let eval_due = evaluator.as_ref().is_some_and(|e| e.due(num_timesteps));
         if checkpoint_due || eval_due {
+            let t = Instant::now();
             let trained = started.elapsed().as_secs_f64() - evaluator.as_ref().map_or(0.0, |e| e.seconds);
             let saved =
                 saver.save(agent.as_ref(), &buffer, num_timesteps, episodes, checkpoint_due, trained)?;
@@ -219,9 +249,11 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
                 evaluate_saved(ev, &saved, &mut recorder, cb, started.elapsed().as_secs_f64())?;
             }
             last_save = Some(saved);
+            phases.checkpoints_eval += t.elapsed().as_secs_f64();
         }
     }
     let run_seconds = started.elapsed().as_secs_f64();
+    phases.close(run_seconds);
     let loop_eval_seconds = evaluator.as_ref().map_or(0.0, |e| e.seconds);
     if recorder.is_active() {
         // The state the final checkpoint holds.
@@ -268,5 +300,6 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         best: evaluator.as_ref().and_then(|e| e.best.clone()),
         stopped_early,
         recordings,
+        phases,
     })
 }

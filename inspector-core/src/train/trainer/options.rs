@@ -1,5 +1,6 @@
 //! What a training run is asked for ([`TrainOptions`]), what it reports while it runs
-//! ([`TrainProgress`], [`TrainCallback`]) and what it returns ([`TrainSummary`]).
+//! ([`TrainProgress`], [`TrainCallback`]) and what it returns ([`TrainSummary`]), with the
+//! loop's time per phase ([`PhaseTimes`]).
 
 use crate::checkpoint::{Algo, Evaluation};
 use crate::eval::EvalResult;
@@ -9,6 +10,7 @@ use crate::train::agent::{AgentEvent, UpdateStats};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::sync::Arc;
+use std::time::Instant;
 use tch::Device;
 
 pub struct TrainOptions {
@@ -81,6 +83,82 @@ pub struct TrainProgress {
     pub last_episode_return: Option<f64>,
     pub updates: u64,
     pub last_update: Option<UpdateStats>,
+    /// The loop's time per phase so far (`total_loop` and `other` up to this step's callback),
+    /// so that a caller can take the difference over part of a run (e.g. after learning starts).
+    pub phases: PhaseTimes,
+}
+
+/// Seconds the training loop spent in each phase, so that the time outside the update is
+/// accounted for (`protosac-bench throughput` prints it per env step). `other` is what no
+/// phase covers: callbacks, monitor.csv, the loop's own bookkeeping.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct PhaseTimes {
+    /// Action selection: random warm-up actions or the policy, its tensor conversions included.
+    pub act: f64,
+    /// `env.step` and `env.reset`.
+    pub env_step: f64,
+    pub buffer_add: f64,
+    /// `buffer.sample` of the batches.
+    pub sample: f64,
+    /// `agent.update`.
+    pub update: f64,
+    /// `manage_prototypes`, with its events' logging and recording.
+    pub prototypes: f64,
+    /// Update statistics, episodes, prototype snapshots and the recorders' ticks.
+    pub recording: f64,
+    /// Checkpoints and evaluations written during the loop.
+    pub checkpoints_eval: f64,
+    /// The whole loop.
+    pub total_loop: f64,
+    /// `total_loop` less the phases above.
+    pub other: f64,
+}
+
+/// Runs `f`, adding its wall time to `slot` (a field of [`PhaseTimes`]; ~20 ns a call).
+pub(super) fn time<T>(slot: &mut f64, f: impl FnOnce() -> T) -> T {
+    let t = Instant::now();
+    let out = f();
+    *slot += t.elapsed().as_secs_f64();
+    out
+}
+
+impl PhaseTimes {
+    /// Sets `total_loop` (the loop's wall time so far) and `other` from it.
+    pub fn close(&mut self, total_loop: f64) {
+        self.total_loop = total_loop;
+        self.other = total_loop - self.phases().iter().map(|(_, s)| s).sum::<f64>();
+    }
+
+    /// The timed phases (not `total_loop` or `other`), by name.
+    pub fn phases(&self) -> [(&'static str, f64); 8] {
+        [
+            ("update", self.update),
+            ("act", self.act),
+            ("env_step", self.env_step),
+            ("buffer_add", self.buffer_add),
+            ("sample", self.sample),
+            ("prototypes", self.prototypes),
+            ("recording", self.recording),
+            ("checkpoints_eval", self.checkpoints_eval),
+        ]
+    }
+
+    /// Every field's time from `earlier` to `self` (both from the same run).
+    pub fn since(&self, earlier: &PhaseTimes) -> PhaseTimes {
+        let mut d = PhaseTimes {
+            act: self.act - earlier.act,
+            env_step: self.env_step - earlier.env_step,
+            buffer_add: self.buffer_add - earlier.buffer_add,
+            sample: self.sample - earlier.sample,
+            update: self.update - earlier.update,
+            prototypes: self.prototypes - earlier.prototypes,
+            recording: self.recording - earlier.recording,
+            checkpoints_eval: self.checkpoints_eval - earlier.checkpoints_eval,
+            ..PhaseTimes::default()
+        };
+        d.close(self.total_loop - earlier.total_loop);
+        d
+    }
 }
 
 pub trait TrainCallback {
@@ -119,6 +197,8 @@ pub struct TrainSummary {
     pub stopped_early: bool,
     /// The recordings written to the end (a sink that failed is not listed).
     pub recordings: Vec<String>,
+    /// The loop's time per phase (`total_loop` is `run_seconds`).
+    pub phases: PhaseTimes,
 }
 
 impl TrainSummary {

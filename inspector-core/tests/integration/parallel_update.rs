@@ -1,7 +1,8 @@
-//! The two-thread hand-differentiated SAC update (inspector-core
-//! `train/sac/parallel_update.rs`) against the autograd update: from the same weights, on the
-//! same batches, with the same noise, they must keep the same parameters, optimiser moments,
-//! α and losses; and one thread must give exactly what two give.
+//! The two-thread updates (inspector-core `train/two_thread.rs`, used by
+//! `train/sac/parallel_update.rs` and `train/protosac/parallel_update.rs`) against the autograd
+//! updates: from the same weights, on the same batches, with the same noise, they must keep the
+//! same parameters, optimiser moments, α and losses; and one thread must give exactly what two
+//! give.
 //! Parameters are compared by their change since the start, relative to the size of that
 //! change (a target network moves by only τ·(θ − θ̄) per step, far below the weights' own
 //! size), and both Adam moments after every step.
@@ -9,8 +10,8 @@
 
 use crate::common::torch_rng;
 use inspector_core::checkpoint::TensorMap;
-use inspector_core::hyperparams::SacHyperparams;
-use inspector_core::train::{ReplayBuffer, SacAgent};
+use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
+use inspector_core::train::{Agent, ProtoSacAgent, ReplayBuffer, SacAgent};
 use rand::{Rng, SeedableRng};
 use tch::{Device, Tensor};
 
@@ -28,11 +29,20 @@ fn buffer(obs_dim: usize, act_dim: usize, n: usize, rng: &mut impl Rng) -> Repla
 /// Element-wise |x − y| ≤ 1e-3·|y| + 1e-5·max|y| for both optimisers' moments (the first is a
 /// running mean of the gradients, the second of their squares), and equal step counts.
 fn assert_moments_close(a: &SacAgent, b: &SacAgent, step: i64) {
-    let moments = |agent: &SacAgent| -> Vec<(String, Tensor)> {
-        agent.state_dict().into_iter().filter(|(n, _)| n.starts_with("optimizer.")).collect()
+    // An actor and a critic optimiser, two moments and a step count each.
+    assert_state_moments_close(&a.state_dict(), &b.state_dict(), 6, step);
+}
+
+/// [`assert_moments_close`] on two state dicts with `count` optimiser tensors.
+fn assert_state_moments_close(a: &[(String, Tensor)], b: &[(String, Tensor)], count: usize, step: i64) {
+    let moments = |sd: &[(String, Tensor)]| -> Vec<(String, Tensor)> {
+        sd.iter()
+            .filter(|(n, _)| n.starts_with("optimizer."))
+            .map(|(n, t)| (n.clone(), t.shallow_clone()))
+            .collect()
     };
     let (ma, mb) = (moments(a), moments(b));
-    assert_eq!(ma.len(), 6, "an actor and a critic optimiser, two moments and a step count each");
+    assert_eq!(ma.len(), count, "optimiser tensors");
     for ((name, x), (_, y)) in ma.iter().zip(&mb) {
         if name.ends_with(".step") {
             assert!(x.equal(y), "step {step}: {name}");
@@ -206,4 +216,106 @@ fn tied_critics_share_the_actor_gradient() {
     assert!(get("critic.qf0.2.weight").equal(get("critic.qf1.2.weight")), "the critics stayed tied");
     let initial: Vec<(String, Tensor)> = agent(false).state_dict();
     assert_changes_close(&initial, &sd, &reference.state_dict(), 1e-3);
+}
+
+/// ProtoSAC's small test model: 6 prototypes in an 8-dim latent, 2 warm-up updates.
+fn proto_setup() -> (SacHyperparams, ProtoHyperparams) {
+    // τ = 0.1 and Polyak every second step, as for SAC above.
+    let hp = SacHyperparams {
+        net_arch: vec![64, 64],
+        batch_size: 32,
+        target_update_interval: 2,
+        tau: 0.1,
+        ..SacHyperparams::default()
+    };
+    let proto = ProtoHyperparams {
+        n_prototypes: 6,
+        encoder_arch: vec![32],
+        latent_dim: 8,
+        action_latent_dim: 4,
+        warmup_updates: 2,
+        ..ProtoHyperparams::default()
+    };
+    (hp, proto)
+}
+
+/// The checkpoint tensors that training moves (the prototypes' bookkeeping does not).
+fn trained_tensors(agent: &ProtoSacAgent) -> Vec<(String, Tensor)> {
+    agent
+        .state_dict(None)
+        .into_iter()
+        .filter(|(n, _)| !n.starts_with("actor.source_") && n != "actor.last_replacement_episodes")
+        .map(|(n, t)| (n, t.copy()))
+        .collect()
+}
+
+/// Through the warm-up (τ alone learns) into the actor phase, with the regularisers of eq. 16
+/// on and each one off: the two-thread update keeps what autograd computes.
+#[test]
+fn protosac_parallel_update_matches_autograd() {
+    let _torch = torch_rng();
+    let (hp, base) = proto_setup();
+    for (orth_loss, ent_loss) in [(true, true), (false, true), (true, false)] {
+        let proto = ProtoHyperparams { orth_loss, ent_loss, ..base.clone() };
+        let agent = |parallel: bool| {
+            tch::manual_seed(11);
+            let mut a = ProtoSacAgent::new(3, 2, &hp, &proto, None, Device::Cpu).unwrap();
+            a.set_parallel_update(parallel);
+            a
+        };
+        let (mut fast, mut reference) = (agent(true), agent(false));
+        assert!(fast.uses_parallel_update() && !reference.uses_parallel_update());
+        let initial = trained_tensors(&reference);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+        let rb = buffer(3, 2, 500, &mut rng);
+        for step in 0..6 {
+            let batch = rb.sample(32, &mut rng, Device::Cpu);
+            tch::manual_seed(100 + step);
+            let s_fast = fast.update(&batch);
+            tch::manual_seed(100 + step);
+            let s_ref = reference.update(&batch);
+            assert_eq!(s_fast.actor_updated, step >= 2, "step {step}: the warm-up gate");
+            assert_eq!(s_fast.actor_updated, s_ref.actor_updated);
+            for (name, x, y) in [
+                ("critic loss", s_fast.critic_loss, s_ref.critic_loss),
+                ("actor loss", s_fast.actor_loss, s_ref.actor_loss),
+                ("α", s_fast.ent_coef, s_ref.ent_coef),
+                ("entropy", s_fast.entropy, s_ref.entropy),
+                ("L_τ", s_fast.tau_loss.unwrap(), s_ref.tau_loss.unwrap()),
+                ("L_orth", s_fast.orth_loss.unwrap(), s_ref.orth_loss.unwrap()),
+                ("L_ent", s_fast.ent_loss.unwrap(), s_ref.ent_loss.unwrap()),
+            ] {
+                assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "step {step}: {name} {x} vs {y}");
+            }
+            // Actor, τ̃ and critic optimisers: two moments and a step count each.
+            assert_state_moments_close(&trained_tensors(&fast), &trained_tensors(&reference), 9, step);
+        }
+        let what = format!("orth {orth_loss}, ent {ent_loss}");
+        let (sd_fast, sd_ref) = (trained_tensors(&fast), trained_tensors(&reference));
+        assert!(sd_fast.iter().any(|(n, _)| n == "actor.tau_raw"), "{what}");
+        assert_changes_close(&initial, &sd_fast, &sd_ref, 1e-3);
+    }
+}
+
+#[test]
+fn protosac_one_thread_equals_two() {
+    let _torch = torch_rng();
+    let (hp, proto) = proto_setup();
+    let run = |threads: i32| {
+        // The update's pool takes its size from the torch setting when the agent is made.
+        tch::set_num_threads(threads);
+        tch::manual_seed(4);
+        let mut a = ProtoSacAgent::new(3, 1, &hp, &proto, None, Device::Cpu).unwrap();
+        assert!(a.uses_parallel_update());
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let rb = buffer(3, 1, 100, &mut rng);
+        tch::manual_seed(5);
+        for _ in 0..4 {
+            a.update(&rb.sample(32, &mut rng, Device::Cpu));
+        }
+        trained_tensors(&a)
+    };
+    for ((name, x), (_, y)) in run(1).iter().zip(&run(2)) {
+        assert!(x.equal(y), "{name} differs between one and two threads");
+    }
 }
