@@ -5,8 +5,10 @@
 //! Options follow `protosac`'s conventions (negative values, `--threads`, `--steps paper`,
 //! `--hp`) through the same code, `protosac_cli::cli::args` and `train::hyperparams`.
 
+mod anchor;
 mod bridge;
 mod serve;
+mod throughput;
 mod training;
 
 use clap::{Parser, Subcommand};
@@ -33,8 +35,9 @@ enum Which {
     /// Gymnasium bridge: Pendulum-v1 native vs bridged steps/s, cost per step vs one update,
     /// steps/s of the bridged paper envs.
     Bridge(bridge::BridgeBenchArgs),
-    /// Training throughput (1 gradient step per env step), each algo in turn.
-    Throughput(training::ThroughputArgs),
+    /// Training throughput (1 gradient step per env step) and where its time goes, then whole
+    /// `protosac train` processes against Stable-Baselines3 SAC, interleaved.
+    Throughput(throughput::ThroughputArgs),
     /// Learning results over seeds: train, then a deterministic evaluation per seed.
     Learn(training::LearnArgs),
     /// Training throughput with recording on (MCAP + Rerun) vs off, runs interleaved.
@@ -48,7 +51,7 @@ fn main() {
     let result = match cli.which {
         Which::Serve(a) => serve::run(a),
         Which::Bridge(a) => bridge::run(a),
-        Which::Throughput(a) => training::throughput(a),
+        Which::Throughput(a) => throughput::throughput(a, cli.threads.threads),
         Which::Learn(a) => training::learn(a),
         Which::Recording(a) => training::recording(a),
     };

@@ -1,9 +1,6 @@
-//! The training benchmarks of `protosac-bench`:
+//! The training benchmarks of `protosac-bench` (`throughput` is throughput.rs and anchor.rs)
+//! and what they share ([`Timer`], [`throughput_options`]):
 //!
-//! - `throughput`: env steps/s of training with one gradient step per env step (overall, and
-//!   the median of 200-step windows, which a busy moment on the machine moves less), plus the
-//!   time of one update and one action selection measured in isolation (for SAC also the
-//!   autograd update's time, beside the two-thread update it uses);
 //! - `learn`: trains several seeds and reports each one's 30-episode deterministic return;
 //! - `recording`: training throughput with recordings (MCAP + Rerun) on vs off.
 //!
@@ -11,31 +8,13 @@
 
 use anyhow::{Context, Result};
 use inspector_core::device::parse_device;
-use inspector_core::envs::make_env;
-use inspector_core::policy::cnn::ImageEncoderSpec;
 use inspector_core::record::RecordSpec;
-use inspector_core::train::{
-    make_agent, train, Agent, PrototypeContext, ReplayBuffer, SacAgent, TrainCallback, TrainOptions,
-    TrainProgress,
-};
+use inspector_core::train::trainer::PhaseTimes;
+use inspector_core::train::{train, TrainCallback, TrainOptions, TrainProgress};
 use protosac_cli::cli::args::Steps;
 use protosac_cli::cli::train::hyperparams;
-use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
 use std::time::Instant;
-
-#[derive(clap::Args)]
-pub struct ThroughputArgs {
-    #[arg(long, default_value = "Pendulum-v1")]
-    env: String,
-    #[arg(long, value_delimiter = ',', default_value = "sac,protosac")]
-    algo: Vec<String>,
-    /// Env steps timed after learning starts.
-    #[arg(long, default_value_t = 2000)]
-    steps: usize,
-    #[arg(long, default_value = "cpu")]
-    device: String,
-}
 
 #[derive(clap::Args)]
 pub struct LearnArgs {
@@ -93,23 +72,30 @@ pub struct RecordingArgs {
 
 /// Records when learning starts so throughput excludes the random warm-up.
 #[derive(Default)]
-struct Timer {
+pub(crate) struct Timer {
     learn_start: Option<(Instant, u64)>,
     end: Option<(Instant, u64)>,
     /// Env steps/s of each `TIMER_WINDOW` steps after learning starts.
-    window_rates: Vec<f64>,
+    pub window_rates: Vec<f64>,
     window_start: Option<(Instant, u64)>,
+    /// The loop's phase times when learning started and at the last step.
+    phases: [PhaseTimes; 2],
 }
 
 impl Timer {
     /// (time, run step) when learning started and at the last step.
-    fn learning_span(&self) -> Result<((Instant, u64), (Instant, u64))> {
+    pub fn learning_span(&self) -> Result<((Instant, u64), (Instant, u64))> {
         self.learn_start.zip(self.end).context("no update ran: --steps must be at least 1")
+    }
+
+    /// The loop's time per phase over the learning span.
+    pub fn learning_phases(&self) -> PhaseTimes {
+        self.phases[1].since(&self.phases[0])
     }
 }
 
 /// Steps per window of [`Timer::window_rates`].
-const TIMER_WINDOW: u64 = 200;
+pub(crate) const TIMER_WINDOW: u64 = 200;
 
 impl TrainCallback for Timer {
     fn on_step(&mut self, p: &TrainProgress) {
@@ -117,6 +103,7 @@ impl TrainCallback for Timer {
         if p.updates > 0 && self.learn_start.is_none() {
             self.learn_start = Some(now);
             self.window_start = Some(now);
+            self.phases[0] = p.phases;
         }
         if let Some((t0, s0)) = self.window_start {
             if now.1 - s0 >= TIMER_WINDOW {
@@ -125,11 +112,12 @@ impl TrainCallback for Timer {
             }
         }
         self.end = Some(now);
+        self.phases[1] = p.phases;
     }
 }
 
 /// The median of `v` (NaN when empty).
-fn median(mut v: Vec<f64>) -> f64 {
+pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     if v.is_empty() {
         return f64::NAN;
     }
@@ -167,97 +155,6 @@ pub(crate) fn throughput_options(
     let (hp, proto) = hyperparams(env_id, algo, None, &over)?;
     let steps = hp.learning_starts + steps;
     Ok(TrainOptions { steps, device, ..TrainOptions::new(env_id, algo, out, hp, proto) })
-}
-
-pub fn throughput(a: ThroughputArgs) -> Result<()> {
-    let ThroughputArgs { env, algo: algos, steps, device } = a;
-    let env_id = env.as_str();
-    let device = parse_device(&device)?;
-    let env = make_env(env_id)?;
-    let (od, ad) = (env.observation_space().dim(), env.action_space().dim());
-    println!(
-        "bench throughput: {env_id}, batch 256, net [256, 256], 1 gradient step per env step, device {device:?}, torch threads {}",
-        tch::get_num_threads()
-    );
-    let mut ms_per_step = Vec::new();
-    for algo in &algos {
-        let dir = tempdir()?;
-        let opts = throughput_options(env_id, algo, steps, device, dir.clone(), &[])?;
-        let mut timer = Timer::default();
-        train(&opts, &mut timer)?;
-        let _ = std::fs::remove_dir_all(&dir);
-        let ((t0, s0), (t1, s1)) = timer.learning_span()?;
-        let train_sps = (s1 - s0) as f64 / (t1 - t0).as_secs_f64();
-
-        // The same update and action selection in isolation, on a synthetic buffer.
-        let mut agent = make_agent(&opts, env.as_ref())?;
-        let mut rb = ReplayBuffer::new(10_000, od, ad);
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
-        for k in 0..10_000 {
-            let o: Vec<f32> = (0..od).map(|_| rng.gen_range(-1.0..1.0)).collect();
-            let a: Vec<f32> = (0..ad).map(|_| rng.gen_range(-1.0..1.0)).collect();
-            rb.add(&o, &o, &a, rng.gen_range(-10.0..0.0), false, k);
-        }
-        let mut ctx =
-            PrototypeContext { buffer: &rb, step: 0, episodes: 0, episode_ended: false, rng: &mut rng };
-        agent.manage_prototypes(&mut ctx);
-        // SAC: the same step through autograd too, for comparison with the two-thread update.
-        let mut autograd = match algo.as_str() {
-            "sac" if ImageEncoderSpec::of_env(env.as_ref()).is_none() => {
-                let mut sac = SacAgent::new(od as i64, ad as i64, &opts.hyperparams, None, device)?;
-                let parallel = sac.uses_parallel_update();
-                sac.set_parallel_update(false);
-                parallel.then_some(sac)
-            }
-            _ => None,
-        };
-        // Updates are timed in windows, the agents' windows interleaved so that both see the
-        // same load on the machine; each figure is the median window.
-        let (windows, per_window) = (10, 30);
-        let mut agents: Vec<&mut dyn Agent> = vec![agent.as_mut()];
-        if let Some(sac) = autograd.as_mut() {
-            agents.push(sac);
-        }
-        let mut times = vec![Vec::new(); agents.len()];
-        for a in agents.iter_mut() {
-            for _ in 0..20 {
-                a.update(&rb.sample(256, &mut rng, device));
-            }
-        }
-        for _ in 0..windows {
-            for (a, t_ms) in agents.iter_mut().zip(times.iter_mut()) {
-                let t = Instant::now();
-                for _ in 0..per_window {
-                    a.update(&rb.sample(256, &mut rng, device));
-                }
-                t_ms.push(t.elapsed().as_secs_f64() * 1e3 / per_window as f64);
-            }
-        }
-        let mut medians = times.into_iter().map(median);
-        let update_ms = medians.next().expect("one agent timed");
-        let autograd_ms = medians.next();
-        let obs = tch::Tensor::from_slice(&rb.observation(0)).view([1, od as i64]).to_device(device);
-        let t = Instant::now();
-        for _ in 0..2000 {
-            let _ = Vec::<f32>::try_from(agent.act(&obs, false).flatten(0, -1));
-        }
-        let act_us = t.elapsed().as_secs_f64() * 1e6 / 2000.0;
-        let autograd = autograd_ms.map(|ms| format!(", autograd {ms:.3} ms")).unwrap_or_default();
-        println!(
-            "  {algo:>8}: training {train_sps:6.1} env steps/s ({:.3} ms/step over {} steps; median of {}-step windows {:.1}) | one update {update_ms:.3} ms{autograd} (median of {windows}×{per_window}) | one action {act_us:.1} us",
-            1e3 / train_sps,
-            s1 - s0,
-            TIMER_WINDOW,
-            median(std::mem::take(&mut timer.window_rates)),
-        );
-        ms_per_step.push((algo.clone(), 1e3 / train_sps));
-    }
-    if let (Some((_, sac)), Some((_, proto))) =
-        (ms_per_step.iter().find(|(a, _)| a == "sac"), ms_per_step.iter().find(|(a, _)| a == "protosac"))
-    {
-        println!("  protosac / sac time per env step: {:.2}x", proto / sac);
-    }
-    Ok(())
 }
 
 pub fn learn(a: LearnArgs) -> Result<()> {
