@@ -13,7 +13,7 @@ DEMO_STEPS ?= 30000
 DEMO_SEED ?= 0
 DEMO_ADDR ?= 127.0.0.1:8080
 
-.PHONY: setup setup-test build demo test lint bench
+.PHONY: setup setup-test setup-bench build demo test lint bench
 
 setup:
 	@scripts/setup-venv.sh >/dev/null
@@ -21,6 +21,9 @@ setup:
 setup-test:
 	@scripts/setup-venv.sh --test >/dev/null
 	@scripts/setup-browser.sh
+
+setup-bench:
+	@scripts/setup-venv.sh --bench >/dev/null
 
 build: setup
 	$(CARGO) build --release
@@ -40,10 +43,11 @@ lint:
 
 # Learning results and speed (not part of the tests). About 2 h on 2 cores. The benchmarks are
 # their own binary, protosac-bench (crate bench/), which `build` builds with the workspace. The
-# last line is the paper's comparison (SAC, ProtoSAC, Shared-PW-Net; Tables 2, 3 and 5) on
+# first line measures against Stable-Baselines3 SAC in the same run (setup-bench installs it);
+# the last line is the paper's comparison (SAC, ProtoSAC, Shared-PW-Net; Tables 2, 3 and 5) on
 # Pendulum-v1.
-bench: build
-	./target/release/protosac-bench throughput --env Pendulum-v1 --algo sac,protosac --steps 2000
+bench: build setup-bench
+	./target/release/protosac-bench throughput --env Pendulum-v1 --algo sac,protosac --steps 2000 --whole sac=3000,protosac=8000 --repeats 3 --concurrent 2
 	./target/release/protosac-bench serve
 	./target/release/protosac-bench learn --env Pendulum-v1 --algo sac --seeds 0,1,2 --steps 20000 --episodes 30 --threshold -200
 	./target/release/protosac-bench learn --env Pendulum-v1 --algo protosac --seeds 0,1,2 --steps 30000 --episodes 30 --threshold -200

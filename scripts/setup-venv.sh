@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Creates (when missing) the versioned Python venv that holds the PyTorch that tch 0.26 links
 # against and the Gymnasium bridge's packages, plus (with --test) the Python tools the test
-# suite uses. Kept outside the work tree so fresh clones and CI reuse it.
+# suite uses, or (with --bench) the benchmarks' Stable-Baselines3 anchor. Kept outside the work
+# tree so fresh clones and CI reuse it.
 #
 # What gets installed comes from the packages' own declared requirements, never from a list
 # copied by hand: scripts/requirements/bridge.txt names `gymnasium[mujoco,box2d]==1.4.0` and
@@ -48,5 +49,13 @@ if [ "$want_extras" = "--test" ] && [ ! -f "$TEST_STAMP" ]; then
   echo "setup: installing test tools into $VENV ($(grep -v '^#' "$REQ/test.txt" | xargs))" >&2
   "$VENV/bin/pip" install --quiet -r "$REQ/test.txt" -c "$CONSTRAINTS"
   touch "$TEST_STAMP"
+fi
+# Stable-Baselines3, the anchor `protosac-bench throughput` measures against in the same run
+# (scripts/sb3_sac.py).
+BENCH_STAMP="$VENV/.protosac-bench-$(stamp "$REQ/bench.txt" "$CONSTRAINTS")"
+if [ "$want_extras" = "--bench" ] && [ ! -f "$BENCH_STAMP" ]; then
+  echo "setup: installing the benchmarks' anchor into $VENV ($(grep -v '^#' "$REQ/bench.txt" | xargs))" >&2
+  "$VENV/bin/pip" install --quiet -r "$REQ/bench.txt" -c "$CONSTRAINTS"
+  touch "$BENCH_STAMP"
 fi
 echo "$VENV"
