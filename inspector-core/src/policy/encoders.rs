@@ -53,6 +53,11 @@ impl StateEncoder {
         layernorm_tanh(&self.mlp.forward(&features(self.image.as_ref(), obs)))
     }
 
+    /// New handles to the same tensors (to move into another thread); `None` with a CNN.
+    pub fn handles(&self) -> Option<Self> {
+        self.image.is_none().then(|| Self { image: None, mlp: self.mlp.handles() })
+    }
+
     /// Every trainable tensor: the CNN's (if any), then the MLP's.
     pub fn parameters(&self) -> Vec<Tensor> {
         let mut v = self.image.as_ref().map(|e| e.parameters()).unwrap_or_default();
@@ -114,6 +119,11 @@ impl ActionEncoder {
 
     pub fn forward(&self, a: &Tensor) -> Tensor {
         self.layer.forward(a).relu()
+    }
+
+    /// New handles to the same tensors (to move into another thread).
+    pub fn handles(&self) -> Self {
+        Self { layer: self.layer.handles() }
     }
 
     pub fn spec(&self) -> LayerSpec {

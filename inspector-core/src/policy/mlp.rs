@@ -24,6 +24,11 @@ impl Linear {
     pub fn forward(&self, x: &Tensor) -> Tensor {
         x.linear(&self.weight, Some(&self.bias))
     }
+
+    /// New handles to the same tensors (to move into another thread).
+    pub fn handles(&self) -> Self {
+        Self { weight: self.weight.shallow_clone(), bias: self.bias.shallow_clone() }
+    }
 }
 
 /// Linear layers with ReLU between them (and after the last when `relu_last`), named
@@ -47,6 +52,11 @@ impl Mlp {
             })
             .collect();
         Self { layers, relu_last }
+    }
+
+    /// New handles to the same tensors (to move into another thread).
+    pub fn handles(&self) -> Self {
+        Self { layers: self.layers.iter().map(Linear::handles).collect(), relu_last: self.relu_last }
     }
 
     pub fn forward(&self, x: &Tensor) -> Tensor {

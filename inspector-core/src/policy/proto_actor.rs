@@ -66,6 +66,17 @@ impl ProtoActor {
         Self { prototypes, tau_raw, mu, log_sigma, sim_eps }
     }
 
+    /// New handles to the same tensors (to move into another thread).
+    pub fn handles(&self) -> Self {
+        Self {
+            prototypes: self.prototypes.shallow_clone(),
+            tau_raw: self.tau_raw.shallow_clone(),
+            mu: self.mu.shallow_clone(),
+            log_sigma: self.log_sigma.shallow_clone(),
+            sim_eps: self.sim_eps,
+        }
+    }
+
     pub fn n_prototypes(&self) -> i64 {
         self.prototypes.size()[0]
     }

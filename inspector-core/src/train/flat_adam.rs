@@ -130,18 +130,26 @@ impl FlatAdam {
     /// One Adam step, cut into `parts` contiguous slices of the buffer that can run on
     /// parallel threads: Adam is elementwise, so the slices are independent.
     pub fn step_in_parts(&mut self, g: &Tensor, parts: i64) -> Vec<AdamSlice> {
-        self.step += 1;
         let n = self.group.numel();
         let chunk = (n + parts - 1) / parts;
-        let slice = |t: &Tensor, lo: i64| t.detach().narrow(0, lo, chunk.min(n - lo));
-        (0..parts)
-            .map(|k| k * chunk)
-            .filter(|&lo| lo < n)
-            .map(|lo| AdamSlice {
-                param: slice(&self.group.flat, lo),
-                exp_avg: slice(&self.exp_avg, lo),
-                exp_avg_sq: slice(&self.exp_avg_sq, lo),
-                grad: slice(g, lo),
+        let ranges: Vec<_> =
+            (0..parts).map(|k| k * chunk).filter(|&lo| lo < n).map(|lo| lo..(lo + chunk).min(n)).collect();
+        self.step_in_ranges(g, &ranges)
+    }
+
+    /// One Adam step as slices over the given element ranges of the buffer, which must cover
+    /// it without overlap (for a caller that runs parts of the step at different times).
+    pub fn step_in_ranges(&mut self, g: &Tensor, ranges: &[std::ops::Range<i64>]) -> Vec<AdamSlice> {
+        debug_assert_eq!(ranges.iter().map(|r| r.end - r.start).sum::<i64>(), self.group.numel());
+        self.step += 1;
+        let slice = |t: &Tensor, r: &std::ops::Range<i64>| t.detach().narrow(0, r.start, r.end - r.start);
+        ranges
+            .iter()
+            .map(|r| AdamSlice {
+                param: slice(&self.group.flat, r),
+                exp_avg: slice(&self.exp_avg, r),
+                exp_avg_sq: slice(&self.exp_avg_sq, r),
+                grad: slice(g, r),
                 lr: self.lr,
                 step: self.step,
             })

@@ -9,9 +9,9 @@ use super::ProtoSacAgent;
 use crate::policy::critic::TwinCritic;
 use crate::train::agent::UpdateStats;
 use crate::train::bellman::soft_target;
-use crate::train::flat_adam::FlatParams;
+use crate::train::flat_adam::{AdamSlice, FlatParams};
 use crate::train::replay_buffer::Batch;
-use crate::train::two_thread::{run_in_parallel, TwinViews, UpdatePool};
+use crate::train::two_thread::{TwinViews, UpdatePool};
 use tch::{Device, Kind, Tensor};
 
 /// Views of the twin critics and the critic group's gradient buffer, built once.
@@ -63,42 +63,80 @@ impl ProtoSacAgent {
             "stale parameter views"
         );
         let actor_phase = self.actor_phase();
-        // 1. a ~ π(z) on the detached latent of s; z keeps its graph for the critic loss.
-        let z = self.critic.encoder.forward(&batch.obs);
-        let proto = self.actor.forward(&z.detach());
-        let (actions_pi, log_prob) = self.sample(&proto, &z);
+        let (b, act_dim) = (batch.obs.size()[0], self.act_dim);
+        let opts = (Kind::Float, self.device);
+        // ξ for a ~ π(s), then for a' ~ π(s'): `gradient_step` draws them in this order.
+        let noise_pi = Tensor::randn([b, act_dim], opts);
+        let noise_next = Tensor::randn([b, act_dim], opts);
+
+        // 1. a ~ π(z) on the detached latent of s, z = f_s(s) keeping its graph for the critic
+        // loss (autograd on: the first half of a `rayon::join` runs on this thread) | the
+        // Bellman target's inputs (eq. 4): a' ~ π(f_s(s')) and x' = [f̄_s(s'), f̄_a(a')].
+        // Handles to move into the threads (`ParallelUpdate::new` checked: no CNN).
+        let encoders = || self.critic.encoder.handles().expect("no CNN");
+        let (encoder, actor, obs) = (encoders(), self.actor.handles(), batch.obs.shallow_clone());
+        let (encoder2, actor2, next_obs) = (encoders(), self.actor.handles(), batch.next_obs.shallow_clone());
+        let target_encoder = self.critic_target.encoder.handles().expect("no CNN");
+        let target_fa = self.critic_target.action_encoder.handles();
+        let next_obs2 = batch.next_obs.shallow_clone();
+        let ((z, proto, actions_pi, log_prob), (x_next, next_log_prob)) = rayon::join(
+            move || {
+                let z = encoder.forward(&obs);
+                let proto = actor.forward(&z.detach());
+                let (actions, log_prob) = proto.dist().squash_with_log_prob(&noise_pi);
+                (z, proto, actions, log_prob)
+            },
+            move || {
+                tch::no_grad(|| {
+                    let next_z = encoder2.forward(&next_obs);
+                    let (next_actions, next_log_prob) =
+                        actor2.forward(&next_z).dist().squash_with_log_prob(&noise_next);
+                    let next_zt = target_encoder.forward(&next_obs2);
+                    let next_fa = target_fa.forward(&next_actions);
+                    (Tensor::cat(&[next_zt, next_fa], 1), next_log_prob)
+                })
+            },
+        );
 
         // 2. α, read before its update (see `gradient_step`).
         let ent_coef = self.entropy.value();
         let mean_log_prob = log_prob.detach().mean(Kind::Float).double_value(&[]);
         let ent_coef_loss = self.entropy.update(mean_log_prob);
 
-        // 3. Soft Bellman target (eq. 4): online f_s for π(s'), target f_s for Q̄, the target
-        // critics one on each thread.
-        let target_q = tch::no_grad(|| {
-            let next_z = self.critic.encoder.forward(&batch.next_obs);
-            let (next_actions, next_log_prob) = self.sample(&self.actor.forward(&next_z), &next_z);
-            let next_zt = self.critic_target.encoder.forward(&batch.next_obs);
-            let x_next = Tensor::cat(&[next_zt, self.critic_target.action_encoder.forward(&next_actions)], 1);
-            let next_q = p.twins.target_min_q(x_next);
-            soft_target(&batch.rewards, &batch.dones, self.hp.gamma, &next_q, &next_log_prob, ent_coef)
-        });
+        // 3. y = r + γ(1 − d)(min_i Q̄_i(x') − α log π(a'|s')), the target critics one on each
+        // thread.
+        let next_q = p.twins.target_min_q(x_next);
+        let target_q =
+            soft_target(&batch.rewards, &batch.dones, self.hp.gamma, &next_q, &next_log_prob, ent_coef);
 
         // 4. Critic loss (eq. 5): the twin MLP by hand gives its gradients and ∂L_Q/∂x for
         // x = [z, f_a(a)]; autograd carries ∂L_Q/∂x back into f_s and f_a ((x · g).sum() has
-        // that gradient). Then one Adam step over the whole group, in two halves.
+        // that gradient) and Adam steps f_s and f_a on this thread, while the other thread runs
+        // Adam on the twin MLP's part of the group.
         let x = Tensor::cat(&[&z, &self.critic.action_encoder.forward(&batch.actions)], 1);
         let (critic_loss, g_x) = p.twins.critic_step(x.detach(), target_q, true);
-        let g_x = g_x.expect("input gradient requested");
+        let surrogate = (&x * g_x.expect("input gradient requested")).sum(Kind::Float);
         let encoders: Vec<Tensor> =
             self.critic_opt.group.params[..p.n_encoders].iter().map(|t| t.shallow_clone()).collect();
-        let grads = Tensor::run_backward(&[(&x * &g_x).sum(Kind::Float)], &encoders, false, false);
-        tch::no_grad(|| {
-            for (view, g) in p.critic_grads.params[..p.n_encoders].iter().zip(&grads) {
-                view.shallow_clone().copy_(g);
-            }
-        });
-        run_in_parallel(self.critic_opt.step_in_parts(&p.critic_grads.flat, 2));
+        let n_front: i64 = encoders.iter().map(|t| t.numel() as i64).sum();
+        let n = self.critic_opt.group.numel();
+        let mut parts = self.critic_opt.step_in_ranges(&p.critic_grads.flat, &[0..n_front, n_front..n]);
+        let (twin_mlp, front) = (parts.pop(), parts.pop());
+        let front_grads: Vec<Tensor> =
+            p.critic_grads.params[..p.n_encoders].iter().map(|t| t.shallow_clone()).collect();
+        rayon::join(
+            move || {
+                // Backward needs no grad mode; the graph was built above.
+                let grads = Tensor::run_backward(&[&surrogate], &encoders, false, false);
+                tch::no_grad(|| {
+                    for (view, g) in front_grads.iter().zip(&grads) {
+                        view.shallow_clone().copy_(g);
+                    }
+                    front.map(AdamSlice::run);
+                })
+            },
+            move || twin_mlp.map(AdamSlice::run),
+        );
 
         // 5. The actor's step (eq. 16) through the updated critics: the twin MLP by hand gives
         // g = ∂(−mean min_i Q_i)/∂f_a(a_π), and (f_a(a_π) · g).sum() carries it through f_a
