@@ -9,7 +9,7 @@ use super::ProtoSacAgent;
 use crate::policy::critic::TwinCritic;
 use crate::train::agent::UpdateStats;
 use crate::train::bellman::soft_target;
-use crate::train::flat_adam::{AdamSlice, FlatParams};
+use crate::train::flat_adam::FlatParams;
 use crate::train::replay_buffer::Batch;
 use crate::train::two_thread::{TwinViews, UpdatePool};
 use tch::{Device, Kind, Tensor};
@@ -120,8 +120,9 @@ impl ProtoSacAgent {
             self.critic_opt.group.params[..p.n_encoders].iter().map(|t| t.shallow_clone()).collect();
         let n_front: i64 = encoders.iter().map(|t| t.numel() as i64).sum();
         let n = self.critic_opt.group.numel();
-        let mut parts = self.critic_opt.step_in_ranges(&p.critic_grads.flat, &[0..n_front, n_front..n]);
-        let (twin_mlp, front) = (parts.pop(), parts.pop());
+        let mut parts =
+            self.critic_opt.step_in_ranges(&p.critic_grads.flat, &[0..n_front, n_front..n]).into_iter();
+        let (front, twin_mlp) = (parts.next().expect("two ranges"), parts.next().expect("two ranges"));
         let front_grads: Vec<Tensor> =
             p.critic_grads.params[..p.n_encoders].iter().map(|t| t.shallow_clone()).collect();
         rayon::join(
@@ -132,10 +133,10 @@ impl ProtoSacAgent {
                     for (view, g) in front_grads.iter().zip(&grads) {
                         view.shallow_clone().copy_(g);
                     }
-                    front.map(AdamSlice::run);
+                    front.run();
                 })
             },
-            move || twin_mlp.map(AdamSlice::run),
+            move || twin_mlp.run(),
         );
 
         // 5. The actor's step (eq. 16) through the updated critics: the twin MLP by hand gives

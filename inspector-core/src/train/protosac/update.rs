@@ -63,8 +63,8 @@ impl ProtoSacAgent {
         stats
     }
 
-    /// 6. Counts the update; every `target_update_interval` updates the targets move by
-    /// Polyak averaging (SB3 `polyak_update`).
+    /// Step 6: counts the update; every `target_update_interval` updates the targets move
+    /// by Polyak averaging (SB3 `polyak_update`).
     pub(super) fn count_update_and_polyak(&mut self) {
         self.n_updates += 1;
         if self.n_updates.is_multiple_of(self.hp.target_update_interval as u64) {
