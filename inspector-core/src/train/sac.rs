@@ -209,7 +209,7 @@ impl SacAgent {
             out.extend(c.state_dict("critic.features_extractor"));
             out.extend(t.state_dict("critic_target.features_extractor"));
         }
-        out.push(("log_ent_coef".into(), Tensor::from_slice(&[self.ent_coef().ln() as f32])));
+        out.extend(self.entropy.state_dict());
         out.extend(self.actor_opt.state_dict("optimizer.actor"));
         out.extend(self.critic_opt.state_dict("optimizer.critic"));
         out
@@ -226,7 +226,7 @@ impl SacAgent {
         }
         self.actor_opt.load_state_dict(t, "optimizer.actor")?;
         self.critic_opt.load_state_dict(t, "optimizer.critic")?;
-        self.entropy.set_log_alpha(t.get("log_ent_coef")?.double_value(&[0]));
+        self.entropy.load_state_dict(t)?;
         Ok(())
     }
 }

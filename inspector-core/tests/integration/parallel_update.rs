@@ -29,8 +29,8 @@ fn buffer(obs_dim: usize, act_dim: usize, n: usize, rng: &mut impl Rng) -> Repla
 /// Element-wise |x − y| ≤ 1e-3·|y| + 1e-5·max|y| for both optimisers' moments (the first is a
 /// running mean of the gradients, the second of their squares), and equal step counts.
 fn assert_moments_close(a: &SacAgent, b: &SacAgent, step: i64) {
-    // An actor and a critic optimiser, two moments and a step count each.
-    assert_state_moments_close(&a.state_dict(), &b.state_dict(), 6, step);
+    // The actor's, the critic's and log α's optimisers, two moments and a step count each.
+    assert_state_moments_close(&a.state_dict(), &b.state_dict(), 9, step);
 }
 
 /// [`assert_moments_close`] on two state dicts with `count` optimiser tensors.
@@ -146,12 +146,9 @@ fn parallel_update_matches_autograd() {
     fast.update(&batch);
     tch::manual_seed(7);
     resumed.update(&batch);
+    // Checkpoints hold log α and its Adam moments exactly too (float32, as SB3's).
     for ((name, x), (_, y)) in fast.state_dict().iter().zip(&resumed.state_dict()) {
-        // log α's own Adam moments are not in checkpoints (docs/checkpoint-format.md), so its
-        // next step differs; this step still used the same α.
-        if name != "log_ent_coef" {
-            assert!(x.equal(y), "{name}: a resumed agent diverges");
-        }
+        assert!(x.equal(y), "{name}: a resumed agent diverges");
     }
 }
 
@@ -287,8 +284,8 @@ fn protosac_parallel_update_matches_autograd() {
             ] {
                 assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "step {step}: {name} {x} vs {y}");
             }
-            // Actor, τ̃ and critic optimisers: two moments and a step count each.
-            assert_state_moments_close(&trained_tensors(&fast), &trained_tensors(&reference), 9, step);
+            // Actor, τ̃, critic and log α optimisers: two moments and a step count each.
+            assert_state_moments_close(&trained_tensors(&fast), &trained_tensors(&reference), 12, step);
         }
         let what = format!("orth {orth_loss}, ent {ent_loss}");
         let (sd_fast, sd_ref) = (trained_tensors(&fast), trained_tensors(&reference));

@@ -378,9 +378,8 @@ fn drive(
 /// the uninterrupted one, replacement schedule included (`last_replacement_episodes` is in the
 /// file). Episodes of 20 steps, replacement every 2: at episode 2 (step 39), the checkpoint at
 /// step 50, the next replacement at episode 4 (step 79), not at the first episode end after
-/// the resume. With a fixed α the whole state stays bit for bit equal; with a learned α the
-/// checkpoint holds log α as f32 (the agent keeps f64) and not its Adam moments, so from the
-/// first α step on the numbers drift apart by rounding, and only the schedule must agree.
+/// the resume. With a fixed α and with a learned one (the checkpoint holds log α and its Adam
+/// moments exactly) the whole state and the event log stay bit for bit equal.
 #[test]
 fn resumed_protosac_continues_as_the_uninterrupted_run() {
     let _torch = torch_rng();
@@ -427,15 +426,12 @@ fn resumed_protosac_continues_as_the_uninterrupted_run() {
         let replaced_at: Vec<&String> =
             whole_log.iter().filter(|l| l.contains("prototypes_replaced")).collect();
         assert!(replaced_at.len() == 2 && replaced_at[1].starts_with("step 79:"), "{whole_log:#?}");
-        if fixed_alpha {
-            assert_eq!(log, whole_log, "the resumed run logs other prototype events");
-            let (a, b) = (whole.state_dict(None), resumed.state_dict(None));
-            assert_eq!(a.len(), b.len());
-            for ((name, x), (_, y)) in a.iter().zip(&b) {
-                assert!(x.equal(y), "{name} differs from the uninterrupted run's");
-            }
-        } else {
-            assert_eq!(kinds_and_steps(&log), kinds_and_steps(&whole_log), "the replacement schedule");
+        assert_eq!(kinds_and_steps(&log), kinds_and_steps(&whole_log), "the replacement schedule");
+        assert_eq!(log, whole_log, "the resumed run logs other prototype events (fixed α: {fixed_alpha})");
+        let (a, b) = (whole.state_dict(None), resumed.state_dict(None));
+        assert_eq!(a.len(), b.len());
+        for ((name, x), (_, y)) in a.iter().zip(&b) {
+            assert!(x.equal(y), "{name} differs from the uninterrupted run's (fixed α: {fixed_alpha})");
         }
     }
 }

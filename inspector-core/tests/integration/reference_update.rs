@@ -87,7 +87,7 @@ fn batch(seed: u64, noise_seed: i64) -> (Batch, Named) {
 }
 
 /// θ₀: `state` with the targets of `other` (another seed's networks) and the Adam state of the
-/// module doc.
+/// module doc (log α's excepted: fresh, as the reference's).
 fn crafted(state: Named, other: &Named) -> Named {
     state
         .into_iter()
@@ -96,6 +96,9 @@ fn crafted(state: Named, other: &Named) -> Named {
             let steps = |g: &str| ADAM_STEPS.iter().find(|(n, _)| *n == g).map(|s| s.1).expect("group");
             let v = if k.starts_with("critic_target.") {
                 other[&k].copy()
+            } else if k.starts_with("optimizer.ent_coef.") {
+                // log α's Adam starts fresh, as the reference's own does.
+                v
             } else if k.ends_with(".exp_avg") {
                 v.zeros_like()
             } else if k.ends_with(".exp_avg_sq") {

@@ -15,7 +15,7 @@ impl ProtoSacAgent {
         out.extend(self.critic.state_dict("critic"));
         out.extend(self.critic_target.encoder.state_dict("critic_target.encoder"));
         out.extend(self.critic_target.state_dict("critic_target"));
-        out.push(("log_ent_coef".into(), Tensor::from_slice(&[self.entropy.value().ln() as f32])));
+        out.extend(self.entropy.state_dict());
         if let Some((log_std, _)) = &self.sde {
             out.push(("actor.sde_log_std".into(), log_std.detach().copy()));
         }
@@ -55,7 +55,7 @@ impl ProtoSacAgent {
         self.tau_opt.load_state_dict(t, "optimizer.tau")?;
         self.critic_opt.load_state_dict(t, "optimizer.critic")?;
         self.critic_target.load_state_dict(t, "critic_target")?;
-        self.entropy.set_log_alpha(t.get("log_ent_coef")?.double_value(&[0]));
+        self.entropy.load_state_dict(t)?;
         if let Some((log_std, _)) = &mut self.sde {
             t.copy_into("actor.sde_log_std", log_std)?;
         }
