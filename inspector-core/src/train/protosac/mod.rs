@@ -21,6 +21,7 @@ use crate::error::Result;
 use crate::explain::model::Activation;
 use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
 use crate::policy::cnn::ImageEncoderSpec;
+use crate::policy::encoders::StateEncoder;
 use crate::policy::gsde::NoiseMatrix;
 use crate::policy::proto_actor::{ProtoActor, ProtoOutput};
 use critic::ProtoCritic;
@@ -174,6 +175,15 @@ impl ProtoSacAgent {
     }
 }
 
+/// Step 1 of both updates: z = f_s(s), keeping its graph for the critic loss (eq. 5 trains
+/// f_s), and the ProtoActor (eq. 8–11) on z detached, so that no actor loss reaches f_s
+/// (docs/protosac.md, "How the encoder is trained").
+fn policy_on_latent(encoder: &StateEncoder, actor: &ProtoActor, obs: &Tensor) -> (Tensor, ProtoOutput) {
+    let z = encoder.forward(obs);
+    let proto = actor.forward(&z.detach());
+    (z, proto)
+}
+
 impl Agent for ProtoSacAgent {
     fn algo(&self) -> Algo {
         Algo::ProtoSac
@@ -252,5 +262,36 @@ impl Agent for ProtoSacAgent {
 
     fn load_state_dict(&mut self, t: &TensorMap) -> Result<()> {
         self.load_tensors(t)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::hyperparams::{ProtoHyperparams, SacHyperparams};
+    use tch::Kind;
+
+    /// The actor's view of the latent is detached: what the actor's losses are made of (the
+    /// mixture's mean, std and weights) has no path to f_s's parameters, while z itself does
+    /// (the critic loss trains f_s through it). The updates never ask autograd for f_s's
+    /// gradient from the actor's loss, so without the detach every parameter would still come
+    /// out the same; this checks the graph itself.
+    #[test]
+    fn the_actor_sees_the_latent_detached() {
+        let hp = SacHyperparams { net_arch: vec![16], ..SacHyperparams::default() };
+        let proto =
+            ProtoHyperparams { n_prototypes: 4, encoder_arch: vec![8], latent_dim: 4, ..Default::default() };
+        let agent = ProtoSacAgent::new(3, 1, &hp, &proto, None, Device::Cpu).unwrap();
+        let obs = Tensor::randn([5, 3], (Kind::Float, Device::Cpu));
+        let (z, out) = policy_on_latent(&agent.critic.encoder, &agent.actor, &obs);
+        let actor_side = out.mean.sum(Kind::Float) + out.std.sum(Kind::Float) + out.weights.sum(Kind::Float);
+        let encoder = agent.critic.encoder.parameters();
+        let from_actor = Tensor::run_backward(&[&actor_side], &encoder, true, false);
+        assert!(from_actor.iter().all(|g| !g.defined()), "the actor's outputs reach f_s");
+        let actor_params = [agent.actor.prototypes.shallow_clone(), agent.actor.mu.shallow_clone()];
+        let to_actor = Tensor::run_backward(&[&actor_side], &actor_params, false, false);
+        assert!(to_actor.iter().all(Tensor::defined), "the actor's own parameters get gradients");
+        let from_z = Tensor::run_backward(&[z.sum(Kind::Float)], &encoder, false, false);
+        assert!(from_z.iter().all(Tensor::defined), "z keeps f_s's graph for the critic loss");
     }
 }

@@ -5,7 +5,7 @@
 //! `ProtoSacAgent::gradient_step` (a test holds them equal); vector observations on the CPU
 //! without gSDE.
 
-use super::ProtoSacAgent;
+use super::{policy_on_latent, ProtoSacAgent};
 use crate::policy::critic::TwinCritic;
 use crate::train::agent::UpdateStats;
 use crate::train::bellman::soft_target;
@@ -81,8 +81,7 @@ impl ProtoSacAgent {
         let next_obs2 = batch.next_obs.shallow_clone();
         let ((z, proto, actions_pi, log_prob), (x_next, next_log_prob)) = rayon::join(
             move || {
-                let z = encoder.forward(&obs);
-                let proto = actor.forward(&z.detach());
+                let (z, proto) = policy_on_latent(&encoder, &actor, &obs);
                 let (actions, log_prob) = proto.dist().squash_with_log_prob(&noise_pi);
                 (z, proto, actions, log_prob)
             },

@@ -3,7 +3,7 @@
 //! L = L_π + α L_ent + γ L_orth + γ L_τ (eq. 6, 13–16) and the Polyak targets. During the
 //! critic-only warm-up (Korenkevych et al. 2024) only τ learns from L.
 
-use super::ProtoSacAgent;
+use super::{policy_on_latent, ProtoSacAgent};
 use crate::policy::proto_actor::{ProtoActor, ProtoOutput};
 use crate::train::agent::{Agent, UpdateStats};
 use crate::train::bellman::{critic_loss, soft_target};
@@ -16,8 +16,7 @@ impl ProtoSacAgent {
         let actor_phase = self.actor_phase();
         // 1. a ~ π(z) on the detached latent of s (gSDE: a new noise matrix per step, as SB3).
         self.reset_noise();
-        let z = self.critic.encoder.forward(&batch.obs);
-        let proto = self.actor.forward(&z.detach());
+        let (z, proto) = policy_on_latent(&self.critic.encoder, &self.actor, &batch.obs);
         let (actions_pi, log_prob) = self.sample(&proto, &z);
 
         // 2. α, read before its update. It learns during the warm-up too (as SB3's loop would
