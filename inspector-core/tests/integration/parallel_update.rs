@@ -11,7 +11,7 @@
 use crate::common::torch_rng;
 use inspector_core::checkpoint::TensorMap;
 use inspector_core::hyperparams::{ProtoHyperparams, SacHyperparams};
-use inspector_core::train::{Agent, ProtoSacAgent, ReplayBuffer, SacAgent};
+use inspector_core::train::{Agent, ProtoSacAgent, ReplayBuffer, SacAgent, UpdateStats};
 use rand::{Rng, SeedableRng};
 use tch::{Device, Tensor};
 
@@ -31,6 +31,30 @@ fn buffer(obs_dim: usize, act_dim: usize, n: usize, rng: &mut impl Rng) -> Repla
 fn assert_moments_close(a: &SacAgent, b: &SacAgent, step: i64) {
     // The actor's, the critic's and log α's optimisers, two moments and a step count each.
     assert_state_moments_close(&a.state_dict(), &b.state_dict(), 9, step);
+}
+
+/// The two updates' losses and coefficients agree to 1e-4 (relative): SAC's, and ProtoSAC's
+/// L_τ, L_orth, L_ent where both report them.
+fn assert_stats_close(fast: &UpdateStats, reference: &UpdateStats, step: i64) {
+    let mut pairs = vec![
+        ("critic loss", fast.critic_loss, reference.critic_loss),
+        ("actor loss", fast.actor_loss, reference.actor_loss),
+        ("α", fast.ent_coef, reference.ent_coef),
+        ("entropy", fast.entropy, reference.entropy),
+    ];
+    for (name, x, y) in [
+        ("L_τ", fast.tau_loss, reference.tau_loss),
+        ("L_orth", fast.orth_loss, reference.orth_loss),
+        ("L_ent", fast.ent_loss, reference.ent_loss),
+    ] {
+        assert_eq!(x.is_some(), y.is_some(), "step {step}: {name} reported by one update only");
+        if let (Some(x), Some(y)) = (x, y) {
+            pairs.push((name, x, y));
+        }
+    }
+    for (name, x, y) in pairs {
+        assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "step {step}: {name} {x} vs {y}");
+    }
 }
 
 /// [`assert_moments_close`] on two state dicts with `count` optimiser tensors.
@@ -105,14 +129,7 @@ fn parallel_update_matches_autograd() {
         let s_fast = fast.update(&batch);
         tch::manual_seed(100 + step);
         let s_ref = reference.update(&batch);
-        for (name, x, y) in [
-            ("critic loss", s_fast.critic_loss, s_ref.critic_loss),
-            ("actor loss", s_fast.actor_loss, s_ref.actor_loss),
-            ("α", s_fast.ent_coef, s_ref.ent_coef),
-            ("entropy", s_fast.entropy, s_ref.entropy),
-        ] {
-            assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "step {step}: {name} {x} vs {y}");
-        }
+        assert_stats_close(&s_fast, &s_ref, step);
         // The moments are the gradients' running means, compared element by element after
         // every step (Adam's normalised steps would hide a wrong scale).
         assert_moments_close(&fast, &reference, step);
@@ -273,17 +290,8 @@ fn protosac_parallel_update_matches_autograd() {
             let s_ref = reference.update(&batch);
             assert_eq!(s_fast.actor_updated, step >= 2, "step {step}: the warm-up gate");
             assert_eq!(s_fast.actor_updated, s_ref.actor_updated);
-            for (name, x, y) in [
-                ("critic loss", s_fast.critic_loss, s_ref.critic_loss),
-                ("actor loss", s_fast.actor_loss, s_ref.actor_loss),
-                ("α", s_fast.ent_coef, s_ref.ent_coef),
-                ("entropy", s_fast.entropy, s_ref.entropy),
-                ("L_τ", s_fast.tau_loss.unwrap(), s_ref.tau_loss.unwrap()),
-                ("L_orth", s_fast.orth_loss.unwrap(), s_ref.orth_loss.unwrap()),
-                ("L_ent", s_fast.ent_loss.unwrap(), s_ref.ent_loss.unwrap()),
-            ] {
-                assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "step {step}: {name} {x} vs {y}");
-            }
+            assert!(s_fast.tau_loss.is_some() && s_ref.tau_loss.is_some(), "step {step}: ProtoSAC's losses");
+            assert_stats_close(&s_fast, &s_ref, step);
             // Actor, τ̃, critic and log α optimisers: two moments and a step count each.
             assert_state_moments_close(&trained_tensors(&fast), &trained_tensors(&reference), 12, step);
         }

@@ -22,6 +22,8 @@ pub(super) struct ParallelUpdate {
     /// The critic group's parameters before the twin MLP's: f_s's and f_a's, whose gradients
     /// autograd computes from ∂L_Q/∂[z, f_a(a)].
     n_encoders: usize,
+    /// The group's elements: f_s's and f_a's, then the twin MLP's (Adam runs them apart).
+    ranges: [std::ops::Range<i64>; 2],
 }
 
 impl ParallelUpdate {
@@ -40,7 +42,9 @@ impl ParallelUpdate {
             targets: [agent.critic_target.q.member(0), agent.critic_target.q.member(1)],
             grads: [TwinCritic::member_of(gw, gb, 0), TwinCritic::member_of(gw, gb, 1)],
         };
-        Some(Self { pool: UpdatePool::new(), twins, critic_grads, n_encoders })
+        let n_front: i64 = critic_grads.params[..n_encoders].iter().map(|t| t.numel() as i64).sum();
+        let ranges = [0..n_front, n_front..critic_grads.numel()];
+        Some(Self { pool: UpdatePool::new(), twins, critic_grads, n_encoders, ranges })
     }
 }
 
@@ -73,9 +77,10 @@ impl ProtoSacAgent {
         // loss (autograd on: the first half of a `rayon::join` runs on this thread) | the
         // Bellman target's inputs (eq. 4): a' ~ π(f_s(s')) and x' = [f̄_s(s'), f̄_a(a')].
         // Handles to move into the threads (`ParallelUpdate::new` checked: no CNN).
-        let encoders = || self.critic.encoder.handles().expect("no CNN");
-        let (encoder, actor, obs) = (encoders(), self.actor.handles(), batch.obs.shallow_clone());
-        let (encoder2, actor2, next_obs) = (encoders(), self.actor.handles(), batch.next_obs.shallow_clone());
+        let state_encoder = || self.critic.encoder.handles().expect("no CNN");
+        let (encoder, actor, obs) = (state_encoder(), self.actor.handles(), batch.obs.shallow_clone());
+        let (encoder2, actor2, next_obs) =
+            (state_encoder(), self.actor.handles(), batch.next_obs.shallow_clone());
         let target_encoder = self.critic_target.encoder.handles().expect("no CNN");
         let target_fa = self.critic_target.action_encoder.handles();
         let next_obs2 = batch.next_obs.shallow_clone();
@@ -117,10 +122,7 @@ impl ProtoSacAgent {
         let surrogate = (&x * g_x.expect("input gradient requested")).sum(Kind::Float);
         let encoders: Vec<Tensor> =
             self.critic_opt.group.params[..p.n_encoders].iter().map(|t| t.shallow_clone()).collect();
-        let n_front: i64 = encoders.iter().map(|t| t.numel() as i64).sum();
-        let n = self.critic_opt.group.numel();
-        let mut parts =
-            self.critic_opt.step_in_ranges(&p.critic_grads.flat, &[0..n_front, n_front..n]).into_iter();
+        let mut parts = self.critic_opt.step_in_ranges(&p.critic_grads.flat, &p.ranges).into_iter();
         let (front, twin_mlp) = (parts.next().expect("two ranges"), parts.next().expect("two ranges"));
         let front_grads: Vec<Tensor> =
             p.critic_grads.params[..p.n_encoders].iter().map(|t| t.shallow_clone()).collect();

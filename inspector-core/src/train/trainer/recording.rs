@@ -59,12 +59,6 @@ pub(super) fn record_state(
 /// OpenMP threads on a busy machine, each parallel region can wait a whole scheduler slice for
 /// its worker (the measurement: docs/training-speed.md, "Recording work on one thread").
 pub(super) fn one_thread<T>(f: impl FnOnce() -> T) -> T {
-    let threads = tch::get_num_threads();
-    if threads <= 1 {
-        return f();
-    }
-    tch::set_num_threads(1);
-    let out = f();
-    tch::set_num_threads(threads);
-    out
+    let _one = crate::runtime::OneTorchThread::new();
+    f()
 }
