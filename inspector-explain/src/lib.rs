@@ -12,7 +12,8 @@
 //! - [`fidelity`]: the paper's metric (Table 3) and the checks beyond it; [`pruning`]: the
 //!   pruning sweep (Figure 5);
 //! - [`gallery`]: prototype listings with source states, drift and images; [`plots`]: SVGs;
-//! - [`report`]: batch fidelity reports (`protosac report`, `protosac reproduce`).
+//! - [`report`]: batch fidelity reports (`protosac report`, `protosac reproduce`);
+//! - [`sweep`]: `sweep.json`, the schema of a `protosac sweep` directory.
 
 pub mod breakdown;
 pub mod breakdown_json;
@@ -29,6 +30,7 @@ pub mod model_id;
 pub mod plots;
 pub mod pruning;
 pub mod report;
+pub mod sweep;
 
 pub use breakdown::{explain, Explanation};
 pub use config::{Algo, CheckpointConfig};
