@@ -12,6 +12,7 @@ pub mod openapi;
 pub mod params;
 pub mod registry;
 pub mod routes;
+pub mod sweeps;
 
 use axum::extract::DefaultBodyLimit;
 use axum::middleware;
@@ -64,6 +65,7 @@ pub const ROUTES: &[&str] = &[
     "/openapi.json",
     "/explain",
     "/api/models",
+    "/api/sweeps",
     "/api/models/{id}",
     "/api/models/{id}/prototypes",
     "/api/models/{id}/prototypes/{i}/state.png",
@@ -91,7 +93,7 @@ impl AppState {
 
 /// The application: routes, then (inside out) route tagging, auth, limits, timeout, metrics.
 pub fn app(state: AppState) -> Router {
-    use routes::{explain, models, ops, runs};
+    use routes::{explain, models, ops, runs, sweeps};
     let router = Router::new()
         .route("/", get(ops::index))
         .route("/assets/{file}", get(routes::assets::asset))
@@ -101,6 +103,7 @@ pub fn app(state: AppState) -> Router {
         .route("/openapi.json", get(ops::openapi))
         .route("/explain", get(explain::explain_get))
         .route("/api/models", get(models::list))
+        .route("/api/sweeps", get(sweeps::list))
         .route("/api/models/{id}", get(models::config))
         .route("/api/models/{id}/prototypes", get(models::prototypes))
         .route("/api/models/{id}/prototypes/{i}/state.png", get(models::state_png))

@@ -142,7 +142,39 @@ fn build() -> Value {
         },
         "security": [ {}, { "bearer": [] } ]
     });
+    let sweeps_path = json!({ "get": op("The sweep directories under the models directory (each holding a sweep.json): their cells grouped as the sweep lists them, with status, latest evaluation and the ids of their loaded models. A sweep.json or evaluations.csv that cannot be read is reported in `error`, never as a failure of this route", vec![],
+        json_ok("Sweeps", json!({ "type": "array", "items": { "$ref": "#/components/schemas/Sweep" } }))) });
+    let status = json!({ "type": "string", "enum": ["pending", "queued", "running", "done", "failed"] });
+    let nullable_string = json!({ "type": ["string", "null"] });
+    let latest_eval = json!({ "type": ["object", "null"], "required": ["step", "mean", "std"],
+        "properties": { "step": {"type": "integer"}, "mean": {"type": "number"}, "std": {"type": "number"} } });
+    let cell_schema = json!({ "type": "object",
+        "required": ["name", "env", "algo", "variant", "seed", "dir", "status", "recorded_status", "finished_file", "latest_eval", "latest_eval_source", "error", "models"],
+        "properties": { "name": {"type": "string"}, "env": {"type": "string"}, "algo": {"type": "string"}, "variant": {"type": "string"}, "seed": {"type": "integer"},
+            "dir": {"type": "string", "description": "The run directory, relative to the sweep directory"},
+            "status": merge(status.clone(), json!({ "description": "done once the run directory has finished.json, otherwise sweep.json's status" })),
+            "recorded_status": merge(status, json!({ "description": "The status sweep.json records" })),
+            "finished_file": {"type": "boolean"}, "depends_on": nullable_string.clone(), "job_id": nullable_string.clone(),
+            "attempts": {"type": "integer"}, "exit_code": {"type": ["integer", "null"]}, "started": nullable_string.clone(), "finished": nullable_string.clone(),
+            "latest_eval": merge(latest_eval, json!({ "description": "The last complete row of the run's evaluations.csv, else sweep.json's latest_eval" })),
+            "latest_eval_source": {"type": ["string", "null"], "enum": ["evaluations.csv", "sweep.json", null]},
+            "error": merge(nullable_string.clone(), json!({ "description": "Why the cell's run directory or evaluations.csv could not be read" })),
+            "models": { "type": "object", "required": ["final", "best", "checkpoints"], "description": "Ids of the cell's loaded models",
+                "properties": { "final": nullable_string.clone(), "best": nullable_string.clone(), "checkpoints": { "type": "array", "items": {"type": "string"}, "description": "By step ascending" } } } } });
+    let sweep_schema = json!({ "type": "object", "required": ["dir", "error", "serving_previous", "counts", "cells"],
+        "properties": { "dir": {"type": "string", "description": "The sweep directory under the models directory, /-separated; . for the directory itself"},
+            "error": merge(nullable_string.clone(), json!({ "description": "Why sweep.json cannot be read now; the cells are then the last version read (serving_previous) or none" })),
+            "serving_previous": {"type": "boolean"}, "protosac_version": nullable_string,
+            "backend": {"type": ["object", "null"]}, "grid": {"type": ["object", "null"]},
+            "counts": { "type": "object", "additionalProperties": {"type": "integer"}, "description": "Cells per status" },
+            "cells": { "type": "array", "items": { "$ref": "#/components/schemas/SweepCell" } } } });
     // Added here rather than inside the literal above, which is at json!'s recursion limit.
+    doc["paths"]["/api/sweeps"] = sweeps_path;
+    doc["components"]["schemas"]["Sweep"] = sweep_schema;
+    doc["components"]["schemas"]["SweepCell"] = cell_schema;
+    let summary = &mut doc["components"]["schemas"]["ModelSummary"]["properties"];
+    summary["sweep"] = json!({ "type": ["string", "null"], "description": "The sweep directory it belongs to (dir in /api/sweeps)" });
+    summary["cell"] = json!({ "type": ["string", "null"], "description": "The name of its sweep cell" });
     doc["components"]["schemas"]["Dim"] = dim_schema;
     doc["components"]["schemas"]["EnvMetadata"] = env_metadata_schema;
     doc["paths"]["/assets/{file}"] = assets_path;

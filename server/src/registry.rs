@@ -3,9 +3,13 @@
 //! changed file is loaded in the background and swapped in whole; a file that fails to load
 //! keeps its previous version serving (the failure is reported on `/api/models` and `/readyz`);
 //! a deleted file is dropped. Readers take a snapshot (`Arc`) and never wait for a load.
+//! The same scan finds the sweep directories (`sweep.json`) and reads their cells' status and
+//! latest evaluation (`sweeps.rs`), so the sweep listing is as fresh as the model list.
 
+use crate::sweeps::{self, Membership, SweepCache, SweepView};
 use inspector_explain::breakdown_json::JsonExplainer;
 use inspector_explain::model_id::model_id;
+use inspector_explain::sweep::SWEEP_FILE;
 use inspector_explain::Model;
 use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
@@ -41,6 +45,10 @@ pub struct LoadFailure {
 struct Snapshot {
     models: BTreeMap<String, Arc<Loaded>>,
     failures: BTreeMap<String, (LoadFailure, (u64, SystemTime))>,
+    sweeps: Vec<Arc<SweepView>>,
+    /// Model id → its sweep and cell.
+    membership: BTreeMap<String, Membership>,
+    sweep_cache: SweepCache,
 }
 
 /// The registry shared by the handlers and the watcher.
@@ -63,9 +71,16 @@ fn stamp(meta: &std::fs::Metadata) -> (u64, SystemTime) {
     (meta.len(), meta.modified().unwrap_or(SystemTime::UNIX_EPOCH))
 }
 
-/// Every checkpoint file under `dir` (temp files of atomic writes, which start with `.`, skipped).
-fn scan(dir: &Path) -> Vec<(PathBuf, (u64, SystemTime))> {
+/// The suffix of a training checkpoint's resume sidecar (replay buffer, RNG states): not a
+/// model, and possibly large, so never loaded.
+const RESUME_SIDECAR_SUFFIX: &str = ".state.safetensors";
+
+/// Every checkpoint file under `dir` (temp files of atomic writes, which start with `.`, and
+/// resume sidecars skipped), and every directory holding a `sweep.json` (relative to `dir`).
+#[allow(clippy::type_complexity)]
+fn scan(dir: &Path) -> (Vec<(PathBuf, (u64, SystemTime))>, Vec<PathBuf>) {
     let mut out = Vec::new();
+    let mut sweep_dirs = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
     while let Some(d) = stack.pop() {
         let Ok(entries) = std::fs::read_dir(&d) else { continue };
@@ -78,13 +93,16 @@ fn scan(dir: &Path) -> Vec<(PathBuf, (u64, SystemTime))> {
             let path = e.path();
             if meta.is_dir() {
                 stack.push(path);
-            } else if name.ends_with(".safetensors") {
+            } else if name.ends_with(".safetensors") && !name.ends_with(RESUME_SIDECAR_SUFFIX) {
                 out.push((path, stamp(&meta)));
+            } else if name == SWEEP_FILE {
+                sweep_dirs.push(d.strip_prefix(dir).unwrap_or(&d).to_path_buf());
             }
         }
     }
     out.sort();
-    out
+    sweep_dirs.sort();
+    (out, sweep_dirs)
 }
 
 impl Registry {
@@ -108,6 +126,22 @@ impl Registry {
         self.snapshot().failures.values().map(|(f, _)| f.clone()).collect()
     }
 
+    /// The sweeps under the directory, as the last scan read them.
+    pub fn sweeps(&self) -> Vec<Arc<SweepView>> {
+        self.snapshot().sweeps.clone()
+    }
+
+    /// The sweep and cell a model belongs to, if any.
+    pub fn membership(&self, id: &str) -> Option<Membership> {
+        self.snapshot().membership.get(id).cloned()
+    }
+
+    /// Every model with its sweep and cell, from one snapshot.
+    pub fn list_with_membership(&self) -> Vec<(Arc<Loaded>, Option<Membership>)> {
+        let s = self.snapshot();
+        s.models.values().map(|l| (l.clone(), s.membership.get(&l.id).cloned())).collect()
+    }
+
     /// How many scans have completed (readiness: at least one).
     pub fn scans(&self) -> u64 {
         self.scans.load(std::sync::atomic::Ordering::Acquire)
@@ -121,7 +155,8 @@ impl Registry {
         let mut failures = BTreeMap::new();
         let mut changed = Vec::new();
         let mut seen: HashSet<String> = HashSet::new();
-        for (path, st) in scan(&self.dir) {
+        let (files, sweep_dirs) = scan(&self.dir);
+        for (path, st) in files {
             let rel = path.strip_prefix(&self.dir).unwrap_or(&path).to_path_buf();
             // Its path under the directory without `.safetensors`, joined by `:` (e.g.
             // `demo:checkpoints:step_30000`): one URL path segment that never names a file.
@@ -180,7 +215,16 @@ impl Registry {
                 }
             }
         }
-        *self.inner.write().expect("registry lock") = Arc::new(Snapshot { models, failures });
+        let files: Vec<(String, PathBuf)> =
+            models.values().map(|l| (l.id.clone(), PathBuf::from(&l.file))).collect();
+        let swept = sweeps::scan_sweeps(&self.dir, &sweep_dirs, &files, &old.sweep_cache);
+        *self.inner.write().expect("registry lock") = Arc::new(Snapshot {
+            models,
+            failures,
+            sweeps: swept.views,
+            membership: swept.membership,
+            sweep_cache: swept.cache,
+        });
         self.scans.fetch_add(1, std::sync::atomic::Ordering::Release);
         changed
     }

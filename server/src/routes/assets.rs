@@ -50,6 +50,7 @@ pub const ASSETS: &[Asset] = &[
     asset!("token.js", "js/token.js", JS),
     asset!("selection.js", "js/selection.js", JS),
     asset!("models.js", "js/models.js", JS),
+    asset!("sweeps.js", "js/sweeps.js", JS),
     asset!("explorer.js", "js/explorer.js", JS),
     asset!("helper.js", "js/helper.js", JS),
     asset!("decision.js", "js/decision.js", JS),

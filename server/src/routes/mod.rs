@@ -5,6 +5,7 @@ pub mod explain;
 pub mod models;
 pub mod ops;
 pub mod runs;
+pub mod sweeps;
 
 use crate::error::{ApiError, ApiResult};
 use crate::registry::{plausible_id, Loaded};

@@ -4,6 +4,7 @@ use super::{model, proto_model, svg};
 use crate::error::{ApiError, ApiResult};
 use crate::params::{check_range, parse_int, NoParams, Query};
 use crate::registry::Loaded;
+use crate::sweeps::Membership;
 use crate::AppState;
 use axum::extract::{Path, State};
 use axum::http::header;
@@ -35,9 +36,14 @@ pub struct ModelSummary {
     pub evaluation: Option<inspector_explain::evaluate::Evaluation>,
     /// What the observation and action dimensions are called, their units, presets.
     pub env_metadata: EnvMetadata,
+    /// The sweep directory it belongs to (`dir` in `/api/sweeps`), null outside a sweep.
+    pub sweep: Option<String>,
+    /// The name of its sweep cell, null outside a sweep.
+    pub cell: Option<String>,
 }
 
-pub fn summary(l: &Loaded) -> ModelSummary {
+pub fn summary(l: &Loaded, membership: Option<Membership>) -> ModelSummary {
+    let (sweep, cell) = membership.map(|m| (m.sweep, m.cell)).unzip();
     let m = &l.model;
     ModelSummary {
         id: l.id.clone(),
@@ -59,11 +65,13 @@ pub fn summary(l: &Loaded) -> ModelSummary {
             m.act_dim(),
             m.image_encoder().is_some(),
         ),
+        sweep,
+        cell,
     }
 }
 
 pub async fn list(State(state): State<AppState>, _: Query<NoParams>) -> ApiResult<Json<Vec<ModelSummary>>> {
-    Ok(Json(state.registry.list().iter().map(|l| summary(l)).collect()))
+    Ok(Json(state.registry.list_with_membership().into_iter().map(|(l, m)| summary(&l, m)).collect()))
 }
 
 /// The model's summary plus its checkpoint config, whole.
@@ -73,7 +81,8 @@ pub async fn config(
     _: Query<NoParams>,
 ) -> ApiResult<Json<serde_json::Value>> {
     let l = model(&state, &id)?;
-    let mut v = serde_json::to_value(summary(&l)).map_err(|e| ApiError::Internal(e.to_string()))?;
+    let mut v = serde_json::to_value(summary(&l, state.registry.membership(&l.id)))
+        .map_err(|e| ApiError::Internal(e.to_string()))?;
     v["config"] = l.model.config.clone();
     v["observation_space"] = serde_json::json!({"low": l.model.info.observation_space.low, "high": l.model.info.observation_space.high});
     v["action_space"] =

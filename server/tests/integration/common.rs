@@ -88,6 +88,12 @@ impl Server {
             std::fs::copy(f, models.path().join(name))
                 .unwrap_or_else(|e| panic!("copy {}: {e}", f.display()));
         }
+        Server::on_dir(token, models)
+    }
+
+    /// A server on the directory `models` (kept until the server is dropped), ready when this
+    /// returns.
+    pub fn on_dir(token: Option<&str>, models: tempfile::TempDir) -> Server {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_protosac-serve"));
         cmd.arg("--models").arg(models.path()).args(["--addr", "127.0.0.1:0", "--poll-ms", "500"]);
         cmd.env_remove("PROTOSAC_TOKEN");

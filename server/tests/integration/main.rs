@@ -9,3 +9,4 @@ mod serve_process;
 mod api;
 mod dashboard;
 mod schema;
+mod sweeps;
