@@ -1,5 +1,6 @@
-// The model picker: polls GET /api/models (new and reloaded checkpoints show up live), loads
-// the chosen model's summary (with its env_metadata) and hands it to every panel.
+// The model picker: polls GET /api/models and GET /api/sweeps (new and reloaded checkpoints,
+// and a sweep's cells as they train, show up live; sweeps.js groups a sweep's models by cell),
+// loads the chosen model's summary (with its env_metadata) and hands it to every panel.
 
 import { $, algoName, esc } from "./format.js";
 import { api, mpath, releaseBlobs } from "./api.js";
@@ -9,20 +10,36 @@ import { buildExplorer, scheduleExplain } from "./explorer.js";
 import { loadGallery, renderNoModels, renderNoPrototypes, resetGallery } from "./gallery.js";
 import { resetPruning } from "./pruning.js";
 import { resetFidelity } from "./fidelity.js";
+import { fillPicker, markSweepSelection, renderSweeps, steps, sweepKey } from "./sweeps.js";
 
 const picker = () => $("#model-select");
 
 function modelLabel(m) {
-  const steps = m.step >= 1000 ? (m.step / 1000).toFixed(m.step % 1000 ? 1 : 0) + "k" : String(m.step);
-  return `${m.id} · ${algoName(m.algo)} · ${m.env} · ${steps}`;
+  return `${m.id} · ${algoName(m.algo)} · ${m.env} · ${steps(m.step)}`;
+}
+
+/** GET /api/sweeps; a failure other than 401 keeps the last listing (the models still load). */
+async function fetchSweeps() {
+  try {
+    return await api("/api/sweeps");
+  } catch (e) {
+    if (e.status === 401) throw e;
+    return selection.sweeps;
+  }
+}
+
+/** Picks `id` from outside the <select> (the sweep panel's model buttons). */
+function pick(id) {
+  picker().value = id;
+  if (id !== selection.id) selectModel(id);
 }
 
 /** Refreshes the list; `initial` also reports errors and picks a model. */
 export async function loadModels(initial) {
   const sel = picker();
-  let list;
+  let list, sweeps;
   try {
-    list = await api("/api/models");
+    [list, sweeps] = await Promise.all([api("/api/models"), fetchSweeps()]);
   } catch (e) {
     if (e.status !== 401) { if (initial) showError(e, "listing models"); setConn(false); }
     sel.disabled = true;
@@ -33,7 +50,12 @@ export async function loadModels(initial) {
   const before = new Map(selection.models.map((m) => [m.id, m]));
   const changed = list.length !== selection.models.length || list.some((m) => !before.has(m.id) || before.get(m.id).version !== m.version);
   selection.models = list;
-  if (!changed && !initial && selection.id) return;
+  const key = sweepKey(sweeps);
+  const sweepsChanged = key !== selection.sweepKey;
+  selection.sweeps = sweeps;
+  selection.sweepKey = key;
+  if (sweepsChanged || initial) renderSweeps(sweeps, selection.id, pick);
+  if (!changed && !sweepsChanged && !initial && selection.id) return;
   sel.innerHTML = "";
   if (!list.length) {
     sel.innerHTML = "<option value=''>no models loaded</option>";
@@ -41,11 +63,7 @@ export async function loadModels(initial) {
     renderNoModels();
     return;
   }
-  for (const m of list) {
-    const o = document.createElement("option");
-    o.value = m.id; o.textContent = modelLabel(m);
-    sel.appendChild(o);
-  }
+  fillPicker(sel, list, sweeps, modelLabel);
   sel.disabled = false;
   const asked = new URLSearchParams(location.search).get("model");
   const want = selection.id && list.some((m) => m.id === selection.id) ? selection.id
@@ -65,6 +83,7 @@ export async function loadModels(initial) {
 async function selectModel(id, opts = {}) {
   const gen = ++selection.gen;
   selection.id = id;
+  markSweepSelection(id);
   if (!opts.keepState) { notice(""); resetGallery(); }
   const p = new URLSearchParams(location.search);
   p.set("model", id);

@@ -3,6 +3,9 @@
 export const selection = {
   /** GET /api/models, as last polled. */
   models: [],
+  /** GET /api/sweeps, as last polled, and the key of what it showed (sweeps.js). */
+  sweeps: [],
+  sweepKey: "",
   /** The selected model's id. */
   id: null,
   /** GET /api/models/{id}: summary, spaces, config, env_metadata. */

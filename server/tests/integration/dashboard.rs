@@ -128,3 +128,45 @@ fn shared_pw_net_and_gsde_models_in_chromium() {
     println!("{output}");
     assert!(ok && output.contains("PASS: prototype heads"), "{output}\n--- server stderr:\n{}", server.log());
 }
+
+/// The dashboard on a sweep directory (`sweeps.rs` builds it from the fixture checkpoints):
+/// the picker grouped by cell with status badges and latest evaluations, a cell's model button,
+/// and the page following a new sweep.json, a new evaluation and a malformed sweep.json
+/// without a reload (`tests/browser/sweep_picker.mjs`).
+#[test]
+fn sweep_picker_in_chromium() {
+    use crate::sweeps::{initial_sweep, sweep_models_dir, SWEEP_SUBDIR};
+    use inspector_explain::sweep::CellStatus;
+    let root = workspace();
+    require_browser_tools(&root);
+    let _one_at_a_time = heavy();
+    let dir = sweep_models_dir();
+    let sweep_dir = dir.path().join(SWEEP_SUBDIR);
+    // The next sweep.json, written through the schema's own writer beside the served one (the
+    // browser script renames it into place, as the sweep process's atomic write does).
+    let staging = tempfile::tempdir_in(dir.path().parent().expect("a parent")).expect("tempdir");
+    let mut next = initial_sweep();
+    let after = [CellStatus::Failed, CellStatus::Done, CellStatus::Running];
+    for (cell, status) in next.cells.iter_mut().zip(after) {
+        cell.status = status;
+        cell.attempts += 1;
+    }
+    next.cells[0].exit_code = Some(1);
+    next.write(staging.path()).expect("write the next sweep.json");
+    let server = Server::on_dir(None, dir);
+    let out_dir =
+        tempfile::Builder::new().prefix("protosac-sweep-picker-").tempdir().expect("tempdir").keep();
+    let (ok, output) = run_node(
+        &root,
+        "tests/browser/sweep_picker.mjs",
+        &[
+            server.url.as_str(),
+            sweep_dir.to_str().expect("a UTF-8 path"),
+            staging.path().join("sweep.json").to_str().expect("a UTF-8 path"),
+            "--out",
+            out_dir.to_str().expect("a UTF-8 path"),
+        ],
+    );
+    println!("{output}");
+    assert!(ok && output.contains("PASS: sweep picker"), "{output}\n--- server stderr:\n{}", server.log());
+}
