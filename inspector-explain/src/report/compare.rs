@@ -1,9 +1,10 @@
-//! The comparison across models (the paper's Tables 2–3): models grouped by (env, algo), each
-//! group's per-model numbers aggregated as mean ± std across the group's models (its seeds),
-//! with the paper's value for the same env and algo beside them. Nothing is recomputed: every
+//! The comparison across models (the paper's Tables 2–3): models grouped by (env, algo, sweep
+//! variant), each group's per-model numbers aggregated as mean ± std across the group's models
+//! (its seeds), with the paper's value for the same env and algo beside them. Nothing is recomputed: every
 //! input is a number of a [`ModelReport`]. Standard deviations are population ones (NumPy's
 //! default, as [`crate::evaluate::mean_std`] everywhere).
 
+use super::curves::DEFAULT_VARIANT;
 use super::paper;
 use super::ModelReport;
 use crate::config::Algo;
@@ -15,6 +16,9 @@ use serde::{Deserialize, Serialize};
 pub struct ComparisonRow {
     pub env: String,
     pub algo: Algo,
+    /// The sweep variant of the group's models (`None`: models from outside a sweep).
+    #[serde(default)]
+    pub variant: Option<String>,
     pub models: Vec<String>,
     /// Training seeds of the models, in model order.
     pub seeds: Vec<u64>,
@@ -69,33 +73,50 @@ pub fn pooled(groups: &[(usize, f64, f64)]) -> Option<MeanStd> {
     Some(MeanStd { mean, std: var.sqrt() })
 }
 
-/// Groups `models` by (env, algo): envs in order of first appearance, then SAC, ProtoSAC,
-/// Shared-PW-Net and the mixture student ([`Algo`]'s order).
+/// Whether `variant` is the paper's configuration: a model named outside a sweep (`None`) or a
+/// sweep's `default` cell. Only these sit beside the paper's numbers and in Table 5.
+pub fn is_default_variant(variant: Option<&str>) -> bool {
+    variant.is_none_or(|v| v == DEFAULT_VARIANT)
+}
+
+/// Groups `models` by (env, algo, variant): envs in order of first appearance, then SAC,
+/// ProtoSAC, Shared-PW-Net and the mixture student ([`Algo`]'s order), then models outside a
+/// sweep, the sweep's `default` and the other variants in order of appearance. A sweep's
+/// ablations are rows of their own, never averaged with the default.
 pub fn compare(models: &[ModelReport]) -> Vec<ComparisonRow> {
-    let mut keys: Vec<(usize, Algo, String)> = Vec::new();
     let mut envs: Vec<&str> = Vec::new();
+    let mut variants: Vec<Option<&str>> = vec![None, Some(DEFAULT_VARIANT)];
     for m in models {
         if !envs.contains(&m.env.as_str()) {
             envs.push(&m.env);
         }
-        let e = envs.iter().position(|e| *e == m.env).expect("listed");
-        if !keys.iter().any(|k| k.2 == m.env && k.1 == m.algo) {
-            keys.push((e, m.algo, m.env.clone()));
+        if !variants.contains(&m.variant.as_deref()) {
+            variants.push(m.variant.as_deref());
         }
     }
+    let key = |m: &ModelReport| {
+        let e = envs.iter().position(|e| *e == m.env).expect("listed");
+        let v = variants.iter().position(|v| *v == m.variant.as_deref()).expect("listed");
+        (e, m.algo, v)
+    };
+    let mut keys: Vec<(usize, Algo, usize)> = models.iter().map(key).collect();
     keys.sort();
-    keys.into_iter().map(|(_, algo, env)| row(models, &env, algo)).collect()
+    keys.dedup();
+    keys.into_iter().map(|k| row(&models.iter().filter(|m| key(m) == k).collect::<Vec<_>>())).collect()
 }
 
-fn row(models: &[ModelReport], env: &str, algo: Algo) -> ComparisonRow {
-    let group: Vec<&ModelReport> = models.iter().filter(|m| m.env == env && m.algo == algo).collect();
+/// The row of one group (not empty; one env, algo and variant).
+fn row(group: &[&ModelReport]) -> ComparisonRow {
+    let (env, algo, variant) = (group[0].env.as_str(), group[0].algo, group[0].variant.clone());
     let protos: Vec<_> = group.iter().filter_map(|m| m.protosac.as_ref()).collect();
     let all_returns: Vec<f64> = group.iter().flat_map(|m| m.evaluation.returns.iter().copied()).collect();
     let fid = |f: fn(&super::ProtoSection) -> f64| agg(protos.iter().map(|p| f(p)));
-    let p = paper::for_env(env);
+    // The paper's numbers are for its own configuration only, not for an ablation.
+    let p = paper::for_env(env).filter(|_| is_default_variant(variant.as_deref()));
     ComparisonRow {
         env: env.into(),
         algo,
+        variant,
         models: group.iter().map(|m| m.id.clone()).collect(),
         seeds: group.iter().map(|m| m.seed).collect(),
         steps: group.iter().map(|m| m.step).collect(),
@@ -193,13 +214,17 @@ pub struct TrainingTimeRow {
     pub paper_ratio: Option<f64>,
 }
 
-/// One row per env that has a timed SAC or ProtoSAC model. Only a run's latest checkpoint
+/// One row per env that has a timed SAC or ProtoSAC model (a sweep's ablations left out: Table 5
+/// compares the paper's two configurations). Only a run's latest checkpoint
 /// counts (not its `best.safetensors`, whose time stops at the best step, nor a model listed
 /// twice): per (env, algo, seed) the timed model with the most steps.
 pub fn training_times(models: &[ModelReport]) -> Vec<TrainingTimeRow> {
     let mut runs: Vec<&ModelReport> = Vec::new();
     for m in models {
-        let timed = matches!(m.algo, Algo::Sac | Algo::ProtoSac) && m.train_seconds.is_some() && !m.is_best();
+        let timed = matches!(m.algo, Algo::Sac | Algo::ProtoSac)
+            && m.train_seconds.is_some()
+            && !m.is_best()
+            && is_default_variant(m.variant.as_deref());
         if !timed {
             continue;
         }

@@ -3,8 +3,10 @@
 //! the rendered figures that only the HTML and Markdown carry.
 
 use super::compare::{self, ComparisonRow};
+use super::curves::{CurveFigure, LearningCurve};
 use super::paper;
 use super::sources::ReportOptions;
+use super::sweep_input::SweepReport;
 use crate::breakdown::HeadKind;
 use crate::config::Algo;
 use crate::evaluate::EvalResult;
@@ -158,6 +160,10 @@ pub struct ModelReport {
     pub n_prototypes: usize,
     /// Deterministic return over the report's episodes ([`crate::evaluate::evaluate`]).
     pub evaluation: EvalResult,
+    /// The sweep variant it was trained as (`default`, `no-orth`, `prototypes=10`, …) for a
+    /// model from `--sweep`; `None` for a model named or found otherwise.
+    #[serde(default)]
+    pub variant: Option<String>,
     /// Training wall time to this checkpoint (config.train_seconds) and its CPU.
     #[serde(default)]
     pub train_seconds: Option<f64>,
@@ -192,8 +198,18 @@ pub struct Report {
     /// The paper's Table 5 from the runs' own training times.
     #[serde(default)]
     pub training_times: Vec<compare::TrainingTimeRow>,
+    /// Learning curves of the sweeps' done training cells (Figures 2, 6, 7), mean ± std over
+    /// seeds per (env, algo, variant).
+    #[serde(default)]
+    pub learning_curves: Vec<LearningCurve>,
+    /// Every cell of every `--sweep`, done or not.
+    #[serde(default)]
+    pub sweeps: Vec<SweepReport>,
     /// Wall time of computing everything (loading, metrics, figures), seconds.
     pub elapsed_s: f64,
+    /// The curve figures (only the HTML and Markdown carry them).
+    #[serde(skip)]
+    pub curve_figures: Vec<CurveFigure>,
 }
 
 /// How [`which_model`] starts for a run's `best.safetensors`.

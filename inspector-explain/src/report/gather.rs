@@ -1,14 +1,17 @@
 //! Gathering a report: load each checkpoint, evaluate it and, for ProtoSAC, compute its
 //! fidelity, pruning sweep, gallery and figures with the same functions the server uses, then
-//! aggregate across models ([`super::compare`]). Progress goes to a [`ReportProgress`].
+//! aggregate across models ([`super::compare`]) and take the sweeps' curves
+//! ([`super::sweep_input`]). Progress goes to a [`ReportProgress`].
 
 use super::compare;
+use super::curves;
 use super::data::{
     which_model, DriftSummary, Figures, ImportanceSummary, ModelReport, ProtoSection, PrototypeFigure,
     Report, Skipped, Timing, FORMAT,
 };
 use super::paper;
 use super::sources::{ModelSource, ReportOptions};
+use super::sweep_input::SweepData;
 use crate::breakdown::HeadKind;
 use crate::error::{ExplainError, Result};
 use crate::evaluate::evaluate;
@@ -154,6 +157,7 @@ pub fn model_report(
         act_dim: model.act_dim(),
         n_prototypes: model.n_prototypes(),
         evaluation,
+        variant: None,
         train_seconds: model.info.train_seconds,
         train_cpu: model.info.train_cpu.clone(),
         protosac,
@@ -171,22 +175,42 @@ pub fn build(
     opts: &ReportOptions,
     progress: &dyn ReportProgress,
 ) -> Result<Report> {
+    build_all(sources, optional, &SweepData::default(), opts, progress)
+}
+
+/// As [`build`], with the sweeps' final models after `sources` (each with its variant; a model
+/// that fails to load is an error) and their learning curves and cells.
+pub fn build_all(
+    sources: &[ModelSource],
+    optional: &[ModelSource],
+    sweeps: &SweepData,
+    opts: &ReportOptions,
+    progress: &dyn ReportProgress,
+) -> Result<Report> {
     opts.validate()?;
-    if sources.is_empty() && optional.is_empty() {
-        return Err(ExplainError::invalid("no models to report on"));
+    let swept: Vec<ModelSource> = sweeps.models.iter().map(|m| m.source.clone()).collect();
+    if sources.is_empty() && optional.is_empty() && swept.is_empty() {
+        return Err(match sweeps.sweeps.as_slice() {
+            [] => ExplainError::invalid("no models to report on"),
+            s => ExplainError::invalid(format!(
+                "no models to report on: no cell of the sweep(s) is done yet ({})",
+                s.iter().map(|s| format!("{}: {}", s.dir, s.counts())).collect::<Vec<_>>().join("; ")
+            )),
+        });
     }
     let t0 = Instant::now();
-    let n = sources.len() + optional.len();
+    let required: Vec<&ModelSource> = sources.iter().chain(&swept).collect();
+    let n = required.len() + optional.len();
     let mut models = Vec::with_capacity(n);
     let mut skipped = Vec::new();
-    for (k, src) in sources.iter().chain(optional).enumerate() {
+    for (k, src) in required.iter().copied().chain(optional).enumerate() {
         progress.begin(&src.id, k + 1, n, "loading", 1);
         let t = Instant::now();
         let model = Model::load(&src.path);
         progress.end();
         let model = match model {
             Ok(m) => m,
-            Err(e) if k >= sources.len() => {
+            Err(e) if k >= required.len() => {
                 skipped.push(Skipped { path: src.path.display().to_string(), error: e.to_string() });
                 continue;
             }
@@ -197,6 +221,9 @@ pub fn build(
             .map_err(|e| ExplainError::invalid(format!("{} ({}): {e}", src.id, src.path.display())))?;
         m.timing.load_s = load_s;
         m.timing.total_s += load_s;
+        if let Some(k) = k.checked_sub(sources.len()).filter(|&k| k < swept.len()) {
+            m.variant = Some(sweeps.models[k].variant.clone());
+        }
         progress.model_done(&m);
         models.push(m);
     }
@@ -225,6 +252,9 @@ pub fn build(
         comparison,
         paper,
         training_times,
+        curve_figures: curves::figures(&sweeps.curves),
+        learning_curves: sweeps.curves.clone(),
+        sweeps: sweeps.sweeps.clone(),
         elapsed_s: t0.elapsed().as_secs_f64(),
     })
 }

@@ -1,6 +1,7 @@
 //! report.html: one self-contained file (inline CSS, inline SVG figures, PNG source states as
 //! `data:` URIs, no scripts and no external resources), so it opens offline and can be mailed.
 
+use super::sweep_text;
 use super::text::{self, verdict, Cell, Table};
 use super::{card_facts, scope, vec_text, ModelReport, ProtoSection, Report};
 use std::fmt::Write;
@@ -51,6 +52,11 @@ pub fn render(r: &Report) -> String {
     for m in &r.models {
         let _ = write!(h, "<a href=\"#{}\">{}</a> · ", anchor(&m.id), esc(&m.id));
     }
+    if !r.sweeps.is_empty() {
+        h.push_str(
+            "<a href=\"#learning-curves\">learning curves</a> · <a href=\"#sweep-cells\">sweep cells</a> · ",
+        );
+    }
     h.push_str("<a href=\"#comparison\">comparison</a></p></header>\n");
     if !r.skipped.is_empty() {
         h.push_str("<p class=\"fail\">Skipped (could not be loaded):</p><ul>");
@@ -58,6 +64,9 @@ pub fn render(r: &Report) -> String {
             let _ = write!(h, "<li>{}: {}</li>", esc(&s.path), esc(&s.error));
         }
         h.push_str("</ul>");
+    }
+    if !r.sweeps.is_empty() {
+        sweeps(&mut h, r);
     }
     comparison(&mut h, r);
     for m in &r.models {
@@ -112,6 +121,39 @@ fn to_html(t: &Table, class: &str) -> String {
 /// A note paragraph.
 fn note(s: &str) -> String {
     format!("<p class=\"note\">{}</p>", esc(s))
+}
+
+/// The sweeps' learning curves (Figures 2, 6, 7, each with its numbers) and their cells.
+fn sweeps(h: &mut String, r: &Report) {
+    h.push_str("<section id=\"learning-curves\"><h2>Learning curves (paper Figures 2, 6, 7)</h2>");
+    if r.curve_figures.is_empty() {
+        h.push_str(
+            "<p class=\"note\">No done training cell with evaluations during training: no curves.</p>",
+        );
+    }
+    for f in &r.curve_figures {
+        let _ = write!(h, "<h3 id=\"{}\">{}</h3><div class=\"figs\">{}", f.slug, esc(&f.title), f.svg);
+        let _ = write!(h, "{}</div>", to_html(&sweep_text::final_table(r, f), ""));
+        for n in sweep_text::curve_notes(r, f) {
+            h.push_str(&note(&n));
+        }
+        let _ = write!(
+            h,
+            "<details><summary>Every step</summary>{}</details>",
+            to_html(&sweep_text::curve_table(r, f), "")
+        );
+    }
+    let _ = writeln!(h, "{}</section>", note(sweep_text::CURVES_NOTE));
+    h.push_str("<section id=\"sweep-cells\"><h2>Sweep cells</h2>");
+    for s in &r.sweeps {
+        let _ = write!(
+            h,
+            "<p>{}</p><div class=\"scroll\">{}</div>",
+            esc(&sweep_text::cells_summary(s)),
+            to_html(&sweep_text::cells_table(s), "cmp")
+        );
+    }
+    h.push_str("</section>\n");
 }
 
 fn comparison(h: &mut String, r: &Report) {

@@ -168,7 +168,7 @@ pub fn verdict(passed: bool) -> &'static str {
 
 impl Table {
     /// An empty table with these (label, numeric) columns.
-    fn new(cols: &[(&str, bool)]) -> Self {
+    pub(super) fn new(cols: &[(&str, bool)]) -> Self {
         Self {
             header: cols.iter().map(|(h, _)| (*h).to_string()).collect(),
             numeric: cols.iter().map(|(_, n)| *n).collect(),
@@ -177,7 +177,7 @@ impl Table {
     }
 
     /// Appends a row of text cells.
-    fn push(&mut self, cells: Vec<String>) {
+    pub(super) fn push(&mut self, cells: Vec<String>) {
         self.rows.push(cells.into_iter().map(Cell::Text).collect());
     }
 
@@ -196,9 +196,14 @@ fn opt_n(v: Option<usize>) -> String {
 
 /// The comparison across models (paper Tables 2–3), one row per env and algo.
 pub fn comparison_table(r: &Report) -> Table {
-    let mut t = Table::new(&[
-        ("Env", false),
-        ("Algo", false),
+    // A sweep's variants are a column of their own, so an ablation row is never read as the
+    // default (reports without sweeps keep their columns).
+    let variants = r.comparison.iter().any(|c| c.variant.is_some());
+    let mut cols = vec![("Env", false), ("Algo", false)];
+    if variants {
+        cols.push(("Variant", false));
+    }
+    cols.extend([
         ("Models (seed)", false),
         ("Steps", true),
         ("Return, across seeds", true),
@@ -214,13 +219,16 @@ pub fn comparison_table(r: &Report) -> Table {
         ("Paper (Fig. 5)", true),
         ("Randomisation passed", true),
     ]);
+    let mut t = Table::new(&cols);
     for c in &r.comparison {
-        let mut row = vec![
-            Cell::Text(c.env.clone()),
-            Cell::Text(c.algo.as_str().into()),
+        let mut row = vec![Cell::Text(c.env.clone()), Cell::Text(c.algo.as_str().into())];
+        if variants {
+            row.push(Cell::Text(c.variant.clone().unwrap_or_else(|| "—".into())));
+        }
+        row.extend([
             Cell::Models(c.models.iter().cloned().zip(c.seeds.iter().copied()).collect()),
             Cell::Text(c.steps_cell()),
-        ];
+        ]);
         row.extend(c.value_cells().into_iter().map(Cell::Text));
         t.rows.push(row);
     }

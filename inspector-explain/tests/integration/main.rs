@@ -4,5 +4,6 @@
 
 mod common;
 
+mod curves;
 mod fidelity;
 mod pruning;
