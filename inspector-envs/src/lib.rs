@@ -113,6 +113,18 @@ pub trait Env: Send {
     /// Episode length at which [`TimeLimit`] truncates (the registry's `max_episode_steps`).
     fn max_episode_steps(&self) -> usize;
 
+    /// Everything the env's future depends on (physical state, its generator, the time
+    /// limit's step count) as opaque bytes that [`Env::restore`] takes back, so that a run
+    /// stopped mid-episode continues exactly (`protosac train --resume`). Envs that cannot
+    /// say so return [`EnvError::Unsupported`].
+    fn snapshot(&self) -> Result<Vec<u8>, EnvError> {
+        Err(EnvError::Unsupported { env: self.id().into(), reason: "no snapshot of its state".into() })
+    }
+    /// Puts the env back into the state [`Env::snapshot`] saw.
+    fn restore(&mut self, _snapshot: &[u8]) -> Result<(), EnvError> {
+        Err(EnvError::Unsupported { env: self.id().into(), reason: "no snapshot of its state".into() })
+    }
+
     /// Renders the state behind an observation (prototype galleries show these).
     fn render_obs(&self, obs: &[f32]) -> Result<RgbImage, EnvError> {
         let state = self.state_from_obs(obs)?;
@@ -192,6 +204,21 @@ impl<E: Env> Env for TimeLimit<E> {
     fn max_episode_steps(&self) -> usize {
         self.inner.max_episode_steps()
     }
+    /// The inner env's snapshot after the episode's step count.
+    fn snapshot(&self) -> Result<Vec<u8>, EnvError> {
+        let mut w = SnapshotWriter::default();
+        w.u64(self.elapsed as u64);
+        w.0.extend(self.inner.snapshot()?);
+        Ok(w.0)
+    }
+    fn restore(&mut self, snapshot: &[u8]) -> Result<(), EnvError> {
+        let id = self.id().to_string();
+        let mut r = SnapshotReader::new(&id, snapshot);
+        let elapsed = r.u64()? as usize;
+        self.inner.restore(r.rest())?;
+        self.elapsed = elapsed;
+        Ok(())
+    }
 }
 
 /// The env registry: builds a native env by Gymnasium id, wrapped in [`TimeLimit`]; any other
@@ -218,6 +245,79 @@ pub(crate) fn seeded_rng(seed: Option<u64>) -> ChaCha8Rng {
     }
 }
 
+/// Writes a native env's snapshot: little-endian numbers and generator states, in order.
+#[derive(Default)]
+pub(crate) struct SnapshotWriter(pub Vec<u8>);
+
+impl SnapshotWriter {
+    pub fn u64(&mut self, v: u64) {
+        self.0.extend(v.to_le_bytes());
+    }
+    /// Bit for bit (`to_bits`), so the state comes back exactly.
+    pub fn f64(&mut self, v: f64) {
+        self.u64(v.to_bits());
+    }
+    /// A ChaCha generator's seed, stream and position in its stream: 56 bytes.
+    pub fn rng(&mut self, rng: &ChaCha8Rng) {
+        self.0.extend(rng.get_seed());
+        self.u64(rng.get_stream());
+        self.0.extend(rng.get_word_pos().to_le_bytes());
+    }
+}
+
+/// Reads what [`SnapshotWriter`] wrote; a short or foreign snapshot is an error, not a panic.
+pub(crate) struct SnapshotReader<'a> {
+    env: &'a str,
+    bytes: &'a [u8],
+}
+
+impl<'a> SnapshotReader<'a> {
+    pub fn new(env: &'a str, bytes: &'a [u8]) -> Self {
+        Self { env, bytes }
+    }
+    fn take(&mut self, n: usize) -> Result<&'a [u8], EnvError> {
+        if self.bytes.len() < n {
+            return Err(EnvError::Unsupported {
+                env: self.env.into(),
+                reason: "the saved env snapshot is truncated or from another env".into(),
+            });
+        }
+        let (head, tail) = self.bytes.split_at(n);
+        self.bytes = tail;
+        Ok(head)
+    }
+    pub fn u64(&mut self) -> Result<u64, EnvError> {
+        Ok(u64::from_le_bytes(self.take(8)?.try_into().expect("8 bytes")))
+    }
+    pub fn f64(&mut self) -> Result<f64, EnvError> {
+        Ok(f64::from_bits(self.u64()?))
+    }
+    pub fn rng(&mut self) -> Result<ChaCha8Rng, EnvError> {
+        let seed: [u8; 32] = self.take(32)?.try_into().expect("32 bytes");
+        let stream = self.u64()?;
+        let pos = u128::from_le_bytes(self.take(16)?.try_into().expect("16 bytes"));
+        let mut rng = ChaCha8Rng::from_seed(seed);
+        rng.set_stream(stream);
+        rng.set_word_pos(pos);
+        Ok(rng)
+    }
+    /// What is left (a wrapped env's own snapshot).
+    pub fn rest(self) -> &'a [u8] {
+        self.bytes
+    }
+    /// Checks that nothing is left over.
+    pub fn end(self) -> Result<(), EnvError> {
+        if self.bytes.is_empty() {
+            Ok(())
+        } else {
+            Err(EnvError::Unsupported {
+                env: self.env.into(),
+                reason: "the saved env snapshot is longer than this env's (another env?)".into(),
+            })
+        }
+    }
+}
+
 pub(crate) fn check_state_len(
     env: &str,
     state: &[f64],
@@ -235,4 +335,42 @@ pub(crate) fn check_state_len(
         return Err(EnvError::NotFinite { env: env.into(), what: "state".into(), value: v });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod snapshot_tests {
+    use super::*;
+
+    /// A snapshot taken mid-episode, restored into a fresh instance, gives the same steps,
+    /// truncation and next resets as the original (state, generator and time limit).
+    #[test]
+    fn native_envs_continue_exactly_from_a_snapshot() {
+        for id in NATIVE_ENV_IDS {
+            let mut env = make_env(id).unwrap();
+            env.reset(Some(7)).unwrap();
+            let a = vec![0.3f32; env.action_space().dim()];
+            for _ in 0..150 {
+                env.step(&a).unwrap();
+            }
+            let snap = env.snapshot().unwrap();
+            let mut copy = make_env(id).unwrap();
+            copy.restore(&snap).unwrap();
+            let run = |e: &mut Box<dyn Env>| -> Vec<Step> {
+                let mut out: Vec<Step> = (0..1000).map(|_| e.step(&a).unwrap()).collect();
+                out.push(Step {
+                    obs: e.reset(None).unwrap(),
+                    reward: 0.0,
+                    terminated: false,
+                    truncated: false,
+                });
+                out
+            };
+            let (x, y) = (run(&mut env), run(&mut copy));
+            assert!(x == y, "{id}: the restored env diverged");
+            assert!(x.iter().any(|s| s.truncated), "{id}: the time limit is part of the snapshot");
+            // Another env's snapshot is refused, not misread.
+            let other = make_env(NATIVE_ENV_IDS.iter().find(|o| *o != id).unwrap()).unwrap();
+            assert!(copy.restore(&other.snapshot().unwrap()[..20]).is_err());
+        }
+    }
 }

@@ -10,7 +10,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::render::{gfx, rotate_rad, RgbImage, BLACK, WHITE};
-use crate::{check_state_len, seeded_rng, BoxSpace, Env, EnvError, Step};
+use crate::{check_state_len, seeded_rng, BoxSpace, Env, EnvError, SnapshotReader, SnapshotWriter, Step};
 
 pub const ID: &str = "MountainCarContinuous-v0";
 pub const MIN_ACTION: f32 = -1.0;
@@ -225,6 +225,31 @@ impl Env for MountainCarContinuous {
 
     fn max_episode_steps(&self) -> usize {
         MAX_EPISODE_STEPS
+    }
+    /// The state with its precision (float64 after a reset, float32 after a step) and the
+    /// generator (the time limit adds its step count).
+    fn snapshot(&self) -> Result<Vec<u8>, EnvError> {
+        let mut w = SnapshotWriter::default();
+        w.u64(matches!(self.state, State::Narrow { .. }) as u64);
+        let [position, velocity] = self.state.values();
+        w.f64(position);
+        w.f64(velocity);
+        w.rng(&self.rng);
+        Ok(w.0)
+    }
+    fn restore(&mut self, snapshot: &[u8]) -> Result<(), EnvError> {
+        let mut r = SnapshotReader::new(ID, snapshot);
+        let (narrow, position, velocity) = (r.u64()? == 1, r.f64()?, r.f64()?);
+        let rng = r.rng()?;
+        r.end()?;
+        // A float32 state went out as f64 exactly, so it comes back as the same float32.
+        self.state = if narrow {
+            State::Narrow { position: position as f32, velocity: velocity as f32 }
+        } else {
+            State::Wide { position, velocity }
+        };
+        self.rng = rng;
+        Ok(())
     }
 }
 

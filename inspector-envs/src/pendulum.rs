@@ -10,7 +10,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::render::{gfx, rotate_rad, Coverage, RgbImage, BLACK, WHITE};
-use crate::{check_state_len, seeded_rng, BoxSpace, Env, EnvError, Step};
+use crate::{check_state_len, seeded_rng, BoxSpace, Env, EnvError, SnapshotReader, SnapshotWriter, Step};
 
 pub const ID: &str = "Pendulum-v1";
 pub const MAX_SPEED: f64 = 8.0;
@@ -169,6 +169,24 @@ impl Env for Pendulum {
 
     fn max_episode_steps(&self) -> usize {
         MAX_EPISODE_STEPS
+    }
+    /// θ, θ̇, the last torque and the generator (the time limit adds its step count).
+    fn snapshot(&self) -> Result<Vec<u8>, EnvError> {
+        let mut w = SnapshotWriter::default();
+        w.f64(self.theta);
+        w.f64(self.thetadot);
+        w.u64(self.last_u.is_some() as u64);
+        w.f64(self.last_u.unwrap_or(0.0) as f64);
+        w.rng(&self.rng);
+        Ok(w.0)
+    }
+    fn restore(&mut self, snapshot: &[u8]) -> Result<(), EnvError> {
+        let mut r = SnapshotReader::new(ID, snapshot);
+        let (theta, thetadot, has_u, u) = (r.f64()?, r.f64()?, r.u64()? == 1, r.f64()? as f32);
+        let rng = r.rng()?;
+        r.end()?;
+        (self.theta, self.thetadot, self.last_u, self.rng) = (theta, thetadot, has_u.then_some(u), rng);
+        Ok(())
     }
 }
 

@@ -168,6 +168,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
                     resume: None,
                     stop: stop.clone(),
                     record: record.clone(),
+                    state: Default::default(),
                 },
             ));
         }

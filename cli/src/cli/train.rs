@@ -1,6 +1,8 @@
 //! `protosac train`: trains an agent into `--out`, with a progress bar (steps/s, last episode
 //! return, ETA) and a final deterministic evaluation. Ctrl-C stops after the current step and
-//! still writes the final checkpoint.
+//! still writes the final checkpoint. SIGTERM and SIGUSR1 (a Slurm preemption or requeue, a
+//! Ray job stop) do too, with the state to continue exactly, and exit with [`EXIT_INTERRUPTED`];
+//! `--resume auto` continues the directory's own run (docs/checkpoint-format.md).
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -9,6 +11,7 @@ use inspector_core::device::parse_device;
 use inspector_core::hyperparams::default_eval_freq;
 use inspector_core::hyperparams::{apply_overrides, ProtoHyperparams, SacHyperparams};
 use inspector_core::record::RecordSpec;
+use inspector_core::train::trainer::{auto_resume, sidecar_path, AutoResume, StateOptions};
 use inspector_core::train::{train, AgentEvent, TrainCallback, TrainOptions, TrainProgress};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -50,9 +53,22 @@ pub struct TrainArgs {
     /// Deterministic episodes of each evaluation, periodic and final (0: no evaluation).
     #[arg(long, default_value_t = 30)]
     pub eval_episodes: usize,
-    /// Continue from a checkpoint (networks, α and counters; not the replay buffer).
-    #[arg(long)]
+    /// Continue from a checkpoint: exactly when it has a sidecar (`step_N.state.safetensors`,
+    /// from --save-replay-buffer or an interruption), to the run's target (or --steps as the
+    /// total); otherwise networks, α and counters only, for --steps more steps. `auto`: this
+    /// --out directory's own run from its newest checkpoint with a sidecar, to --steps in all
+    /// (fresh when there is none; nothing when finished.json says it is done).
+    #[arg(long, value_name = "FILE|auto")]
     pub resume: Option<PathBuf>,
+    /// Write the replay buffer and the rest of the loop's state beside every checkpoint
+    /// (`checkpoints/step_N.state.safetensors`, the newest kept), so that --resume continues
+    /// exactly.
+    #[arg(long)]
+    pub save_replay_buffer: bool,
+    /// Refuse --save-replay-buffer (at start) when the buffer at capacity would take more
+    /// than this many GiB to save.
+    #[arg(long, default_value_t = 8.0, value_name = "GIB")]
+    pub replay_save_limit_gib: f64,
     /// ProtoSAC: number of prototypes N (paper ablations: 10, 20, 30, 60).
     #[arg(long)]
     pub prototypes: Option<i64>,
@@ -100,17 +116,24 @@ struct Bar(ProgressBar);
 impl TrainCallback for Bar {
     fn on_start(&mut self, o: &TrainOptions) {
         let resumed = o.resume.as_ref().map(|r| format!(", resuming {}", r.display())).unwrap_or_default();
+        let steps = match o.state.total_steps {
+            Some(t) => format!("to step {t}"),
+            None => format!("for {} steps", o.steps),
+        };
         self.0.println(format!(
-            "training {} on {} for {} steps (seed {}{resumed}) into {}",
+            "training {} on {} {steps} (seed {}{resumed}) into {}",
             o.algo,
             o.env_id,
-            o.steps,
             o.seed,
             o.out_dir.display()
         ));
     }
     fn on_step(&mut self, p: &TrainProgress) {
         // Redrawing costs microseconds; every 32 steps keeps it off the hot path.
+        if p.run_steps == 1 {
+            // A resumed run's remaining steps.
+            self.0.set_length(p.total_run_steps);
+        }
         if p.run_steps.is_multiple_of(32) {
             self.0.set_position(p.run_steps);
         }
@@ -138,6 +161,10 @@ impl TrainCallback for Bar {
     }
 }
 
+/// The exit status of a run stopped by SIGTERM or SIGUSR1 after writing its checkpoint and
+/// state: EX_TEMPFAIL, "interrupted, resumable" (run the same command again).
+pub const EXIT_INTERRUPTED: i32 = 75;
+
 pub fn run(a: TrainArgs) -> Result<()> {
     let (hp, mut proto) = hyperparams(&a.env, a.algo, a.hyperparams.as_deref(), &a.overrides)?;
     if let Some(n) = a.prototypes {
@@ -149,13 +176,50 @@ pub fn run(a: TrainArgs) -> Result<()> {
         proto.project_every = k;
     }
     proto.validate()?;
+    let steps_given = a.steps.is_some();
     let steps = super::args::Steps::resolve(a.steps, &a.env, hp.n_timesteps)?;
     let eval_freq = a.eval_freq.unwrap_or(default_eval_freq(&hp));
     let out = a
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("recordings/{}-{}-seed{}", a.env, a.algo, a.seed)));
+    let auto = a.resume.as_deref() == Some(Path::new("auto"));
+    let resume = if auto {
+        match auto_resume(&out)? {
+            AutoResume::Finished(f) => {
+                println!(
+                    "{}: already finished at step {} of {} (finished.json); nothing to train",
+                    out.display(),
+                    f.step,
+                    f.target_steps
+                );
+                return Ok(());
+            }
+            AutoResume::Continue(ckpt) => Some(ckpt),
+            AutoResume::Fresh => None,
+        }
+    } else {
+        a.resume.clone()
+    };
+    // With a sidecar, --steps (when given) is the run's total; `auto` always takes it so.
+    let exact = resume.as_deref().is_some_and(|r| sidecar_path(r).exists());
+    let total_steps = (auto || (exact && steps_given)).then_some(steps as u64);
+    if !(a.replay_save_limit_gib.is_finite() && a.replay_save_limit_gib > 0.0) {
+        anyhow::bail!("--replay-save-limit-gib must be a positive number of GiB");
+    }
+    let state = StateOptions {
+        every_checkpoint: a.save_replay_buffer,
+        on_stop: a.save_replay_buffer || auto,
+        max_bytes: (a.replay_save_limit_gib * (1u64 << 30) as f64) as u64,
+        total_steps,
+    };
     let stop = Arc::new(AtomicBool::new(false));
+    // SIGTERM / SIGUSR1: stop after the current step, save (with the state), exit 75.
+    let interrupted = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGUSR1] {
+        signal_hook::flag::register(signal, stop.clone()).context("installing a signal handler")?;
+        signal_hook::flag::register(signal, interrupted.clone()).context("installing a signal handler")?;
+    }
     {
         let stop = stop.clone();
         // First Ctrl-C: finish the step, save, exit. Second: exit now.
@@ -178,7 +242,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
         checkpoint_every: a.checkpoint_every,
         eval_freq,
         eval_episodes: a.eval_episodes,
-        resume: a.resume.clone(),
+        resume,
         stop,
         record: RecordSpec {
             formats: RecordSpec::parse_formats(&a.record)?,
@@ -188,6 +252,7 @@ pub fn run(a: TrainArgs) -> Result<()> {
                 .filter(|d| !d.is_zero())
                 .context("--record-flush-secs must be a positive number of seconds")?,
         },
+        state,
     };
     let bar = ProgressBar::new(steps as u64);
     bar.set_style(
@@ -230,6 +295,15 @@ pub fn run(a: TrainArgs) -> Result<()> {
             "recorded {} (Foxglove opens .mcap; `rerun FILE.rrd` with rerun-sdk 0.36.3)",
             summary.recordings.join(", ")
         );
+    }
+    if summary.stopped_early && interrupted.load(Ordering::SeqCst) {
+        let how = if opts.state.on_stop { "--resume auto (or the same command)" } else { "--resume" };
+        println!(
+            "interrupted at step {}: checkpoint {} written; continue with {how} (exit {EXIT_INTERRUPTED})",
+            summary.steps,
+            summary.checkpoint.display()
+        );
+        std::process::exit(EXIT_INTERRUPTED);
     }
     if summary.stopped_early {
         println!(

@@ -76,6 +76,17 @@ pub trait Agent {
     ) -> Option<PrototypeSnapshot> {
         None
     }
+    /// What an exact continuation needs beyond [`Self::state_dict`] (gSDE's current noise
+    /// matrix; ProtoSAC's initialisation flags), for the trainer's `--save-replay-buffer`
+    /// sidecar (trainer/run_state.rs).
+    fn resume_state(&self) -> Vec<(String, Tensor)> {
+        Vec::new()
+    }
+    /// Takes back what [`Self::resume_state`] gave, after [`Self::load_state_dict`] and
+    /// [`Self::set_n_updates`].
+    fn load_resume_state(&mut self, _t: &TensorMap) -> Result<()> {
+        Ok(())
+    }
     /// Every tensor to checkpoint; with the replay buffer, also per-prototype drift.
     fn state_dict(&self, buffer: Option<&ReplayBuffer>) -> Vec<(String, Tensor)>;
     fn load_state_dict(&mut self, t: &TensorMap) -> Result<()>;

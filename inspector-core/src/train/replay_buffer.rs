@@ -34,7 +34,7 @@ impl Batch {
 }
 
 /// Observation rows: f32, or pixels 0–255 as bytes.
-enum ObsStore {
+pub enum ObsStore {
     F32(Vec<f32>),
     U8(Vec<u8>),
 }
@@ -63,6 +63,18 @@ impl ObsStore {
 /// A pixel value as a byte (frames hold whole numbers in [0, 255]).
 fn pixel(x: f32) -> u8 {
     x.round().clamp(0.0, 255.0) as u8
+}
+
+/// A buffer's filled rows, field by field in storage order, and the next row to overwrite:
+/// what the resume sidecar saves (trainer/run_state.rs) and [`ReplayBuffer::from_rows`] takes.
+pub struct BufferRows<'a> {
+    pub obs: &'a ObsStore,
+    pub next_obs: &'a ObsStore,
+    pub actions: &'a [f32],
+    pub rewards: &'a [f32],
+    pub dones: &'a [f32],
+    pub steps: &'a [u64],
+    pub pos: usize,
 }
 
 pub struct ReplayBuffer {
@@ -110,6 +122,78 @@ impl ReplayBuffer {
 
     pub fn len(&self) -> usize {
         self.len
+    }
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+    /// (observation, action) dimensions of a row.
+    pub fn dims(&self) -> (usize, usize) {
+        (self.obs_dim, self.act_dim)
+    }
+    pub fn has_pixel_storage(&self) -> bool {
+        matches!(self.obs, ObsStore::U8(_))
+    }
+
+    /// Bytes one transition takes: two observations, the action, reward, done and step.
+    pub fn row_bytes(obs_dim: usize, act_dim: usize, pixels: bool) -> u64 {
+        let obs_bytes = if pixels { 1 } else { 4 };
+        (2 * obs_dim * obs_bytes + act_dim * 4 + 4 + 4 + 8) as u64
+    }
+
+    /// The filled rows (only those: a buffer of a million rows holding a thousand saves a
+    /// thousand).
+    pub fn rows(&self) -> BufferRows<'_> {
+        BufferRows {
+            obs: &self.obs,
+            next_obs: &self.next_obs,
+            actions: &self.actions,
+            rewards: &self.rewards,
+            dones: &self.dones,
+            steps: &self.steps,
+            pos: self.pos,
+        }
+    }
+
+    /// A buffer of `capacity` rows holding what [`Self::rows`] gave; every field must have
+    /// the same number of rows (at most `capacity`), or the reason why not is returned.
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_rows(
+        capacity: usize,
+        obs_dim: usize,
+        act_dim: usize,
+        obs: ObsStore,
+        next_obs: ObsStore,
+        actions: Vec<f32>,
+        rewards: Vec<f32>,
+        dones: Vec<f32>,
+        steps: Vec<u64>,
+        pos: usize,
+    ) -> Result<Self, String> {
+        let len = rewards.len();
+        let rows = |s: &ObsStore| match s {
+            ObsStore::F32(v) => (v.len(), true),
+            ObsStore::U8(v) => (v.len(), false),
+        };
+        let ((o, of), (n, nf)) = (rows(&obs), rows(&next_obs));
+        let fits = len <= capacity
+            && of == nf
+            && o == len * obs_dim
+            && n == len * obs_dim
+            && actions.len() == len * act_dim
+            && dones.len() == len
+            && steps.len() == len
+            && (pos == len % capacity.max(1) || (len == capacity && pos < capacity));
+        if !fits {
+            return Err(format!(
+                "replay buffer rows do not fit together ({len} rewards, {o} and {n} observation values, \
+                 {} actions, {} dones, {} steps, next row {pos}) for {obs_dim}-dim observations, \
+                 {act_dim}-dim actions and {capacity} rows",
+                actions.len(),
+                dones.len(),
+                steps.len()
+            ));
+        }
+        Ok(Self { capacity, obs_dim, act_dim, obs, next_obs, actions, rewards, dones, steps, pos, len })
     }
     pub fn is_empty(&self) -> bool {
         self.len == 0

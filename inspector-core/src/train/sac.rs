@@ -21,6 +21,9 @@ use parallel_update::ParallelUpdate;
 use tch::nn;
 use tch::{Device, Kind, Tensor};
 
+/// The name of gSDE's current noise matrix ξ in a run's resume sidecar (both algorithms).
+pub(crate) const SDE_NOISE: &str = "agent.sde_noise";
+
 mod parallel_update;
 
 pub use super::agent::UpdateStats;
@@ -258,6 +261,16 @@ impl Agent for SacAgent {
     }
     fn reset_noise(&mut self) {
         self.actor.reset_noise();
+    }
+    /// gSDE's current noise matrix ξ (kept between resamples).
+    fn resume_state(&self) -> Vec<(String, Tensor)> {
+        self.actor.sde.iter().map(|sde| (SDE_NOISE.to_string(), sde.noise.xi.detach().copy())).collect()
+    }
+    fn load_resume_state(&mut self, t: &TensorMap) -> Result<()> {
+        if let Some(sde) = &mut self.actor.sde {
+            t.copy_into(SDE_NOISE, &mut sde.noise.xi)?;
+        }
+        Ok(())
     }
     fn state_dict(&self, _buffer: Option<&ReplayBuffer>) -> Vec<(String, Tensor)> {
         SacAgent::state_dict(self)

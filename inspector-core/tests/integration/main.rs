@@ -10,3 +10,4 @@ mod explain_parity;
 mod parallel_update;
 mod protosac;
 mod reference_update;
+mod resume;

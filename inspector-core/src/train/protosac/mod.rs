@@ -217,6 +217,12 @@ impl Agent for ProtoSacAgent {
             noise.resample();
         }
     }
+    fn resume_state(&self) -> Vec<(String, Tensor)> {
+        self.resume_tensors()
+    }
+    fn load_resume_state(&mut self, t: &TensorMap) -> Result<()> {
+        self.load_resume_tensors(t)
+    }
     fn n_updates(&self) -> u64 {
         self.n_updates
     }

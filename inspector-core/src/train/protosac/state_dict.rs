@@ -75,6 +75,29 @@ impl ProtoSacAgent {
         Ok(())
     }
 
+    /// What the sidecar of an exact resume adds (trainer/run_state.rs): gSDE's noise matrix
+    /// and whether each initialisation has run (a run stopped before its first one must
+    /// still make it; `set_n_updates` alone assumes it has).
+    pub(super) fn resume_tensors(&self) -> Vec<(String, Tensor)> {
+        let flags = [self.initialised_at_start as u8 as f32, self.initialised_after_warmup as u8 as f32];
+        let mut out = vec![("agent.prototypes_initialised".to_string(), Tensor::from_slice(&flags))];
+        if let Some((_, noise)) = &self.sde {
+            out.push((crate::train::sac::SDE_NOISE.into(), noise.xi.detach().copy()));
+        }
+        out
+    }
+
+    pub(super) fn load_resume_tensors(&mut self, t: &TensorMap) -> Result<()> {
+        let flags = Vec::<f32>::try_from(t.get("agent.prototypes_initialised")?).map_err(CoreError::Torch)?;
+        if let [start, warmup] = flags[..] {
+            (self.initialised_at_start, self.initialised_after_warmup) = (start == 1.0, warmup == 1.0);
+        }
+        if let Some((_, noise)) = &mut self.sde {
+            t.copy_into(crate::train::sac::SDE_NOISE, &mut noise.xi)?;
+        }
+        Ok(())
+    }
+
     /// A checkpoint written before τ had its own Adam state keeps τ̃'s moments inside
     /// `optimizer.actor` (order: prototypes, τ̃, μ, log σ, gSDE's log std): the same tensors
     /// with those moments moved to `optimizer.tau`, so `--resume` continues the optimiser

@@ -11,9 +11,15 @@ mod logs;
 mod options;
 mod recording;
 mod resume;
+mod run_state;
 
 pub use checkpoints::checkpoint_config;
-pub use options::{PhaseTimes, TrainCallback, TrainOptions, TrainProgress, TrainSummary, EVAL_SEED_OFFSET};
+pub use options::{
+    PhaseTimes, StateOptions, TrainCallback, TrainOptions, TrainProgress, TrainSummary,
+    DEFAULT_MAX_STATE_BYTES, EVAL_SEED_OFFSET,
+};
+pub use resume::{auto_resume, AutoResume, Finished, FinishedEval};
+pub use run_state::{sidecar_path, torch_seed, STATE_SUFFIX};
 
 use super::agent::{Agent, PrototypeContext};
 use super::evaluation::Evaluator;
@@ -33,6 +39,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use recording::{one_thread, record_state};
 use resume::Start;
+use run_state::StateRef;
 use std::sync::atomic::Ordering;
 use std::time::Instant;
 use tch::{Device, Tensor};
@@ -64,14 +71,67 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
 
     tch::manual_seed(opts.seed as i64);
     let mut agent = make_agent(opts, env.as_ref())?;
+    // Frames are bytes: a quarter of the memory, as SB3 keeps the space's uint8.
+    let pixels = agent.architecture().image_encoder.is_some();
+    if opts.state.saves() {
+        run_state::check_size(hp.buffer_size, od, ad, pixels, opts.state.max_bytes)?;
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(opts.seed ^ 0x5ac0_5ac0);
     let cpu = crate::runtime::cpu_model();
-    let start = match &opts.resume {
+    let mut start = match &opts.resume {
         Some(path) => resume::resume(path, opts, agent.as_mut())?,
         None => Start::fresh(),
     };
     let (mut num_timesteps, mut episodes, min_buffer) =
         (start.num_timesteps, start.episodes, start.min_buffer);
+    // The step count this run ends at (see StateOptions::total_steps).
+    let target_steps = opts
+        .state
+        .total_steps
+        .or(start.state.as_ref().map(|s| s.target_steps))
+        .unwrap_or(num_timesteps + opts.steps as u64);
+    // A fresh run or an exact resume: the loop behaves as an uninterrupted run's would.
+    let exact = opts.resume.is_none() || start.state.is_some();
+    // The run is not finished until it reaches its target again.
+    let _ = std::fs::remove_file(opts.out_dir.join(crate::explain::sweep::FINISHED_FILE));
+
+    let mut buffer = ReplayBuffer::new(hp.buffer_size, od, ad);
+    if pixels {
+        buffer = buffer.with_pixel_storage();
+    }
+    let mut obs = env.reset(Some(opts.seed))?;
+    let (mut ep_return, mut ep_len) = (0.0f64, 0usize);
+    // Seconds of the run before this process (monitor.csv and evaluations.csv times go on).
+    let mut time_offset = 0.0;
+    let mut resumed_best = None;
+    if let Some(state) = start.state.take() {
+        if buffer.has_pixel_storage() != state.buffer.has_pixel_storage() || state.buffer.dims() != (od, ad) {
+            return Err(CoreError::Invalid(
+                "the sidecar's replay buffer does not fit this env and agent".into(),
+            ));
+        }
+        (rng, buffer, time_offset, resumed_best) = (state.rng, state.buffer, state.wall_seconds, state.best);
+        match state.env {
+            Some(snapshot) => {
+                env.restore(&snapshot)?;
+                (obs, ep_return, ep_len) = (state.obs, state.ep_return, state.ep_len);
+            }
+            None => {
+                // An env without a snapshot (the Gymnasium bridge): a new episode, seeded from
+                // the step, so that the continuation is at least repeatable.
+                eprintln!(
+                    "note: {} has no snapshot of its state: the episode in progress at step {num_timesteps} \
+                     ({ep} steps) is dropped and a new one starts (docs/checkpoint-format.md)",
+                    opts.env_id,
+                    ep = state.ep_len
+                );
+                obs = env.reset(Some(opts.seed ^ num_timesteps))?;
+            }
+        }
+        logs::truncate_after(&opts.out_dir, num_timesteps, episodes);
+    } else if opts.resume.is_none() {
+        logs::truncate_after(&opts.out_dir, 0, 0);
+    }
 
     cb.on_start(opts);
     let saver = Saver::new(opts, &obs_space, &act_space, start.prior_train_seconds, cpu)?;
@@ -81,7 +141,17 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let mut recorded_block = agent.n_updates().checked_div(record_every).unwrap_or(0);
     let mut evaluator = (opts.eval_episodes > 0).then(|| {
         let seed = opts.seed + EVAL_SEED_OFFSET;
-        Evaluator::new(&opts.out_dir, opts.eval_freq as u64, opts.eval_episodes, seed, opts.resume.is_some())
+        let mut ev = Evaluator::new(
+            &opts.out_dir,
+            opts.eval_freq as u64,
+            opts.eval_episodes,
+            seed,
+            opts.resume.is_some(),
+        );
+        if let Some(best) = &resumed_best {
+            ev.best = Some(best.clone());
+        }
+        ev
     });
     let evaluate_saved = |ev: &mut Evaluator,
                           saved: &Saved,
@@ -95,16 +165,9 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         Ok(e)
     };
 
-    let mut buffer = ReplayBuffer::new(hp.buffer_size, od, ad);
-    if agent.architecture().image_encoder.is_some() {
-        // Frames are bytes: a quarter of the memory, as SB3 keeps the space's uint8.
-        buffer = buffer.with_pixel_storage();
-    }
-    let mut obs = env.reset(Some(opts.seed))?;
-    let (mut ep_return, mut ep_len) = (0.0f64, 0usize);
     let mut progress = TrainProgress {
         step: num_timesteps,
-        total_run_steps: opts.steps as u64,
+        total_run_steps: target_steps.saturating_sub(num_timesteps),
         episodes,
         updates: agent.n_updates(),
         ..Default::default()
@@ -114,8 +177,31 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let started = Instant::now();
     let mut monitor = Monitor::open(&opts.out_dir.join("monitor.csv"));
     let mut stopped_early = false;
-    // The latest checkpoint written in the loop, so that the end need not write it again.
-    let mut last_save: Option<Saved> = None;
+    // The latest checkpoint written in the loop, so that the end need not write it again, and
+    // whether its sidecar was written.
+    let mut last_save: Option<(Saved, bool)> = None;
+    // Writes the sidecar of checkpoint `$path`: the loop's state as it is now (run_state.rs).
+    macro_rules! write_state {
+        ($path:expr) => {
+            run_state::write(
+                &run_state::sidecar_path($path),
+                &StateRef {
+                    num_timesteps,
+                    episodes,
+                    target_steps,
+                    wall_seconds: time_offset + started.elapsed().as_secs_f64(),
+                    rng: &rng,
+                    buffer: &buffer,
+                    obs: &obs,
+                    ep_return,
+                    ep_len,
+                    env: env.snapshot().ok(),
+                    agent: agent.resume_state(),
+                    best: evaluator.as_ref().and_then(|e| e.best.clone()),
+                },
+            )
+        };
+    }
     if opts.resume.is_some() && recorder.is_active() {
         recording::resumed_prototypes(&mut recorder, agent.as_ref(), &buffer, &act_space, num_timesteps);
     }
@@ -124,26 +210,28 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
     let _one_thread = agent.updates_on_own_threads().then(crate::runtime::OneTorchThread::new);
     // Each phase's time: `time(&mut phases.X, || ...)`.
     let mut phases = PhaseTimes::default();
-    for run_step in 0..opts.steps as u64 {
+    let mut run_step = 0u64;
+    while num_timesteps < target_steps {
         if opts.stop.load(Ordering::Relaxed) {
             stopped_early = true;
             break;
         }
+        // Every torch draw of this step (actions, the update's noise, gSDE's matrix) comes
+        // from (seed, step), so that a resumed run draws what an uninterrupted one would.
+        tch::manual_seed(run_state::torch_seed(opts.seed, num_timesteps));
         let buffer_action: Vec<f32> = time(&mut phases.act, || {
             // gSDE (SB3 `collect_rollouts`): a new noise matrix at each rollout start (a rollout
-            // is `train_freq` steps) and every `sde_sample_freq` steps within it.
+            // is `train_freq` steps, counted from the run's start) and every `sde_sample_freq`
+            // steps within it.
             if hp.use_sde {
-                let in_rollout = run_step % hp.train_freq as u64;
+                let in_rollout = num_timesteps % hp.train_freq as u64;
                 let every = hp.sde_sample_freq;
                 if in_rollout == 0 || (every > 0 && in_rollout.is_multiple_of(every as u64)) {
                     agent.reset_noise();
                 }
             }
-            // SB3 `_sample_action`: random before learning_starts (fresh runs only).
-            if num_timesteps < learning_starts
-                && opts.resume.is_none()
-                && !(hp.use_sde && hp.use_sde_at_warmup)
-            {
+            // SB3 `_sample_action`: random before learning_starts (not after a plain resume).
+            if num_timesteps < learning_starts && exact && !(hp.use_sde && hp.use_sde_at_warmup) {
                 let a: Vec<f32> = act_space
                     .low
                     .iter()
@@ -165,7 +253,8 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         ep_return += step.reward;
         ep_len += 1;
         progress.step = num_timesteps;
-        progress.run_steps = run_step + 1;
+        run_step += 1;
+        progress.run_steps = run_step;
         let episode_ended = step.terminated || step.truncated;
         if episode_ended {
             episodes += 1;
@@ -173,7 +262,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
             progress.episodes = episodes;
             progress.last_episode_return = Some(ep_return);
             cb.on_episode(&progress, ep_return, ep_len);
-            monitor.episode(ep_return, ep_len, started.elapsed().as_secs_f64());
+            monitor.episode(ep_return, ep_len, time_offset + started.elapsed().as_secs_f64());
             if recorder.is_active() {
                 let record = EpisodeRecord { ret: ep_return, length: ep_len };
                 let _ = time(&mut phases.recording, || recorder.episode(num_timesteps, &record));
@@ -235,20 +324,26 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         cb.on_step(&progress);
 
         let checkpoint_due =
-            opts.checkpoint_every > 0 && (run_step + 1).is_multiple_of(opts.checkpoint_every as u64);
+            opts.checkpoint_every > 0 && num_timesteps.is_multiple_of(opts.checkpoint_every as u64);
         let eval_due = evaluator.as_ref().is_some_and(|e| e.due(num_timesteps));
         if checkpoint_due || eval_due {
             let t = Instant::now();
             let trained = started.elapsed().as_secs_f64() - evaluator.as_ref().map_or(0.0, |e| e.seconds);
             let saved =
                 saver.save(agent.as_ref(), &buffer, num_timesteps, episodes, checkpoint_due, trained)?;
+            if let (true, Some(ev)) = (eval_due, evaluator.as_mut()) {
+                evaluate_saved(ev, &saved, &mut recorder, cb, time_offset + started.elapsed().as_secs_f64())?;
+            }
+            // The sidecar after the evaluation, so that it holds this step's best.
+            let mut state_saved = false;
+            if let (Some(p), true) = (&saved.step_path, opts.state.every_checkpoint) {
+                write_state!(p)?;
+                state_saved = true;
+            }
             if let Some(p) = &saved.step_path {
                 cb.on_checkpoint(p);
             }
-            if let (true, Some(ev)) = (eval_due, evaluator.as_mut()) {
-                evaluate_saved(ev, &saved, &mut recorder, cb, started.elapsed().as_secs_f64())?;
-            }
-            last_save = Some(saved);
+            last_save = Some((saved, state_saved));
             phases.checkpoints_eval += t.elapsed().as_secs_f64();
         }
     }
@@ -261,28 +356,46 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
         let _ = recorder.flush();
     }
     // The final model: the checkpoint the last step wrote, or one written now.
-    let saved = match last_save {
-        Some(s) if s.config.step == num_timesteps && s.step_path.is_some() => s,
+    let (saved, state_saved, written_now) = match last_save {
+        Some((s, state)) if s.config.step == num_timesteps && s.step_path.is_some() => (s, state, false),
         _ => {
             let trained = run_seconds - loop_eval_seconds;
-            let s = saver.save(agent.as_ref(), &buffer, num_timesteps, episodes, true, trained)?;
-            if let Some(p) = &s.step_path {
-                cb.on_checkpoint(p);
-            }
-            s
+            (saver.save(agent.as_ref(), &buffer, num_timesteps, episodes, true, trained)?, false, true)
         }
     };
+    let want_state = opts.state.every_checkpoint || (stopped_early && opts.state.on_stop);
+    if let (Some(p), true, false) = (&saved.step_path, want_state, state_saved) {
+        write_state!(p)?;
+    }
+    if let (Some(p), true) = (&saved.step_path, written_now) {
+        cb.on_checkpoint(p);
+    }
     // The final evaluation: the periodic one at this step if it just ran, else one more.
     let eval = match (evaluator.as_mut(), stopped_early) {
         (Some(ev), false) => Some(match ev.at(num_timesteps).cloned() {
             Some(e) => e,
             None => {
                 cb.on_eval_start(opts.eval_episodes);
-                evaluate_saved(ev, &saved, &mut recorder, cb, run_seconds)?
+                evaluate_saved(ev, &saved, &mut recorder, cb, time_offset + run_seconds)?
             }
         }),
         _ => None,
     };
+    if !stopped_early {
+        let finished = resume::Finished {
+            step: num_timesteps,
+            target_steps,
+            checkpoint: "agent.safetensors".into(),
+            eval: eval.as_ref().map(|e| resume::FinishedEval {
+                mean: e.mean,
+                std: e.std,
+                episodes: e.episodes,
+            }),
+            wall_seconds: time_offset + started.elapsed().as_secs_f64(),
+            train_seconds: saved.config.train_seconds,
+        };
+        resume::write_finished(&opts.out_dir, &finished)?;
+    }
     // MCAP summary and footer, .rrd footer (dropping the recorder on an error path does too).
     let _ = recorder.finish();
     let recordings = recorder.names();

@@ -37,6 +37,47 @@ pub struct TrainOptions {
     pub stop: Arc<AtomicBool>,
     /// Recordings to write into `out_dir` ([`RecordSpec::default`]: MCAP and Rerun).
     pub record: RecordSpec,
+    /// Exact resume: the sidecars a run writes and the step count it ends at.
+    pub state: StateOptions,
+}
+
+/// What a run saves to be continued exactly (`--save-replay-buffer`, `--resume auto`), and
+/// where it ends. The sidecar: run_state.rs; the rules: docs/checkpoint-format.md.
+#[derive(Clone, Debug)]
+pub struct StateOptions {
+    /// Write `checkpoints/step_N.state.safetensors` beside every checkpoint (periodic and final).
+    pub every_checkpoint: bool,
+    /// Write one beside the checkpoint written when `stop` ends the run early.
+    pub on_stop: bool,
+    /// Refuse to start (when either of the above is set) if the replay buffer at capacity
+    /// would take more bytes than this to save.
+    pub max_bytes: u64,
+    /// The run's total env steps: it ends when the step count reaches this, fresh or resumed
+    /// (`--resume auto`). `None`: a fresh or plainly resumed run takes `steps` more steps,
+    /// and one resumed from a sidecar goes on to the target the sidecar holds.
+    pub total_steps: Option<u64>,
+}
+
+/// The default limit on a saved replay buffer: 8 GiB (every MuJoCo env's 1M-row buffer fits;
+/// CarRacing's 1M frames, ~52 GiB, do not).
+pub const DEFAULT_MAX_STATE_BYTES: u64 = 8 << 30;
+
+impl Default for StateOptions {
+    fn default() -> Self {
+        Self {
+            every_checkpoint: false,
+            on_stop: false,
+            max_bytes: DEFAULT_MAX_STATE_BYTES,
+            total_steps: None,
+        }
+    }
+}
+
+impl StateOptions {
+    /// Whether any sidecar can be written (so the buffer's size is checked at start).
+    pub fn saves(&self) -> bool {
+        self.every_checkpoint || self.on_stop
+    }
 }
 
 impl TrainOptions {
@@ -65,6 +106,7 @@ impl TrainOptions {
             resume: None,
             stop: Arc::new(AtomicBool::new(false)),
             record: RecordSpec::none(),
+            state: StateOptions::default(),
         }
     }
 }
