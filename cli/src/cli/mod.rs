@@ -9,4 +9,5 @@ pub mod report;
 pub mod reproduce;
 pub mod rollout;
 pub mod serve;
+pub mod sweep;
 pub mod train;

@@ -108,17 +108,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
             "--algos: `{algo}` is not one of the paper's methods (sac, protosac, shared_pw_net)"
         );
     }
-    let distill_hp = {
-        let mut hp = DistillHyperparams::default();
-        hp.apply_overrides(&a.distill_overrides)?;
-        hp.validate()?;
-        anyhow::ensure!(
-            hp.prediction_layer == PredictionLayer::Linear,
-            "--distill-hp prediction_layer: reproduce compares against the paper's Shared-PW-Net (eq. 9, \
-             `linear`); distil a mixture with `protosac distill --prediction-layer mixture`"
-        );
-        hp
-    };
+    let distill_hp = paper_distill_hyperparams(&a.distill_overrides)?;
     let device = parse_device(&a.device)?;
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from(format!("recordings/reproduce-{}", a.env)));
     let report_opts = ReportOptions {
@@ -296,6 +286,21 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
         }
     }
     super::report::make(&sources, &[], &report_opts, &out.join("report")).map(|_| ())
+}
+
+/// The paper's Shared-PW-Net distillation settings with `--distill-hp` overrides, as
+/// `protosac distill --hp` applies them to its defaults: `reproduce` and `sweep` (whose cells
+/// run `protosac distill --hp …`) compare against eq. 9's linear head, so a mixture is refused.
+pub fn paper_distill_hyperparams(overrides: &[String]) -> Result<DistillHyperparams> {
+    let mut hp = DistillHyperparams::default();
+    hp.apply_overrides(overrides)?;
+    hp.validate()?;
+    anyhow::ensure!(
+        hp.prediction_layer == PredictionLayer::Linear,
+        "--distill-hp prediction_layer: the paper's Shared-PW-Net is eq. 9's `linear` head; distil a \
+         mixture with `protosac distill --prediction-layer mixture`"
+    );
+    Ok(hp)
 }
 
 /// Whether `path` already holds the Shared-PW-Net these settings would distil from `teacher`
