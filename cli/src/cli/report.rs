@@ -1,12 +1,13 @@
 //! `protosac report`: batch fidelity reports (report.html, report.json, report.md) over one or
-//! more checkpoints. Thin: collects the checkpoints, shows progress bars and calls
+//! more checkpoints and `protosac sweep` directories (their learning curves, cells and final
+//! models). Thin: collects the checkpoints, shows progress bars and calls
 //! `inspector_core::explain::report`, which computes everything with the same functions as the
 //! server.
 
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
 use inspector_core::explain::report::{
-    self, ModelReport, ModelSource, Report, ReportOptions, ReportProgress,
+    self, ModelReport, ModelSource, Report, ReportOptions, ReportProgress, SweepData,
 };
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -21,6 +22,11 @@ pub struct ReportArgs {
     /// folders; repeatable.
     #[arg(long = "models")]
     pub models: Vec<PathBuf>,
+    /// A `protosac sweep` directory (its sweep.json): the learning curves of its done cells
+    /// (Figures 2, 6, 7), every cell's status, and its done cells' final models in the tables,
+    /// grouped by env, algo and variant; repeatable, and combines with --model / --models.
+    #[arg(long = "sweep")]
+    pub sweep: Vec<PathBuf>,
     /// Deterministic episodes of the evaluation and the fidelity metrics (≤ 200).
     #[arg(long, default_value_t = 30)]
     pub episodes: usize,
@@ -109,8 +115,19 @@ pub fn make(
     opts: &ReportOptions,
     out: &Path,
 ) -> Result<Report> {
+    make_with_sweeps(sources, optional, &SweepData::default(), opts, out)
+}
+
+/// [`make`] with the models, curves and cells of sweep directories.
+fn make_with_sweeps(
+    sources: &[ModelSource],
+    optional: &[ModelSource],
+    sweeps: &SweepData,
+    opts: &ReportOptions,
+    out: &Path,
+) -> Result<Report> {
     let t = Instant::now();
-    let r = report::build(sources, optional, opts, &Bars { bar: Mutex::new(None) })?;
+    let r = report::build_all(sources, optional, sweeps, opts, &Bars { bar: Mutex::new(None) })?;
     for s in &r.skipped {
         eprintln!("warning: skipped {}: {}", s.path, s.error);
     }
@@ -128,9 +145,16 @@ pub fn make(
 
 pub fn run(a: ReportArgs) -> Result<()> {
     anyhow::ensure!(
-        !a.model.is_empty() || !a.models.is_empty(),
-        "name at least one checkpoint with --model FILE or a directory with --models DIR"
+        !a.model.is_empty() || !a.models.is_empty() || !a.sweep.is_empty(),
+        "name at least one checkpoint with --model FILE, a directory with --models DIR or a sweep with --sweep DIR"
     );
+    for dir in &a.sweep {
+        report::check_sweep_dir(dir)?;
+    }
+    let mut sweeps = report::read_sweeps(&a.sweep)?;
+    for s in &sweeps.sweeps {
+        eprintln!("sweep {}", report_cells(s));
+    }
     let mut named: Vec<ModelSource> =
         a.model.iter().map(|p| ModelSource { id: report::model_id(p, None), path: p.clone() }).collect();
     let mut found = Vec::new();
@@ -139,11 +163,15 @@ pub fn run(a: ReportArgs) -> Result<()> {
         anyhow::ensure!(!files.is_empty(), "no *.safetensors under {}", dir.display());
         found.extend(files.into_iter().map(|p| ModelSource { id: report::model_id(&p, Some(dir)), path: p }));
     }
-    // Unique ids over both lists, in order.
-    let n_named = named.len();
+    // Unique ids over the three lists, in order.
+    let (n_named, n_swept) = (named.len(), sweeps.models.len());
+    named.extend(sweeps.models.iter().map(|m| m.source.clone()));
     named.append(&mut found);
     report::dedup_ids(&mut named);
-    let found = named.split_off(n_named);
+    let found = named.split_off(n_named + n_swept);
+    for (m, source) in sweeps.models.iter_mut().zip(named.split_off(n_named)) {
+        m.source = source;
+    }
     let opts = ReportOptions {
         episodes: a.episodes,
         pruning_episodes: (!a.no_pruning).then(|| pruning_episodes(a.pruning_episodes, a.episodes)),
@@ -151,5 +179,15 @@ pub fn run(a: ReportArgs) -> Result<()> {
         top: a.top,
         title: a.title,
     };
-    make(&named, &found, &opts, &a.out).map(|_| ())
+    make_with_sweeps(&named, &found, &sweeps, &opts, &a.out).map(|_| ())
+}
+
+/// A sweep's line on stderr: its cells by status, and each cell not done by name.
+fn report_cells(s: &report::SweepReport) -> String {
+    use inspector_core::explain::sweep::CellStatus;
+    let mut line = format!("{}: {}", s.dir, s.counts());
+    for c in s.cells.iter().filter(|c| c.status != CellStatus::Done) {
+        line += &format!("\n  {} is {}: not in the report's tables or curves", c.name, c.status.as_str());
+    }
+    line
 }

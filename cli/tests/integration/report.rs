@@ -1,9 +1,13 @@
 //! `protosac report` and `protosac reproduce` end to end: report.json's numbers are the
 //! server's for the same model and seed (the real `protosac-serve` over HTTP), the HTML renders
 //! in headless chromium with every image decoded, and `reproduce` trains, reuses finished runs
-//! and reports beside the paper's numbers.
+//! and reports beside the paper's numbers, and `report --sweep` on a sweep directory of real runs
+//! has their learning curves, every cell and the tables by variant.
 
-use crate::common::{get_json, ok_with_stderr as ok, post_json, read_json, repo, start_server, wait_until};
+use crate::common::{
+    fails, get_json, ok_with_stderr as ok, post_json, read_json, repo, start_server, wait_until,
+};
+use inspector_core::explain::sweep::{cell_name, Cell, CellStatus, Grid, LatestEval, Sweep, SWEEP_VERSION};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -230,4 +234,235 @@ fn reproduce_trains_each_seed_and_reports_beside_the_paper() {
     assert_eq!(second.matches("already distilled").count(), 2, "{second}");
     let again = read_json(&out.join("report/report.json"));
     assert_eq!(again["comparison"], report["comparison"]);
+}
+
+/// One cell of the test sweep: its sweep.json entry (the schema's own type).
+fn sweep_cell(algo: &str, variant: &str, seed: u64, status: CellStatus, command: Vec<String>) -> Cell {
+    let name = cell_name("Pendulum-v1", algo, variant, seed);
+    Cell {
+        dir: format!("runs/{name}").into(),
+        name,
+        env: "Pendulum-v1".into(),
+        algo: algo.into(),
+        variant: variant.into(),
+        seed,
+        steps: Some(300),
+        command,
+        depends_on: None,
+        job_id: None,
+        status,
+        attempts: 1,
+        exit_code: None,
+        latest_eval: None,
+        started: None,
+        finished: None,
+    }
+}
+
+/// The (step, mean) rows of an evaluations.csv, read here by plain splitting so that the test
+/// does not check the report's reader against itself.
+fn eval_means(csv: &Path) -> Vec<(u64, f64)> {
+    let text = std::fs::read_to_string(csv).unwrap();
+    text.lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].parse().unwrap(), f[1].parse().unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn report_on_a_sweep_has_learning_curves_figures_every_cell_and_tables_by_variant() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path().join("sweep");
+    // Real runs, trained as a sweep's cells would be: 2 seeds × SAC and ProtoSAC, and one seed
+    // of ProtoSAC without L_orth (Figure 6) and with 4 prototypes (Figure 7).
+    let trained: [(&str, &str, u64, &[&str]); 6] = [
+        ("sac", "default", 0, &[]),
+        ("sac", "default", 1, &[]),
+        ("protosac", "default", 0, &[]),
+        ("protosac", "default", 1, &[]),
+        ("protosac", "no-orth", 0, &["--no-orth-loss"]),
+        ("protosac", "prototypes=4", 0, &["--prototypes", "4"]),
+    ];
+    let mut cells = Vec::new();
+    let mut children = Vec::new();
+    for (algo, variant, seed, extra) in trained {
+        let mut cell = sweep_cell(algo, variant, seed, CellStatus::Done, Vec::new());
+        let out = cell.run_dir(&d);
+        #[rustfmt::skip]
+        let mut args: Vec<String> = [
+            "train", "--env", "Pendulum-v1", "--algo", algo, "--steps", "300", "--seed", &seed.to_string(),
+            "--out", out.to_str().unwrap(), "--eval-freq", "100", "--eval-episodes", "2", "--record", "none",
+            "--hp", "learning_starts=100", "--hp", "batch_size=32", "--hp", "policy_kwargs=dict(net_arch=[32, 32])",
+        ].iter().map(|s| s.to_string()).collect();
+        if algo == "protosac" {
+            args.extend(["--hp", "warmup_updates=50", "--hp", "n_prototypes=6"].map(String::from));
+        }
+        args.extend(extra.iter().map(|s| s.to_string()));
+        cell.command = std::iter::once("protosac".to_string()).chain(args.iter().cloned()).collect();
+        let child = crate::common::protosac_command()
+            .args(&args)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        children.push((cell.name.clone(), child));
+        cells.push(cell);
+    }
+    for (name, child) in children {
+        let out = child.wait_with_output().unwrap();
+        assert!(out.status.success(), "{name}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    // A cell still training (no run directory yet) and one that failed: listed, never dropped.
+    cells.push(sweep_cell("sac", "default", 2, CellStatus::Running, vec!["protosac".into()]));
+    cells.push(sweep_cell("protosac", "default", 2, CellStatus::Failed, vec!["protosac".into()]));
+    cells[6].latest_eval = Some(LatestEval { step: 100, mean: -1234.5, std: 1.0 });
+    let sweep = Sweep {
+        version: SWEEP_VERSION,
+        protosac_version: env!("CARGO_PKG_VERSION").into(),
+        grid: Grid {
+            envs: vec!["Pendulum-v1".into()],
+            algos: vec!["sac".into(), "protosac".into()],
+            seeds: vec![0, 1, 2],
+            variants: vec!["default".into(), "no-orth".into(), "prototypes=4".into()],
+            steps: Some("300".into()),
+            hp: vec![],
+        },
+        backend: serde_json::json!({"kind": "local", "jobs": 2}),
+        cells,
+    };
+    sweep.write(&d).unwrap();
+
+    let out = dir.path().join("report");
+    #[rustfmt::skip]
+    let args = ["report", "--sweep", d.to_str().unwrap(), "--episodes", "2", "--no-pruning", "--top", "2",
+        "--out", out.to_str().unwrap()];
+    let printed = ok(&args);
+    assert!(printed.contains("report on 6 model(s)"), "{printed}");
+    assert!(printed.contains("6 done, 1 running, 1 failed"), "{printed}");
+    assert!(printed.contains("Pendulum-v1-sac-default-seed2 is running: not in the report"), "{printed}");
+    let report = read_json(&out.join("report.json"));
+
+    // learning_curves: mean ± std (population) over the seeds of each evaluation's mean.
+    let curves = report["learning_curves"].as_array().unwrap();
+    let keys: Vec<(&str, &str, u64)> = curves
+        .iter()
+        .map(|c| {
+            (c["algo"].as_str().unwrap(), c["variant"].as_str().unwrap(), c["n_seeds"].as_u64().unwrap())
+        })
+        .collect();
+    assert_eq!(
+        keys,
+        [
+            ("sac", "default", 2),
+            ("protosac", "default", 2),
+            ("protosac", "no-orth", 1),
+            ("protosac", "prototypes=4", 1)
+        ]
+    );
+    for c in curves {
+        assert_eq!(c["env"], "Pendulum-v1");
+        assert_eq!(c["steps"], serde_json::json!([100, 200, 300]), "{c}");
+        let runs: Vec<Vec<(u64, f64)>> = c["runs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| eval_means(&d.join("runs").join(r.as_str().unwrap()).join("evaluations.csv")))
+            .collect();
+        for (k, step) in [100u64, 200, 300].into_iter().enumerate() {
+            let at: Vec<f64> = runs.iter().map(|r| r.iter().find(|p| p.0 == step).unwrap().1).collect();
+            let mean = at.iter().sum::<f64>() / at.len() as f64;
+            let std = (at.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / at.len() as f64).sqrt();
+            assert!((c["mean"][k].as_f64().unwrap() - mean).abs() < 1e-9, "{c}");
+            assert!((c["std"][k].as_f64().unwrap() - std).abs() < 1e-9, "{c}");
+        }
+    }
+    assert!(curves[0]["std"][2].as_f64().unwrap() > 0.0, "two seeds that differ have a spread");
+
+    // Tables 2, 3: one row per (algo, variant); the paper's numbers only beside the default.
+    let cmp = report["comparison"].as_array().unwrap();
+    let rows: Vec<(&str, &str, Value)> = cmp
+        .iter()
+        .map(|r| (r["algo"].as_str().unwrap(), r["variant"].as_str().unwrap(), r["seeds"].clone()))
+        .collect();
+    assert_eq!(
+        rows,
+        [
+            ("sac", "default", serde_json::json!([0, 1])),
+            ("protosac", "default", serde_json::json!([0, 1])),
+            ("protosac", "no-orth", serde_json::json!([0])),
+            ("protosac", "prototypes=4", serde_json::json!([0])),
+        ]
+    );
+    assert_eq!(cmp[1]["paper_return"]["mean"], -152.24);
+    assert!(
+        cmp[2]["paper_return"].is_null() && cmp[3]["paper_return"].is_null(),
+        "no paper value for an ablation"
+    );
+    assert_eq!(cmp[3]["n_prototypes"], serde_json::json!([4]));
+    assert!(cmp[1]["fidelity_across_seeds"]["mean"].is_f64());
+    // Table 5: the two default methods' runs only.
+    let t5 = &report["training_times"][0];
+    assert_eq!((t5["sac_models"].as_u64(), t5["protosac_models"].as_u64()), (Some(2), Some(2)));
+
+    // Every cell listed, the ones not done with their status and no model.
+    let listed = report["sweeps"][0]["cells"].as_array().unwrap();
+    assert_eq!(listed.len(), 8);
+    assert_eq!(
+        (listed[6]["status"].as_str(), listed[7]["status"].as_str()),
+        (Some("running"), Some("failed"))
+    );
+    assert!(listed[6]["model"].is_null() && listed[6]["latest_eval"]["mean"] == -1234.5);
+    assert_eq!(listed[0]["model"], "runs:Pendulum-v1-sac-default-seed0:agent");
+    assert_eq!(listed[0]["evaluations"], 3);
+
+    // The figures: inline SVG in the HTML, files beside report.md, the numbers in both.
+    let html = std::fs::read_to_string(out.join("report.html")).unwrap();
+    for (id, title) in [
+        ("figure2-Pendulum-v1", "Pendulum-v1: learning curves (Figure 2)"),
+        ("figure6-Pendulum-v1", "Pendulum-v1: loss ablations (Figure 6)"),
+        ("figure7-Pendulum-v1", "Pendulum-v1: prototype counts (Figure 7)"),
+    ] {
+        let at = html
+            .find(&format!("<h3 id=\"{id}\">{title}</h3><div class=\"figs\"><svg"))
+            .unwrap_or_else(|| panic!("{id} missing"));
+        assert!(html[at..].contains("</svg>"));
+        assert!(out.join(format!("assets/figures/{id}.svg")).is_file(), "{id}.svg");
+    }
+    assert!(html.contains("ProtoSAC without L_orth (n=1)") && html.contains("ProtoSAC, 4 prototypes (n=1)"));
+    assert!(html.contains("Pendulum-v1-protosac-default-seed2") && html.contains(">failed<"));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains("![Pendulum-v1: learning curves (Figure 2)](assets/figures/figure2-Pendulum-v1.svg)"),
+        "{md}"
+    );
+    let (m, s) = (curves[0]["mean"][2].as_f64().unwrap(), curves[0]["std"][2].as_f64().unwrap());
+    assert!(md.contains(&format!("| 300 | {m:.2} ± {s:.2} (n=2) |")), "Figure 2's table in report.md:\n{md}");
+
+    // The HTML with its new figures renders in headless chromium (when the browser tools are
+    // there: report_html_renders_in_headless_chromium requires them).
+    if repo().join("tests/browser/node_modules/playwright-core").is_dir() {
+        let run = Command::new("node")
+            .arg(repo().join("tests/browser/report.mjs"))
+            .arg(out.join("report.html"))
+            .arg(dir.path().join("sweep.png"))
+            .output()
+            .expect("run node");
+        let stdout = String::from_utf8_lossy(&run.stdout);
+        assert!(
+            run.status.success(),
+            "browser check failed:\n{stdout}\n{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+    }
+
+    // A done cell's evaluations.csv with a truncated row stops the report with file and line.
+    let csv = d.join("runs/Pendulum-v1-sac-default-seed1/evaluations.csv");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let cut = text.trim_end().rsplit_once(',').unwrap().0.to_string() + "\n";
+    std::fs::write(&csv, &cut).unwrap();
+    let err = fails(&args);
+    assert!(err.contains(&format!("{}:4: 7 fields", csv.display())), "{err}");
 }

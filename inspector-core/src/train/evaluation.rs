@@ -14,10 +14,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 use tch::{Device, Tensor};
 
-/// The header of `evaluations.csv`: `time` is seconds since the run started (as
-/// `monitor.csv`), `eval_seconds` what the evaluation took, and `returns` / `lengths` hold
-/// every episode's, space-separated, in seed order.
-pub const CSV_HEADER: &str = "step,mean,std,episodes,time,eval_seconds,returns,lengths";
+/// The header of `evaluations.csv` and its row: one layout, beside its reader, in
+/// inspector-explain (`report::evaluations_csv`).
+pub use crate::explain::report::evaluations_csv::{format_row, CSV_HEADER, EVALUATIONS_FILE};
 
 pub struct Evaluator {
     /// Env steps between evaluations (0: only the final one).
@@ -48,7 +47,7 @@ impl Evaluator {
             freq,
             episodes,
             seed,
-            csv: out_dir.join("evaluations.csv"),
+            csv: out_dir.join(EVALUATIONS_FILE),
             best_path,
             best,
             append: resumed,
@@ -107,19 +106,8 @@ impl Evaluator {
     }
 
     fn append_row(&mut self, e: &Evaluation, run_seconds: f64, seconds: f64) -> Result<()> {
-        let join = |v: Vec<String>| v.join(" ");
         let fresh = !self.append || !self.csv.exists();
-        let line = format!(
-            "{},{},{},{},{:.3},{:.3},{},{}",
-            e.step,
-            e.mean,
-            e.std,
-            e.episodes,
-            run_seconds,
-            seconds,
-            join(e.returns.iter().map(f64::to_string).collect()),
-            join(e.lengths.iter().map(usize::to_string).collect()),
-        );
+        let line = format_row(e, run_seconds, seconds);
         // One write per row (O_APPEND): a reader never sees half a row.
         let mut f = std::fs::OpenOptions::new()
             .create(true)
