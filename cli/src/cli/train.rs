@@ -67,7 +67,7 @@ pub struct TrainArgs {
     pub save_replay_buffer: bool,
     /// Refuse --save-replay-buffer (at start) when the buffer at capacity would take more
     /// than this many GiB to save.
-    #[arg(long, default_value_t = 8.0, value_name = "GIB")]
+    #[arg(long, default_value_t = 4.0, value_name = "GIB")]
     pub replay_save_limit_gib: f64,
     /// ProtoSAC: number of prototypes N (paper ablations: 10, 20, 30, 60).
     #[arg(long)]

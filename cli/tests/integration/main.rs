@@ -14,4 +14,5 @@ mod learning;
 mod numpy_reference;
 mod recordings;
 mod report;
+mod resume;
 mod server_live;

@@ -58,9 +58,10 @@ pub struct StateOptions {
     pub total_steps: Option<u64>,
 }
 
-/// The default limit on a saved replay buffer: 8 GiB (every MuJoCo env's 1M-row buffer fits;
-/// CarRacing's 1M frames, ~52 GiB, do not).
-pub const DEFAULT_MAX_STATE_BYTES: u64 = 8 << 30;
+/// The default limit on a saved replay buffer: 4 GiB (every MuJoCo env's 1M-row buffer fits,
+/// Humanoid's 2.8 GB included; CarRacing's frames do not: 5.2 GiB at its default 100k rows,
+/// 52 GiB at 1M).
+pub const DEFAULT_MAX_STATE_BYTES: u64 = 4 << 30;
 
 impl Default for StateOptions {
     fn default() -> Self {

@@ -301,14 +301,17 @@ pub(super) fn check_size(
 ) -> Result<()> {
     let bytes = capacity as u64 * ReplayBuffer::row_bytes(obs_dim, act_dim, pixels);
     if bytes > max_bytes {
-        let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
+        let size = |b: u64| match b as f64 / (1u64 << 30) as f64 {
+            gib if gib >= 1.0 => format!("{gib:.1} GiB"),
+            gib => format!("{:.1} MiB", gib * 1024.0),
+        };
         return Err(CoreError::Invalid(format!(
-            "the replay buffer would take {:.1} GiB to save ({capacity} transitions of {} bytes), more than \
-             the {:.1} GiB limit: raise --replay-save-limit-gib, shrink the buffer (--hp buffer_size=N), \
-             or train without --save-replay-buffer (a resume is then not exact)",
-            gib(bytes),
+            "the replay buffer would take {} to save ({capacity} transitions of {} bytes), more than the \
+             {} limit: raise --replay-save-limit-gib, shrink the buffer (--hp buffer_size=N), or train \
+             without --save-replay-buffer (a resume is then not exact)",
+            size(bytes),
             ReplayBuffer::row_bytes(obs_dim, act_dim, pixels),
-            gib(max_bytes)
+            size(max_bytes)
         )));
     }
     Ok(())
