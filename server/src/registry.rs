@@ -77,8 +77,7 @@ const RESUME_SIDECAR_SUFFIX: &str = ".state.safetensors";
 
 /// Every checkpoint file under `dir` (temp files of atomic writes, which start with `.`, and
 /// resume sidecars skipped), and every directory holding a `sweep.json` (relative to `dir`).
-#[allow(clippy::type_complexity)]
-fn scan(dir: &Path) -> (Vec<(PathBuf, (u64, SystemTime))>, Vec<PathBuf>) {
+fn scan(dir: &Path) -> (Vec<(PathBuf, crate::sweeps::Stamp)>, Vec<PathBuf>) {
     let mut out = Vec::new();
     let mut sweep_dirs = Vec::new();
     let mut stack = vec![dir.to_path_buf()];

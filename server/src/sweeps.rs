@@ -97,10 +97,17 @@ pub struct Membership {
 /// What one scan read, kept so that the next scan re-reads only files that changed.
 #[derive(Default)]
 pub struct SweepCache {
-    /// Per sweep directory (relative): sweep.json's stamp, the last good parse, the error.
-    files: BTreeMap<PathBuf, (Stamp, Option<Arc<Sweep>>, Option<String>)>,
+    /// Per sweep directory (relative).
+    files: BTreeMap<PathBuf, SweepRead>,
     /// Per evaluations.csv (absolute): its stamp and what its last row said.
     evals: BTreeMap<PathBuf, (Stamp, Result<Option<LatestEval>, String>)>,
+}
+
+/// What a sweep.json said when last read: the last good parse, and why it cannot be read now.
+struct SweepRead {
+    stamp: Stamp,
+    sweep: Option<Arc<Sweep>>,
+    error: Option<String>,
 }
 
 /// The sweeps of one scan: their views, each model's membership, and the cache for the next.
@@ -173,6 +180,14 @@ pub fn last_evaluation(path: &Path) -> Result<Option<LatestEval>, String> {
         return Ok(None);
     }
     let fields: Vec<&str> = row.split(',').collect();
+    if fields.len() != columns.len() {
+        return Err(format!(
+            "{}: its last row has {} fields, its header {}: a malformed row",
+            path.display(),
+            fields.len(),
+            columns.len()
+        ));
+    }
     let field = |at: usize, name: &str| -> Result<&str, String> {
         fields
             .get(at)
@@ -207,6 +222,9 @@ pub fn scan_sweeps(
     models: &[(String, PathBuf)],
     old: &SweepCache,
 ) -> SweepScan {
+    // Messages name files relative to the models directory, as the ids do.
+    let prefix = format!("{}/", root.display());
+    let relative = |e: String| e.replace(&prefix, "");
     let mut cache = SweepCache::default();
     let mut views = Vec::new();
     let mut membership = BTreeMap::new();
@@ -215,13 +233,13 @@ pub fn scan_sweeps(
         let file = dir.join(SWEEP_FILE);
         let stamp = stamp_of(&file).unwrap_or((0, SystemTime::UNIX_EPOCH));
         let (sweep, error) = match old.files.get(rel) {
-            Some((st, sweep, error)) if *st == stamp => (sweep.clone(), error.clone()),
+            Some(r) if r.stamp == stamp => (r.sweep.clone(), r.error.clone()),
             previous => match Sweep::read(&dir) {
                 Ok(s) => (Some(Arc::new(s)), None),
-                Err(e) => (previous.and_then(|(_, s, _)| s.clone()), Some(e.to_string())),
+                Err(e) => (previous.and_then(|r| r.sweep.clone()), Some(relative(e.to_string()))),
             },
         };
-        cache.files.insert(rel.clone(), (stamp, sweep.clone(), error.clone()));
+        cache.files.insert(rel.clone(), SweepRead { stamp, sweep: sweep.clone(), error: error.clone() });
         let sweep_id = slash(rel);
         let mut view = SweepView {
             dir: sweep_id.clone(),
@@ -270,7 +288,7 @@ pub fn scan_sweeps(
                 if let Some(st) = stamp_of(&csv) {
                     let read = match old.evals.get(&csv) {
                         Some((old_st, r)) if *old_st == st => r.clone(),
-                        _ => last_evaluation(&csv),
+                        _ => last_evaluation(&csv).map_err(relative),
                     };
                     match &read {
                         Ok(Some(e)) => {
@@ -334,6 +352,8 @@ mod tests {
         assert_eq!(last_evaluation(&csv(d.path(), &two)).unwrap().unwrap().step, 200);
         let bad = format!("{h}x,1,2,2,1,1,1 1,1 1\n");
         assert!(last_evaluation(&csv(d.path(), &bad)).unwrap_err().contains("`step` of its last row is `x`"));
+        let short = format!("{h}300,1,2\n");
+        assert!(last_evaluation(&csv(d.path(), &short)).unwrap_err().contains("3 fields, its header 8"));
         let no_mean = "step,std\n1,2\n";
         assert!(last_evaluation(&csv(d.path(), no_mean)).unwrap_err().contains("no `mean` column"));
     }
@@ -344,7 +364,7 @@ mod tests {
         let mut text = String::from("step,mean,std,episodes,time,eval_seconds,returns,lengths\n");
         let returns = vec!["-100.0"; 30].join(" ");
         for step in 1..=5000u64 {
-            text.push_str(&format!("{step},-{step}.5,1.5,30,1,1,{returns},\n"));
+            text.push_str(&format!("{step},-{step}.5,1.5,30,1,1,{returns},1\n"));
         }
         let got = last_evaluation(&csv(d.path(), &text)).unwrap().unwrap();
         assert_eq!(got, LatestEval { step: 5000, mean: -5000.5, std: 1.5 });

@@ -59,7 +59,9 @@ export function fillPicker(sel, models, sweeps, label) {
         const m = byId.get(id);
         const o = document.createElement("option");
         o.value = id;
-        o.textContent = `${role.get(id).role} · ${algoName(m.algo)} · ${steps(m.step)}`;
+        // The closed <select> shows only this text, so it names the cell too.
+        const r = role.get(id).role;
+        o.textContent = `${c.name} · ${r === "checkpoint" ? id.split(":").pop() : r} · ${steps(m.step)}`;
         o.title = id;
         g.appendChild(o);
       }

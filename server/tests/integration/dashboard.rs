@@ -153,6 +153,8 @@ fn sweep_picker_in_chromium() {
     }
     next.cells[0].exit_code = Some(1);
     next.write(staging.path()).expect("write the next sweep.json");
+    // The row the fixture leaves half-written is finished, so the script's new row is a row.
+    crate::sweeps::finish_the_row_being_written(&sweep_dir);
     let server = Server::on_dir(None, dir);
     let out_dir =
         tempfile::Builder::new().prefix("protosac-sweep-picker-").tempdir().expect("tempdir").keep();

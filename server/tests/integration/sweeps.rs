@@ -97,6 +97,14 @@ pub fn sweep_models_dir() -> tempfile::TempDir {
     root
 }
 
+/// Completes the ProtoSAC run's half-written evaluations.csv row ("1000,-9…"): step 1000,
+/// mean −950.25, std 7.5.
+pub fn finish_the_row_being_written(sweep_dir: &Path) {
+    let csv = sweep_dir.join("runs").join(PROTO_CELL).join("evaluations.csv");
+    let mut f = std::fs::OpenOptions::new().append(true).open(&csv).unwrap();
+    std::io::Write::write_all(&mut f, b"50.25,7.5,2,2.0,0.1,-942.75 -957.75,200 200\n").unwrap();
+}
+
 fn listing(registry: &Registry) -> Value {
     serde_json::to_value(registry.sweeps()).unwrap()
 }
@@ -190,11 +198,7 @@ fn a_rewritten_sweep_json_and_a_new_evaluation_show_up_on_the_next_scan() {
     sweep.cells[2].exit_code = Some(1);
     sweep.cells[2].latest_eval = Some(LatestEval { step: 0, mean: -1500.0, std: 1.0 });
     sweep.write(&sweep_dir).unwrap();
-    let csv = sweep_dir.join("runs").join(PROTO_CELL).join("evaluations.csv");
-    let mut rows = std::fs::read_to_string(&csv).unwrap();
-    // The row that was being written ("1000,-9") is completed.
-    rows.push_str("50.25,7.5,2,2.0,0.1,-942.75 -957.75,200 200\n");
-    std::fs::write(&csv, rows).unwrap();
+    finish_the_row_being_written(&sweep_dir);
     registry.refresh();
     let s = &listing(&registry)[0];
     let failed = cell_of(s, PENDING_CELL);
@@ -216,7 +220,8 @@ fn a_malformed_sweep_json_is_reported_and_the_last_good_one_kept() {
     std::fs::write(sweep_dir.join("sweep.json"), "{\"version\": 1, \"cells\": [").unwrap();
     registry.refresh();
     let s = &listing(&registry)[0];
-    assert!(s["error"].as_str().unwrap().contains("not a sweep file"), "{s}");
+    let error = s["error"].as_str().unwrap();
+    assert!(error.contains("not a sweep file") && error.starts_with("ablation/sweep.json"), "{s}");
     assert_eq!(s["serving_previous"], true);
     assert_eq!(s["cells"].as_array().unwrap().len(), 3, "the last good version is still shown");
     assert_eq!(registry.list().len(), 6, "the models are still served");
