@@ -6,10 +6,11 @@
 //! watcher's blocking thread; handlers only serialise the result. A file that cannot be read or
 //! parsed is reported in the listing (the last good sweep.json keeps being shown), never fatal.
 
+use inspector_explain::report::evaluations_csv::{self, EVALUATIONS_FILE};
 use inspector_explain::sweep::{CellStatus, LatestEval, Sweep, FINISHED_FILE, SWEEP_FILE};
 use serde::Serialize;
 use std::collections::BTreeMap;
-use std::io::{Read, Seek, SeekFrom};
+use std::io::Read;
 use std::path::{Component, Path, PathBuf};
 use std::sync::Arc;
 use std::time::SystemTime;
@@ -17,13 +18,10 @@ use std::time::SystemTime;
 /// A file's (size, mtime): re-read only when it changes.
 pub type Stamp = (u64, SystemTime);
 
-/// How much of the end of an `evaluations.csv` is read for its last row (a row holds every
-/// episode's return and length, ~40 bytes per episode).
-const TAIL_BYTES: u64 = 256 << 10;
-/// How much of its start is read for the header line.
-const HEADER_BYTES: u64 = 4 << 10;
-/// The name of a run's evaluation log (inspector-core's `train/evaluation.rs` writes it).
-pub const EVALUATIONS_FILE: &str = "evaluations.csv";
+/// The largest evaluations.csv read (re-read whenever it grows): a row holds every episode's
+/// return and length (~25 bytes per episode), so a 1M-step run evaluated every 5k steps over
+/// 30 episodes writes ~150 KB.
+const MAX_EVALUATIONS_BYTES: u64 = 16 << 20;
 
 /// One sweep as `GET /api/sweeps` lists it.
 #[derive(Clone, Debug, Serialize)]
@@ -137,75 +135,29 @@ fn safe_relative(dir: &Path) -> bool {
         && dir.components().all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
 }
 
-/// The last complete row of an evaluations.csv as (step, mean, std), by the header's column
-/// names; `None` before the first evaluation. A trailing line without its newline (a row being
-/// written) is ignored.
+/// The last complete row of an evaluations.csv as (step, mean, std), `None` before the first
+/// evaluation, read with the report's own reader (`report::evaluations_csv`: the header, the
+/// fields, the mean against its returns), so the dashboard and the report never disagree on a
+/// row. A trailing line without its newline (a row still being written) is left out.
 pub fn last_evaluation(path: &Path) -> Result<Option<LatestEval>, String> {
     let what = |e: std::io::Error| format!("{}: {e}", path.display());
-    let mut f = std::fs::File::open(path).map_err(what)?;
+    let f = std::fs::File::open(path).map_err(what)?;
     let len = f.metadata().map_err(what)?.len();
-    let mut head = Vec::new();
-    (&mut f).take(HEADER_BYTES).read_to_end(&mut head).map_err(what)?;
-    let Some(end) = head.iter().position(|b| *b == b'\n') else {
-        return Ok(None); // not even a whole header yet
-    };
-    let header = String::from_utf8_lossy(&head[..end]);
-    let columns: Vec<&str> = header.trim_end_matches('\r').split(',').collect();
-    let column = |name: &str| {
-        columns
-            .iter()
-            .position(|c| *c == name)
-            .ok_or_else(|| format!("{}: no `{name}` column in its header `{header}`", path.display()))
-    };
-    let (step_at, mean_at, std_at) = (column("step")?, column("mean")?, column("std")?);
-    let start = len.saturating_sub(TAIL_BYTES).max(end as u64 + 1);
-    f.seek(SeekFrom::Start(start)).map_err(what)?;
-    let mut tail = Vec::new();
-    f.take(len - start).read_to_end(&mut tail).map_err(what)?;
-    let Some(last_newline) = tail.iter().rposition(|b| *b == b'\n') else {
-        return if start == end as u64 + 1 {
-            Ok(None) // only the header and perhaps a row still being written
-        } else {
-            Err(format!("{}: its last row is longer than {TAIL_BYTES} bytes", path.display()))
-        };
-    };
-    let complete = &tail[..last_newline];
-    let line_start = complete.iter().rposition(|b| *b == b'\n').map(|i| i + 1);
-    if line_start.is_none() && start != end as u64 + 1 {
-        return Err(format!("{}: its last row is longer than {TAIL_BYTES} bytes", path.display()));
-    }
-    let row = String::from_utf8_lossy(&complete[line_start.unwrap_or(0)..]);
-    let row = row.trim_end_matches('\r');
-    if row.is_empty() {
-        return Ok(None);
-    }
-    let fields: Vec<&str> = row.split(',').collect();
-    if fields.len() != columns.len() {
+    if len > MAX_EVALUATIONS_BYTES {
         return Err(format!(
-            "{}: its last row has {} fields, its header {}: a malformed row",
-            path.display(),
-            fields.len(),
-            columns.len()
+            "{}: {len} bytes, more than the {MAX_EVALUATIONS_BYTES} read for its latest row",
+            path.display()
         ));
     }
-    let field = |at: usize, name: &str| -> Result<&str, String> {
-        fields
-            .get(at)
-            .copied()
-            .ok_or_else(|| format!("{}: its last row has no `{name}`: `{row}`", path.display()))
+    let mut bytes = Vec::new();
+    f.take(MAX_EVALUATIONS_BYTES).read_to_end(&mut bytes).map_err(what)?;
+    let Some(last_newline) = bytes.iter().rposition(|b| *b == b'\n') else {
+        return Ok(None); // not even a whole header yet
     };
-    let number = |at: usize, name: &str| -> Result<f64, String> {
-        let v = field(at, name)?;
-        v.trim()
-            .parse::<f64>()
-            .map_err(|_| format!("{}: `{name}` of its last row is `{v}`, not a number", path.display()))
-    };
-    let step = field(step_at, "step")?;
-    let step = step
-        .trim()
-        .parse::<u64>()
-        .map_err(|_| format!("{}: `step` of its last row is `{step}`, not a step count", path.display()))?;
-    Ok(Some(LatestEval { step, mean: number(mean_at, "mean")?, std: number(std_at, "std")? }))
+    let text = std::str::from_utf8(&bytes[..=last_newline])
+        .map_err(|e| format!("{}: not UTF-8 text ({e})", path.display()))?;
+    let rows = evaluations_csv::parse(text, path).map_err(|e| e.to_string())?.rows;
+    Ok(rows.last().map(|r| LatestEval { step: r.step, mean: r.mean, std: r.std }))
 }
 
 /// The step of a `checkpoints/step_N` model (for ordering), else None.
@@ -343,31 +295,18 @@ mod tests {
         let h = "step,mean,std,episodes,time,eval_seconds,returns,lengths\n";
         assert_eq!(last_evaluation(&csv(d.path(), "step,me")).unwrap(), None);
         assert_eq!(last_evaluation(&csv(d.path(), h)).unwrap(), None);
-        let one = format!("{h}100,-1200.5,30.25,2,1.0,0.1,-1170 -1230,200 200\n");
+        let one = format!("{h}100,-1200.5,30.25,2,1.000,0.100,-1170.25 -1230.75,200 200\n");
         let want = Some(LatestEval { step: 100, mean: -1200.5, std: 30.25 });
         assert_eq!(last_evaluation(&csv(d.path(), &one)).unwrap(), want);
         // A row still being written (no newline yet) is not read.
         assert_eq!(last_evaluation(&csv(d.path(), &format!("{one}200,-90"))).unwrap(), want);
-        let two = format!("{one}200,-900,10,2,2.0,0.1,-890 -910,200 200\n");
+        let two = format!("{one}200,-900,10,2,2.000,0.100,-890 -910,200 200\n");
         assert_eq!(last_evaluation(&csv(d.path(), &two)).unwrap().unwrap().step, 200);
+        // The report's reader decides what a row is: a bad one is an error, never a number.
         let bad = format!("{h}x,1,2,2,1,1,1 1,1 1\n");
-        assert!(last_evaluation(&csv(d.path(), &bad)).unwrap_err().contains("`step` of its last row is `x`"));
+        assert!(last_evaluation(&csv(d.path(), &bad)).unwrap_err().contains("`step` is `x`"));
         let short = format!("{h}300,1,2\n");
-        assert!(last_evaluation(&csv(d.path(), &short)).unwrap_err().contains("3 fields, its header 8"));
-        let no_mean = "step,std\n1,2\n";
-        assert!(last_evaluation(&csv(d.path(), no_mean)).unwrap_err().contains("no `mean` column"));
-    }
-
-    #[test]
-    fn a_long_file_is_read_from_its_tail() {
-        let d = tempfile::tempdir().unwrap();
-        let mut text = String::from("step,mean,std,episodes,time,eval_seconds,returns,lengths\n");
-        let returns = vec!["-100.0"; 30].join(" ");
-        for step in 1..=5000u64 {
-            text.push_str(&format!("{step},-{step}.5,1.5,30,1,1,{returns},1\n"));
-        }
-        let got = last_evaluation(&csv(d.path(), &text)).unwrap().unwrap();
-        assert_eq!(got, LatestEval { step: 5000, mean: -5000.5, std: 1.5 });
+        assert!(last_evaluation(&csv(d.path(), &short)).unwrap_err().contains("3 fields"));
     }
 
     #[test]

@@ -237,6 +237,17 @@ fn a_malformed_sweep_json_is_reported_and_the_last_good_one_kept() {
     fresh.refresh();
     assert!(listing(&fresh)[0]["error"].as_str().unwrap().contains("version 2"));
 
+    // A malformed evaluations.csv row is that cell's error; the other cells are unaffected.
+    let csv = sweep_dir.join("runs").join(SAC_CELL).join("evaluations.csv");
+    std::fs::write(&csv, format!("{EVAL_HEADER}1500,-160.5,12.5\n")).unwrap();
+    initial_sweep().write(&sweep_dir).unwrap();
+    fresh.refresh();
+    let s = &listing(&fresh)[0];
+    let sac = cell_of(s, SAC_CELL);
+    assert!(sac["error"].as_str().unwrap().contains("3 fields"), "{sac}");
+    assert_eq!((&sac["latest_eval"], sac["status"].as_str()), (&Value::Null, Some("done")));
+    assert_eq!(cell_of(s, PROTO_CELL)["error"], Value::Null);
+
     // A cell whose dir leaves the sweep directory is reported and its files not read.
     let mut escaping = initial_sweep();
     escaping.cells[0].dir = "../../outside".into();
