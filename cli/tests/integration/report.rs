@@ -431,7 +431,8 @@ fn report_on_a_sweep_has_learning_curves_figures_every_cell_and_tables_by_varian
         assert!(html[at..].contains("</svg>"));
         assert!(out.join(format!("assets/figures/{id}.svg")).is_file(), "{id}.svg");
     }
-    assert!(html.contains("ProtoSAC without L_orth (n=1)") && html.contains("ProtoSAC, 4 prototypes (n=1)"));
+    assert!(html.contains(">no L_orth (n=1)<") && html.contains(">4 prototypes (n=1)<"));
+    assert!(html.contains(">default, 6 prototypes (n=2)<"), "Figure 7's default with its count");
     assert!(html.contains("Pendulum-v1-protosac-default-seed2") && html.contains(">failed<"));
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(

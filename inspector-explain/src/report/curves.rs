@@ -145,8 +145,12 @@ pub struct CurveFigure {
 
 /// The figures `curves` make, per env in order of appearance: Figure 2 with every method's
 /// default variant; Figure 6 where ProtoSAC has `no-orth` or `no-ent` (beside its default);
-/// Figure 7 where ProtoSAC has `prototypes=N` variants (by N, beside its default).
-pub fn figures(curves: &[LearningCurve]) -> Vec<CurveFigure> {
+/// Figure 7 where ProtoSAC has `prototypes=N` variants (by N, beside its default, whose count
+/// `prototypes_of` gives when the report knows it from the curve's models).
+pub fn figures(
+    curves: &[LearningCurve],
+    prototypes_of: &dyn Fn(&LearningCurve) -> Option<usize>,
+) -> Vec<CurveFigure> {
     let mut envs: Vec<&str> = Vec::new();
     for c in curves {
         if !envs.contains(&c.env.as_str()) {
@@ -170,7 +174,14 @@ pub fn figures(curves: &[LearningCurve]) -> Vec<CurveFigure> {
         };
         let mut push = |number: u8, what: &str, ks: Vec<usize>| {
             let title = format!("{env}: {what} (Figure {number})");
-            let svg = chart(&title, curves, &ks);
+            let series = ks
+                .iter()
+                .map(|&k| {
+                    let c = &curves[k];
+                    (c, format!("{} (n={})", legend(c, number, prototypes_of(c)), c.n_seeds))
+                })
+                .collect::<Vec<_>>();
+            let svg = chart(&title, &series);
             let slug: String = format!("figure{number}-{env}")
                 .chars()
                 .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '.' { c } else { '_' })
@@ -195,18 +206,33 @@ fn prototype_count(variant: &str) -> u64 {
     variant.strip_prefix(PROTOTYPES_PREFIX).and_then(|n| n.parse().ok()).unwrap_or(u64::MAX)
 }
 
-/// The curves `ks` as one chart: mean lines with ± std bands over the seeds.
-fn chart(title: &str, curves: &[LearningCurve], ks: &[usize]) -> String {
-    let series = ks
+/// A curve's name in the legend of figure `number`, short enough for the chart's legend
+/// column: the method in Figure 2, what differs from the default in Figures 6 and 7.
+fn legend(c: &LearningCurve, number: u8, prototypes: Option<usize>) -> String {
+    match (number, c.variant.as_str()) {
+        (6, NO_ORTH) => "no L_orth".into(),
+        (6, NO_ENT) => "no L_ent".into(),
+        (7, DEFAULT_VARIANT) => match prototypes {
+            Some(n) => format!("default, {n} prototypes"),
+            None => "default".into(),
+        },
+        (7, v) => match v.strip_prefix(PROTOTYPES_PREFIX) {
+            Some(n) => format!("{n} prototypes"),
+            None => c.label(),
+        },
+        _ => c.label(),
+    }
+}
+
+/// One chart of (curve, legend) pairs: mean lines with ± std bands over the seeds.
+fn chart(title: &str, curves: &[(&LearningCurve, String)]) -> String {
+    let series = curves
         .iter()
-        .map(|&k| {
-            let c = &curves[k];
-            Series {
-                label: format!("{} (n={})", c.label(), c.n_seeds),
-                points: c.steps.iter().zip(&c.mean).map(|(&s, &m)| (s as f64, m)).collect(),
-                band: Some(c.std.clone()),
-                dashed: false,
-            }
+        .map(|(c, label)| Series {
+            label: label.clone(),
+            points: c.steps.iter().zip(&c.mean).map(|(&s, &m)| (s as f64, m)).collect(),
+            band: Some(c.std.clone()),
+            dashed: false,
         })
         .collect();
     LineChart {

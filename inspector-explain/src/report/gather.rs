@@ -243,6 +243,14 @@ pub fn build_all(
         }
     }
     let paper = envs.into_iter().filter_map(paper::for_env).collect();
+    let curve_figures = curves::figures(&sweeps.curves, &|c| {
+        // The count of the curve's models, when they all have the same.
+        let row = comparison.iter().find(|r| {
+            r.env == c.env && r.algo == c.algo && r.variant.as_deref() == Some(c.variant.as_str())
+        })?;
+        let n = *row.n_prototypes.first()?;
+        row.n_prototypes.iter().all(|&k| k == n).then_some(n)
+    });
     Ok(Report {
         format: FORMAT.into(),
         generator: format!("protosac-inspector {}", env!("CARGO_PKG_VERSION")),
@@ -252,7 +260,7 @@ pub fn build_all(
         comparison,
         paper,
         training_times,
-        curve_figures: curves::figures(&sweeps.curves),
+        curve_figures,
         learning_curves: sweeps.curves.clone(),
         sweeps: sweeps.sweeps.clone(),
         elapsed_s: t0.elapsed().as_secs_f64(),

@@ -81,7 +81,7 @@ fn figures_6_and_7_appear_only_where_the_sweep_has_those_variants() {
     let s = [seed(0, &[(100, -1.0), (200, -0.5)])];
     let c = |algo, variant: &str| curves::aggregate("Pendulum-v1", algo, variant, &s);
     let only_methods = [c(Algo::Sac, "default"), c(Algo::ProtoSac, "default")];
-    let f = curves::figures(&only_methods);
+    let f = curves::figures(&only_methods, &|_| None);
     assert_eq!(f.iter().map(|f| f.number).collect::<Vec<_>>(), [2]);
     assert_eq!(f[0].curves, [0, 1]);
     assert!(
@@ -94,7 +94,7 @@ fn figures_6_and_7_appear_only_where_the_sweep_has_those_variants() {
         c(Algo::ProtoSac, "no-ent"),
         c(Algo::ProtoSac, "prototypes=5"),
     ];
-    let f = curves::figures(&all);
+    let f = curves::figures(&all, &|c| (c.variant == "default").then_some(10));
     assert_eq!(f.iter().map(|f| f.number).collect::<Vec<_>>(), [2, 6, 7]);
     // Figure 2: the methods' default variants; 6: ProtoSAC's default beside its ablation; 7: the
     // default then the counts by N.
@@ -103,7 +103,9 @@ fn figures_6_and_7_appear_only_where_the_sweep_has_those_variants() {
         (&[0, 1][..], &[1, 3][..], &[1, 4, 2][..])
     );
     assert_eq!(f[2].slug, "figure7-Pendulum-v1");
-    assert!(f[2].svg.contains("ProtoSAC, 5 prototypes (n=1)"));
+    // Legends say what differs from the default, short enough for the chart.
+    assert!(f[1].svg.contains(">no L_ent (n=1)<") && f[1].svg.contains(">ProtoSAC (n=1)<"));
+    assert!(f[2].svg.contains(">5 prototypes (n=1)<") && f[2].svg.contains(">default, 10 prototypes (n=1)<"));
 }
 
 /// Writes `text` as an evaluations.csv and reads it.
