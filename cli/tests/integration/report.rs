@@ -7,7 +7,7 @@
 use crate::common::{
     fails, get_json, ok_with_stderr as ok, post_json, read_json, repo, start_server, wait_until,
 };
-use inspector_core::explain::sweep::{cell_name, Cell, CellStatus, Grid, LatestEval, Sweep, SWEEP_VERSION};
+use inspector_core::explain::sweep::{cell_name, Cell, CellStatus, LatestEval, Sweep};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -236,7 +236,7 @@ fn reproduce_trains_each_seed_and_reports_beside_the_paper() {
     assert_eq!(again["comparison"], report["comparison"]);
 }
 
-/// One cell of the test sweep: its sweep.json entry (the schema's own type).
+/// A cell added to the test sweep's sweep.json (the schema's own type).
 fn sweep_cell(algo: &str, variant: &str, seed: u64, status: CellStatus, command: Vec<String>) -> Cell {
     let name = cell_name("Pendulum-v1", algo, variant, seed);
     Cell {
@@ -276,63 +276,22 @@ fn eval_means(csv: &Path) -> Vec<(u64, f64)> {
 fn report_on_a_sweep_has_learning_curves_figures_every_cell_and_tables_by_variant() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path().join("sweep");
-    // Real runs, trained as a sweep's cells would be: 2 seeds × SAC and ProtoSAC, and one seed
-    // of ProtoSAC without L_orth (Figure 6) and with 4 prototypes (Figure 7).
-    let trained: [(&str, &str, u64, &[&str]); 6] = [
-        ("sac", "default", 0, &[]),
-        ("sac", "default", 1, &[]),
-        ("protosac", "default", 0, &[]),
-        ("protosac", "default", 1, &[]),
-        ("protosac", "no-orth", 0, &["--no-orth-loss"]),
-        ("protosac", "prototypes=4", 0, &["--prototypes", "4"]),
-    ];
-    let mut cells = Vec::new();
-    let mut children = Vec::new();
-    for (algo, variant, seed, extra) in trained {
-        let mut cell = sweep_cell(algo, variant, seed, CellStatus::Done, Vec::new());
-        let out = cell.run_dir(&d);
-        #[rustfmt::skip]
-        let mut args: Vec<String> = [
-            "train", "--env", "Pendulum-v1", "--algo", algo, "--steps", "300", "--seed", &seed.to_string(),
-            "--out", out.to_str().unwrap(), "--eval-freq", "100", "--eval-episodes", "2", "--record", "none",
-            "--hp", "learning_starts=100", "--hp", "batch_size=32", "--hp", "policy_kwargs=dict(net_arch=[32, 32])",
-        ].iter().map(|s| s.to_string()).collect();
-        if algo == "protosac" {
-            args.extend(["--hp", "warmup_updates=50", "--hp", "n_prototypes=6"].map(String::from));
-        }
-        args.extend(extra.iter().map(|s| s.to_string()));
-        cell.command = std::iter::once("protosac".to_string()).chain(args.iter().cloned()).collect();
-        let child = crate::common::protosac_command()
-            .args(&args)
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
-        children.push((cell.name.clone(), child));
-        cells.push(cell);
-    }
-    for (name, child) in children {
-        let out = child.wait_with_output().unwrap();
-        assert!(out.status.success(), "{name}: {}", String::from_utf8_lossy(&out.stderr));
-    }
+    // A real sweep of real runs: 2 seeds × SAC and ProtoSAC, and ProtoSAC without L_orth
+    // (Figure 6) and with 4 prototypes (Figure 7).
+    #[rustfmt::skip]
+    let sweep_args = ["sweep", "--env", "Pendulum-v1", "--algos", "protosac,sac", "--seeds", "0,1",
+        "--variants", "default,no-orth,prototypes=4", "--steps", "300", "--eval-freq", "100",
+        "--eval-episodes", "2", "--record", "none", "--jobs", "2", "--out", d.to_str().unwrap(),
+        "--hp", "learning_starts=100", "--hp", "batch_size=32", "--hp", "policy_kwargs=dict(net_arch=[32, 32])",
+        "--hp", "warmup_updates=50"];
+    ok(&sweep_args);
     // A cell still training (no run directory yet) and one that failed: listed, never dropped.
-    cells.push(sweep_cell("sac", "default", 2, CellStatus::Running, vec!["protosac".into()]));
-    cells.push(sweep_cell("protosac", "default", 2, CellStatus::Failed, vec!["protosac".into()]));
-    cells[6].latest_eval = Some(LatestEval { step: 100, mean: -1234.5, std: 1.0 });
-    let sweep = Sweep {
-        version: SWEEP_VERSION,
-        protosac_version: env!("CARGO_PKG_VERSION").into(),
-        grid: Grid {
-            envs: vec!["Pendulum-v1".into()],
-            algos: vec!["sac".into(), "protosac".into()],
-            seeds: vec![0, 1, 2],
-            variants: vec!["default".into(), "no-orth".into(), "prototypes=4".into()],
-            steps: Some("300".into()),
-            hp: vec![],
-        },
-        backend: serde_json::json!({"kind": "local", "jobs": 2}),
-        cells,
-    };
+    let mut sweep = Sweep::read(&d).unwrap();
+    assert_eq!(sweep.cells.len(), 8);
+    let mut running = sweep_cell("sac", "default", 2, CellStatus::Running, vec!["protosac".into()]);
+    running.latest_eval = Some(LatestEval { step: 100, mean: -1234.5, std: 1.0 });
+    sweep.cells.push(running);
+    sweep.cells.push(sweep_cell("protosac", "default", 2, CellStatus::Failed, vec!["protosac".into()]));
     sweep.write(&d).unwrap();
 
     let out = dir.path().join("report");
@@ -340,8 +299,8 @@ fn report_on_a_sweep_has_learning_curves_figures_every_cell_and_tables_by_varian
     let args = ["report", "--sweep", d.to_str().unwrap(), "--episodes", "2", "--no-pruning", "--top", "2",
         "--out", out.to_str().unwrap()];
     let printed = ok(&args);
-    assert!(printed.contains("report on 6 model(s)"), "{printed}");
-    assert!(printed.contains("6 done, 1 running, 1 failed"), "{printed}");
+    assert!(printed.contains("report on 8 model(s)"), "{printed}");
+    assert!(printed.contains("8 done, 1 running, 1 failed"), "{printed}");
     assert!(printed.contains("Pendulum-v1-sac-default-seed2 is running: not in the report"), "{printed}");
     let report = read_json(&out.join("report.json"));
 
@@ -358,8 +317,8 @@ fn report_on_a_sweep_has_learning_curves_figures_every_cell_and_tables_by_varian
         [
             ("sac", "default", 2),
             ("protosac", "default", 2),
-            ("protosac", "no-orth", 1),
-            ("protosac", "prototypes=4", 1)
+            ("protosac", "no-orth", 2),
+            ("protosac", "prototypes=4", 2)
         ]
     );
     for c in curves {
@@ -392,8 +351,8 @@ fn report_on_a_sweep_has_learning_curves_figures_every_cell_and_tables_by_varian
         [
             ("sac", "default", serde_json::json!([0, 1])),
             ("protosac", "default", serde_json::json!([0, 1])),
-            ("protosac", "no-orth", serde_json::json!([0])),
-            ("protosac", "prototypes=4", serde_json::json!([0])),
+            ("protosac", "no-orth", serde_json::json!([0, 1])),
+            ("protosac", "prototypes=4", serde_json::json!([0, 1])),
         ]
     );
     assert_eq!(cmp[1]["paper_return"]["mean"], -152.24);
@@ -401,7 +360,8 @@ fn report_on_a_sweep_has_learning_curves_figures_every_cell_and_tables_by_varian
         cmp[2]["paper_return"].is_null() && cmp[3]["paper_return"].is_null(),
         "no paper value for an ablation"
     );
-    assert_eq!(cmp[3]["n_prototypes"], serde_json::json!([4]));
+    assert_eq!(cmp[3]["n_prototypes"], serde_json::json!([4, 4]));
+    let default_count = cmp[1]["n_prototypes"][0].as_u64().unwrap();
     assert!(cmp[1]["fidelity_across_seeds"]["mean"].is_f64());
     // Table 5: the two default methods' runs only.
     let t5 = &report["training_times"][0];
@@ -409,14 +369,17 @@ fn report_on_a_sweep_has_learning_curves_figures_every_cell_and_tables_by_varian
 
     // Every cell listed, the ones not done with their status and no model.
     let listed = report["sweeps"][0]["cells"].as_array().unwrap();
-    assert_eq!(listed.len(), 8);
-    assert_eq!(
-        (listed[6]["status"].as_str(), listed[7]["status"].as_str()),
-        (Some("running"), Some("failed"))
+    assert_eq!(listed.len(), 10);
+    let cell = |name: &str| listed.iter().find(|c| c["name"] == name).unwrap_or_else(|| panic!("{name}"));
+    let (running, failed) =
+        (cell("Pendulum-v1-sac-default-seed2"), cell("Pendulum-v1-protosac-default-seed2"));
+    assert_eq!((running["status"].as_str(), failed["status"].as_str()), (Some("running"), Some("failed")));
+    assert!(
+        running["model"].is_null() && failed["model"].is_null() && running["latest_eval"]["mean"] == -1234.5
     );
-    assert!(listed[6]["model"].is_null() && listed[6]["latest_eval"]["mean"] == -1234.5);
-    assert_eq!(listed[0]["model"], "runs:Pendulum-v1-sac-default-seed0:agent");
-    assert_eq!(listed[0]["evaluations"], 3);
+    let done = cell("Pendulum-v1-sac-default-seed0");
+    assert_eq!((done["status"].as_str(), done["evaluations"].as_u64()), (Some("done"), Some(3)));
+    assert_eq!(done["model"], "runs:Pendulum-v1-sac-default-seed0:agent");
 
     // The figures: inline SVG in the HTML, files beside report.md, the numbers in both.
     let html = std::fs::read_to_string(out.join("report.html")).unwrap();
@@ -431,8 +394,11 @@ fn report_on_a_sweep_has_learning_curves_figures_every_cell_and_tables_by_varian
         assert!(html[at..].contains("</svg>"));
         assert!(out.join(format!("assets/figures/{id}.svg")).is_file(), "{id}.svg");
     }
-    assert!(html.contains(">no L_orth (n=1)<") && html.contains(">4 prototypes (n=1)<"));
-    assert!(html.contains(">default, 6 prototypes (n=2)<"), "Figure 7's default with its count");
+    assert!(html.contains(">no L_orth (n=2)<") && html.contains(">4 prototypes (n=2)<"));
+    assert!(
+        html.contains(&format!(">default, {default_count} prototypes (n=2)<")),
+        "Figure 7's default with its count"
+    );
     assert!(html.contains("Pendulum-v1-protosac-default-seed2") && html.contains(">failed<"));
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(
