@@ -25,6 +25,7 @@ PROTOCOL_VERSION = 1
 
 OP_HELLO, OP_RESET, OP_STEP, OP_RENDER, OP_SET_STATE = 1, 2, 3, 4, 5
 OP_STATE_FROM_OBS, OP_RENDER_STATE, OP_ADD, OP_REMOVE, OP_CLOSE = 6, 7, 8, 9, 10
+OP_SNAPSHOT, OP_RESTORE = 11, 12
 OP_DEBUG = 250  # test hooks: 0 raise, 1 hang, 2 hard exit
 
 ERR_EXCEPTION, ERR_MISSING_PACKAGE, ERR_UNKNOWN_ENV, ERR_BAD_REQUEST, ERR_UNSUPPORTED = 0, 1, 2, 3, 4
@@ -289,6 +290,16 @@ def state_adapter(env):
     return StateAdapter(env)
 
 
+def time_limit(env):
+    """The TimeLimit wrapper in `env`'s stack, or None."""
+    e = env
+    while e is not None:
+        if hasattr(e, "_elapsed_steps"):
+            return e
+        e = getattr(e, "env", None)
+    return None
+
+
 def reset_time_limit(env):
     """After set_state the episode restarts, as the native TimeLimit does."""
     e = env
@@ -434,6 +445,51 @@ class Worker:
         self.restore(self.scratch, state)
         return self.image(self.scratch.render())
 
+    def snapshot(self, r):
+        """Copy i's whole state, pickled, for an exact resume. MuJoCo envs pickle by their
+        constructor arguments (EzPickle), so their MjData goes instead (restored with
+        mj_copyData: the derived quantities a step reads, e.g. Ant's xpos, come back too),
+        with np_random's state and TimeLimit's count; other envs are pickled whole (classic
+        control); Box2D's cannot be and are unsupported."""
+        import pickle
+
+        env = self.env(r.u32())
+        u = env.unwrapped
+        limit = time_limit(env)
+        if hasattr(u, "model") and hasattr(u, "data") and type(u.data).__name__ == "MjData":
+            state = {
+                "kind": "mujoco",
+                "data": u.data,
+                "np_random": u.np_random.bit_generator.state,
+                "elapsed": limit._elapsed_steps if limit is not None else None,
+            }
+        else:
+            state = {"kind": "pickle", "env": env}
+        try:
+            return pickle.dumps(state)
+        except Exception as e:
+            raise BridgeError(ERR_UNSUPPORTED, f"{self.env_id}'s state cannot be saved ({type(e).__name__}: {e})")
+
+    def restore_snapshot(self, r):
+        import pickle
+
+        i = r.u32()
+        env = self.env(i)
+        state = pickle.loads(r.take(r.u32()))
+        if state["kind"] == "mujoco":
+            import mujoco
+
+            u = env.unwrapped
+            mujoco.mj_copyData(u.data, u.model, state["data"])
+            u.np_random.bit_generator.state = state["np_random"]
+            limit = time_limit(env)
+            if limit is not None and state["elapsed"] is not None:
+                limit._elapsed_steps = state["elapsed"]
+        else:
+            env.close()
+            self.envs[i] = state["env"]
+        return b""
+
     def add(self, r):
         k = r.u32()
         first = self.next_index
@@ -509,6 +565,8 @@ def main():
                 OP_RENDER_STATE: w.render_state,
                 OP_ADD: w.add,
                 OP_REMOVE: w.remove,
+                OP_SNAPSHOT: w.snapshot,
+                OP_RESTORE: w.restore_snapshot,
                 OP_DEBUG: w.debug,
             }
         op = body[0] if body else 0

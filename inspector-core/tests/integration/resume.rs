@@ -195,3 +195,26 @@ fn gsde_resumed_mid_rollout_equals_the_uninterrupted_run() {
     let (a, b) = run_pair(&make, 141, dir.path());
     assert_same_run(&a, &b);
 }
+
+/// Bridged envs snapshot through the Gymnasium worker: MuJoCo's `MjData` with np_random and
+/// TimeLimit's count (InvertedPendulum-v5), a classic-control env pickled whole
+/// (gym:Pendulum-v1). Their resumed runs are exact too.
+#[test]
+fn bridged_envs_resumed_mid_episode_equal_the_uninterrupted_run() {
+    let _torch = torch_rng();
+    for (env, k) in [("InvertedPendulum-v5", 130), ("gym:Pendulum-v1", 250)] {
+        let dir = tempfile::tempdir().unwrap();
+        let hp = SacHyperparams {
+            net_arch: vec![32, 32],
+            batch_size: 32,
+            learning_starts: 100,
+            ..SacHyperparams::for_env_algo(env, Algo::Sac)
+        };
+        let make = |d: PathBuf| TrainOptions {
+            eval_episodes: 0,
+            ..options(env, Algo::Sac, d, hp.clone(), ProtoHyperparams::default(), 300)
+        };
+        let (a, b) = run_pair(&make, k, dir.path());
+        assert_same_run(&a, &b);
+    }
+}

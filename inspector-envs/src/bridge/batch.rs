@@ -9,7 +9,7 @@ use super::options::BridgeOptions;
 use super::process::Worker;
 use super::wire::{
     put_f32s, put_f64s, put_u32, worker_error, ReplyReader, OP_ADD, OP_DEBUG, OP_HELLO, OP_REMOVE, OP_RENDER,
-    OP_RENDER_STATE, OP_RESET, OP_SET_STATE, OP_STATE_FROM_OBS, OP_STEP,
+    OP_RENDER_STATE, OP_RESET, OP_RESTORE, OP_SET_STATE, OP_SNAPSHOT, OP_STATE_FROM_OBS, OP_STEP,
 };
 use crate::render::RgbImage;
 use crate::{EnvError, Step};
@@ -146,6 +146,24 @@ impl GymBridge {
         put_u32(&mut body, index);
         let reply = self.call("render", &body)?;
         ReplyReader::new(&reply, &self.info.id).image()
+    }
+
+    /// Copy `index`'s whole state as opaque bytes (the worker's pickle: MuJoCo's `MjData`, the
+    /// env's `np_random`, TimeLimit's step count; other envs pickled whole), for
+    /// [`crate::Env::snapshot`]. Envs that cannot be pickled (Box2D) are `Unsupported`.
+    pub fn snapshot(&mut self, index: u32) -> Result<Vec<u8>, EnvError> {
+        let mut body = vec![OP_SNAPSHOT];
+        put_u32(&mut body, index);
+        self.call("snapshot", &body)
+    }
+
+    /// Puts copy `index` back into the state [`Self::snapshot`] gave.
+    pub fn restore(&mut self, index: u32, snapshot: &[u8]) -> Result<(), EnvError> {
+        let mut body = vec![OP_RESTORE];
+        put_u32(&mut body, index);
+        put_u32(&mut body, snapshot.len() as u32);
+        body.extend_from_slice(snapshot);
+        self.call("restore", &body).map(|_| ())
     }
 
     /// Restores copy `index` to a physical state ([`EnvInfo::state_names`]) and returns its

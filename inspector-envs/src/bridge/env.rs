@@ -87,6 +87,14 @@ impl Env for GymEnv {
     fn max_episode_steps(&self) -> usize {
         self.info.max_episode_steps.unwrap_or(usize::MAX)
     }
+    /// Through the worker (`OP_SNAPSHOT`): exact for MuJoCo and classic-control envs,
+    /// `Unsupported` for Box2D's.
+    fn snapshot(&self) -> Result<Vec<u8>, EnvError> {
+        self.shared.lock().snapshot(self.index)
+    }
+    fn restore(&mut self, snapshot: &[u8]) -> Result<(), EnvError> {
+        self.shared.lock().restore(self.index, snapshot)
+    }
 }
 
 impl Drop for GymEnv {

@@ -16,6 +16,8 @@ pub(super) const OP_STATE_FROM_OBS: u8 = 6;
 pub(super) const OP_RENDER_STATE: u8 = 7;
 pub(super) const OP_ADD: u8 = 8;
 pub(super) const OP_REMOVE: u8 = 9;
+pub(super) const OP_SNAPSHOT: u8 = 11;
+pub(super) const OP_RESTORE: u8 = 12;
 pub(super) const OP_DEBUG: u8 = 250;
 
 const ERR_EXCEPTION: u8 = 0;
