@@ -171,6 +171,11 @@ fn protosac_resumed_mid_episode_equals_the_uninterrupted_run() {
     let events = std::fs::read_to_string(b.join("prototype_events.jsonl")).unwrap();
     let replaced_after = events.lines().filter(|l| l.contains("prototypes_replaced")).count();
     assert!(replaced_after >= 3, "replacements on both sides of the stop: {events}");
+    // Stopped at step 3, before the buffer holds 6 states to initialise the prototypes from:
+    // the continuation still initialises them (the sidecar's flags), as the whole run did.
+    let early = tempfile::tempdir().unwrap();
+    let (a, b) = run_pair(&make, 3, early.path());
+    assert_same_run(&a, &b);
 }
 
 #[test]

@@ -117,7 +117,7 @@ pub fn train(opts: &TrainOptions, cb: &mut dyn TrainCallback) -> Result<TrainSum
                 (obs, ep_return, ep_len) = (state.obs, state.ep_return, state.ep_len);
             }
             None => {
-                // An env without a snapshot (the Gymnasium bridge): a new episode, seeded from
+                // An env without a snapshot (Box2D through the bridge): a new episode, seeded from
                 // the step, so that the continuation is at least repeatable.
                 eprintln!(
                     "note: {} has no snapshot of its state: the episode in progress at step {num_timesteps} \
