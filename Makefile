@@ -21,6 +21,7 @@ setup:
 setup-test:
 	@scripts/setup-venv.sh --test >/dev/null
 	@scripts/setup-browser.sh
+	@scripts/setup-cluster.sh
 
 setup-bench:
 	@scripts/setup-venv.sh --bench >/dev/null

@@ -89,10 +89,12 @@ pub fn counts(sweep: &Sweep) -> String {
 }
 
 fn eval_text(c: &Cell) -> String {
-    c.latest_eval
-        .as_ref()
-        .map(|e| format!("eval {:.1} ± {:.1} at step {}", e.mean, e.std, e.step))
-        .unwrap_or_else(|| "no evaluation yet".into())
+    match (&c.latest_eval, c.steps) {
+        (Some(e), _) => format!("eval {:.1} ± {:.1} at step {}", e.mean, e.std, e.step),
+        // A distillation has no evaluations.csv (distill prints its own evaluation).
+        (None, None) => format!("distilled from {}", c.depends_on.as_deref().unwrap_or("?")),
+        (None, Some(_)) => "no evaluation yet".into(),
+    }
 }
 
 fn cell_line(c: &Cell) -> String {

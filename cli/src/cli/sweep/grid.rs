@@ -256,13 +256,15 @@ pub fn merge(
     kind: BackendKind,
 ) -> Result<Sweep> {
     let Some(mut sweep) = previous else {
-        return Ok(Sweep {
+        let sweep = Sweep {
             version: SWEEP_VERSION,
             protosac_version: env!("CARGO_PKG_VERSION").to_string(),
             grid,
             backend,
             cells: new_cells,
-        });
+        };
+        check_dependencies(&sweep)?;
+        return Ok(sweep);
     };
     let refuse = |what: String| {
         anyhow::anyhow!(
@@ -300,11 +302,17 @@ pub fn merge(
                 let (a, b) = (identity(&old.command), identity(&new.command));
                 if a != b {
                     let k = a.iter().zip(&b).position(|(x, y)| x != y).unwrap_or(a.len().min(b.len()));
+                    // The option the differing value belongs to, where it is one.
+                    let word = |cmd: &[&str]| match (k.checked_sub(1).map(|j| cmd[j]), cmd.get(k)) {
+                        (Some(o), Some(v)) if o.starts_with("--") => format!("{o} {v}"),
+                        (_, Some(v)) => v.to_string(),
+                        (_, None) => "(end)".into(),
+                    };
                     return Err(refuse(format!(
-                        "cell {}: its command would change at `{}` (sweep.json has `{}`)",
+                        "cell {}: its command would have `{}` where sweep.json has `{}`",
                         new.name,
-                        b.get(k).copied().unwrap_or("(end)"),
-                        a.get(k).copied().unwrap_or("(end)")
+                        word(&b),
+                        word(&a)
                     )));
                 }
                 if old.status != CellStatus::Done {
@@ -327,5 +335,20 @@ pub fn merge(
     union(&mut sweep.grid.variants, &grid.variants);
     sweep.backend = backend;
     sweep.protosac_version = env!("CARGO_PKG_VERSION").to_string();
+    check_dependencies(&sweep)?;
     Ok(sweep)
+}
+
+/// Every distilled cell's SAC cell is in the sweep.
+fn check_dependencies(sweep: &Sweep) -> Result<()> {
+    for c in &sweep.cells {
+        if let Some(d) = &c.depends_on {
+            anyhow::ensure!(
+                sweep.cell(d).is_some(),
+                "cell {} is distilled from {d}, which is not in the sweep: add sac to --algos",
+                c.name
+            );
+        }
+    }
+    Ok(())
 }

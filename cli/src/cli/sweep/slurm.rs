@@ -150,10 +150,11 @@ impl Slurm {
         Ok(id)
     }
 
-    /// `squeue`'s state of each of these array jobs' tasks (`JOB_TASK` → state); `None` when
-    /// squeue could not be asked.
-    fn squeue(&mut self, arrays: &[String]) -> Option<HashMap<String, String>> {
-        let out = Command::new("squeue").args(["-h", "-r", "-o", "%i|%T", "-j", &arrays.join(",")]).output();
+    /// `squeue`'s state and reason of each of these array jobs' tasks (`JOB_TASK` → (state,
+    /// reason)); `None` when squeue could not be asked.
+    fn squeue(&mut self, arrays: &[String]) -> Option<HashMap<String, (String, String)>> {
+        let out =
+            Command::new("squeue").args(["-h", "-r", "-o", "%i|%T|%r", "-j", &arrays.join(",")]).output();
         let out = match out {
             Ok(o) => o,
             Err(e) => return self.warn(format!("squeue: {e}")),
@@ -166,8 +167,10 @@ impl Slurm {
         let text = String::from_utf8_lossy(&out.stdout);
         Some(
             text.lines()
-                .filter_map(|l| l.split_once('|'))
-                .map(|(id, s)| (id.trim().to_string(), s.trim().to_string()))
+                .filter_map(|l| {
+                    let mut f = l.split('|').map(|x| x.trim().to_string());
+                    Some((f.next()?, (f.next()?, f.next().unwrap_or_default())))
+                })
                 .collect(),
         )
     }
@@ -207,6 +210,8 @@ run="$sweep_dir/runs/$name"
 mkdir -p "$run"
 rm -f "$run/exit_code"
 echo "== $(date -u +%FT%TZ) slurm job ${SLURM_ARRAY_JOB_ID}_${SLURM_ARRAY_TASK_ID} (id $SLURM_JOB_ID, restart ${SLURM_RESTART_COUNT:-0}) on $(hostname)" >>"$run/stderr.log"
+resume_from=$(ls -t "$run"/checkpoints/*.state.safetensors 2>/dev/null | head -n 1)
+[ -n "$resume_from" ] && echo "== resuming from $resume_from" >>"$run/stderr.log"
 eval "argv=($cmd)"
 requeue=0
 child=
@@ -313,11 +318,20 @@ impl super::Backend for Slurm {
             let c = &mut sweep.cells[k];
             let job = c.job_id.clone().expect("active cells have job ids");
             match queue.get(&job) {
-                Some(s) => {
+                Some((s, reason)) => {
                     // A queued task whose SAC task failed would wait for ever (aftercorr).
                     if c.depends_on.as_ref().is_some_and(|d| failed.contains(d)) {
                         let _ = Command::new("scancel").arg(&job).status();
                         state::job_ended(c, &self.root, None)?;
+                        continue;
+                    }
+                    // Its SAC task ended unsuccessfully once (it may have been resubmitted and
+                    // succeeded since, as another task): this task can never start, so it goes
+                    // back to pending, and is submitted again after the SAC cell as it is now.
+                    if reason == "DependencyNeverSatisfied" {
+                        let _ = Command::new("scancel").arg(&job).status();
+                        c.status = CellStatus::Pending;
+                        c.job_id = None;
                         continue;
                     }
                     let status = status_of(s);

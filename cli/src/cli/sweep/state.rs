@@ -32,15 +32,17 @@ impl Lock {
     }
 }
 
-/// Updates every cell from its run directory: done when `finished.json` is there (whatever
-/// the backend last said), and its latest evaluation.
+/// Updates every cell from its run directory: its latest evaluation, and done when
+/// `finished.json` is there and no job of it is in the backend (a queued or running cell is
+/// the backend's to end: it still has logs to fetch, an exit status to record).
 pub fn refresh_from_disk(sweep: &mut Sweep, root: &Path) -> Result<()> {
     for c in &mut sweep.cells {
         let dir = c.run_dir(root);
         if let Some(e) = latest_eval(&dir.join(EVALUATIONS_FILE)) {
             c.latest_eval = Some(e);
         }
-        if c.status != CellStatus::Done && dir.join(FINISHED_FILE).is_file() {
+        let in_backend = matches!(c.status, CellStatus::Queued | CellStatus::Running);
+        if !in_backend && c.status != CellStatus::Done && dir.join(FINISHED_FILE).is_file() {
             c.status = CellStatus::Done;
             c.exit_code.get_or_insert(0);
             c.finished.get_or_insert_with(now);
