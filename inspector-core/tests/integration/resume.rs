@@ -1,7 +1,8 @@
 //! Exact resume (`--save-replay-buffer`, trainer/run_state.rs): a run stopped mid-episode by
 //! its stop flag at step k and continued from checkpoints/step_k's sidecar ends with the same
 //! final checkpoint as an uninterrupted run, tensors bit for bit, config equal but for the
-//! times, and the same logs (monitor.csv, evaluations.csv, prototype_events.jsonl). SAC and
+//! times, and the same logs (monitor.csv, evaluations.csv, prototype_events.jsonl; rows a run
+//! killed after its last sidecar would have written past it are dropped). SAC and
 //! ProtoSAC (its warm-up end and a replacement on each side of the stop) on Pendulum-v1, and
 //! SAC with gSDE on MountainCarContinuous-v0 (the noise matrix kept between resamples).
 
@@ -62,6 +63,24 @@ fn run_pair(make: &dyn Fn(PathBuf) -> TrainOptions, k: u64, root: &Path) -> (Pat
     let ckpt = root.join(format!("b/checkpoints/step_{k}.safetensors"));
     assert!(sidecar_path(&ckpt).exists(), "the stop writes step {k}'s sidecar");
     assert!(!root.join("b/finished.json").exists(), "a stopped run is not finished");
+    // What a run killed hard after its last sidecar would have left: rows past step k. The
+    // continuation drops them (the logs are compared with the whole run's below).
+    let append = |name: &str, line: &str| {
+        let path = root.join("b").join(name);
+        // A log the run writes with a header (evaluations.csv) only where it wrote one.
+        if !path.exists() && name == "evaluations.csv" {
+            return;
+        }
+        let mut text = std::fs::read_to_string(&path).unwrap_or_default();
+        text.push_str(line);
+        std::fs::write(&path, text).unwrap();
+    };
+    append("monitor.csv", "-1.0,7,0.5\n");
+    append("evaluations.csv", &format!("{},-1,0,1,0.5,0.1,-1,7\n", k + 1));
+    append(
+        "prototype_events.jsonl",
+        &format!("{{\"event\":\"prototypes_projected\",\"step\":{},\"changes\":[]}}\n", k + 1),
+    );
     // The continuation: `steps` is ignored, the sidecar holds the run's target.
     let second = TrainOptions { resume: Some(ckpt), steps: 1, ..make(root.join("b")) };
     let s = train(&second, &mut ()).unwrap();
