@@ -2,6 +2,7 @@
 //! drives the real binary (and, where it says so, a real `protosac-serve`), and `common` holds
 //! the helpers they share.
 
+mod clusters;
 mod common;
 #[path = "../../../tests/support/serve_process.rs"]
 mod serve_process;
@@ -16,3 +17,4 @@ mod recordings;
 mod report;
 mod resume;
 mod server_live;
+mod sweep;
