@@ -37,7 +37,8 @@ enum Command {
     /// Train ProtoSAC and SAC for several seeds, then report beside the paper's numbers.
     Reproduce(cli::reproduce::ReproduceArgs),
     /// Run a grid of envs × algos × variants × seeds here, on Slurm or on Ray (resumable).
-    Sweep(cli::sweep::SweepArgs),
+    // Boxed: its options are many times the other variants' size (clippy::large_enum_variant).
+    Sweep(Box<cli::sweep::SweepArgs>),
 }
 
 /// The command line as parsed: the derived tree, with negative numbers accepted everywhere.
@@ -61,7 +62,7 @@ fn main() {
         Command::Serve(a) => cli::serve::run(a),
         Command::Report(a) => cli::report::run(a),
         Command::Reproduce(a) => cli::reproduce::run(a),
-        Command::Sweep(a) => cli::sweep::run(a),
+        Command::Sweep(a) => cli::sweep::run(*a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

@@ -184,3 +184,37 @@ fn ray_sweep_runs_the_grid_through_the_jobs_api() {
     }
     assert_eq!(sweep["backend"]["kind"], "ray");
 }
+
+#[test]
+fn ctrl_c_stops_local_cells_resumably_and_the_same_command_finishes_them() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sweep");
+    let mut args = grid(&dir, 1500);
+    args[4] = "sac".into();
+    args[6] = "0".into();
+    let mut sweep = protosac_command()
+        .args(&args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let run_dir = dir.join("runs/Pendulum-v1-sac-default-seed0");
+    wait_until("an episode of the cell", SWEEP_DEADLINE, || {
+        std::fs::read_to_string(run_dir.join("monitor.csv")).is_ok_and(|t| t.lines().count() >= 2)
+    });
+    assert!(!run_dir.join("finished.json").exists(), "the cell finished before Ctrl-C");
+    // SAFETY: SIGINT to the sweep this test started, as a terminal's Ctrl-C.
+    unsafe { libc::kill(sweep.id() as libc::pid_t, libc::SIGINT) };
+    let status = sweep.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    let cell = &read_json(&dir.join("sweep.json"))["cells"][0];
+    assert_eq!(cell["status"], "pending", "{cell:#}");
+    assert_eq!(cell["exit_code"], 75, "{cell:#}");
+    let stdout = std::fs::read_to_string(run_dir.join("stdout.log")).unwrap();
+    assert!(stdout.contains("interrupted at step"), "{stdout}");
+
+    let text = must_succeed(run(&args, &[]), "the sweep after Ctrl-C");
+    assert!(text.contains("all 1 cells done"), "{text}");
+    let sweep = assert_all_done(&dir, 1);
+    assert_eq!(sweep["cells"][0]["attempts"], 2);
+}
