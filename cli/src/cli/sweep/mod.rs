@@ -118,7 +118,7 @@ pub struct BackendArgs {
     #[arg(long, value_enum, default_value_t = BackendKind::Local)]
     pub backend: BackendKind,
     /// Cells at a time: local (default 1; each gets cores / N torch threads), slurm (the
-    /// array's `%N` throttle; default unthrottled).
+    /// array's `%N` throttle; default unthrottled); Ray schedules by --ray-num-cpus instead.
     #[arg(long)]
     pub jobs: Option<usize>,
     #[arg(long)]
@@ -261,12 +261,10 @@ fn status(dir: &Path) -> Result<()> {
     let root = dir.canonicalize().with_context(|| format!("{}", dir.display()))?;
     let mut sweep = Sweep::read(&root)?;
     if let Some(_lock) = state::Lock::take(&root)? {
-        let kind = sweep.backend.get("kind").and_then(|k| k.as_str()).unwrap_or("local").to_string();
         let args = BackendArgs::from_json(&sweep.backend)?;
-        let mut backend = backend(&args, &root)?;
-        if kind != "local" {
-            backend.poll(&mut sweep)?;
-        }
+        // Local cells are found again by pid: one still marked running whose process is gone
+        // ended with the sweep that ran it.
+        backend(&args, &root)?.poll(&mut sweep)?;
         state::refresh_from_disk(&mut sweep, &root)?;
         sweep.write(&root)?;
     }

@@ -88,7 +88,7 @@ impl Ray {
         });
         let (status, text) = self.request("POST", "/api/jobs/", Some(&body))?;
         // An id Ray already has: this very submission went through before sweep.json said so.
-        let known = text.contains("already exists");
+        let known = text.contains(&format!("submission_id {id} already exists"));
         anyhow::ensure!(
             (200..300).contains(&status) || known,
             "Ray refused cell {} (HTTP {status}): {}",
