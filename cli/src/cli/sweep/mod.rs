@@ -207,10 +207,15 @@ pub fn run(a: SweepArgs) -> Result<()> {
         });
     }
     let mut view = display::Progress::new(&sweep, &root);
+    // Written when something changed: the dashboard reloads the directory on every write.
+    let mut written = sweep.clone();
     loop {
         state::fail_broken_dependencies(&mut sweep);
         backend.submit(&mut sweep)?;
-        sweep.write(&root)?;
+        if sweep != written {
+            sweep.write(&root)?;
+            written = sweep.clone();
+        }
         view.update(&sweep);
         let active = sweep.cells.iter().any(|c| !matches!(c.status, CellStatus::Done | CellStatus::Failed));
         if !active {
