@@ -164,17 +164,16 @@ pub fn run(a: SweepArgs) -> Result<()> {
     if let Some(SweepView::Status { dir }) = a.view {
         return status(&dir);
     }
-    let root = a.grid.out.clone().expect("clap requires --out");
-    std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
-    let root = root.canonicalize().with_context(|| format!("{}", root.display()))?;
-    let _lock = state::Lock::take(&root)?
-        .with_context(|| format!("another `protosac sweep` is working on {}", root.display()))?;
+    let out = a.grid.out.clone().expect("clap requires --out");
+    // Absolute: the cells run from other working directories (a Slurm node, a Ray worker).
+    let root = std::path::absolute(&out).with_context(|| format!("--out {}", out.display()))?;
     if a.no_wait && a.backend.backend == BackendKind::Local {
         anyhow::bail!(
             "--no-wait needs a cluster backend (--backend slurm|ray): the local backend's cells are \
              this command's children (run it under nohup or tmux instead)"
         );
     }
+    // Everything is checked before the directory is made.
     let mut backend = backend(&a.backend, &root)?;
     let binary = match &a.grid.binary {
         Some(b) => b.clone(),
@@ -182,6 +181,9 @@ pub fn run(a: SweepArgs) -> Result<()> {
     };
     let threads = backend.threads_per_cell();
     let new_cells = grid::expand(&a.grid, &root, &binary, threads)?;
+    std::fs::create_dir_all(&root).with_context(|| format!("creating {}", root.display()))?;
+    let _lock = state::Lock::take(&root)?
+        .with_context(|| format!("another `protosac sweep` is working on {}", root.display()))?;
     let previous =
         if inspector_core::explain::sweep::is_sweep_dir(&root) { Some(Sweep::read(&root)?) } else { None };
     let mut sweep =
@@ -263,7 +265,7 @@ pub fn run(a: SweepArgs) -> Result<()> {
 /// `protosac sweep status DIR`: the table, after asking the backend (when no other sweep
 /// process holds the directory: then its file is current).
 fn status(dir: &Path) -> Result<()> {
-    let root = dir.canonicalize().with_context(|| format!("{}", dir.display()))?;
+    let root = std::path::absolute(dir).with_context(|| format!("{}", dir.display()))?;
     let mut sweep = Sweep::read(&root)?;
     if let Some(_lock) = state::Lock::take(&root)? {
         let args = BackendArgs::from_json(&sweep.backend)?;
