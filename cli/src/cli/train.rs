@@ -113,6 +113,18 @@ pub fn hyperparams(
 
 struct Bar(ProgressBar);
 
+impl Bar {
+    /// A line above the bar; without a terminal (a sweep cell's stdout.log, a Slurm log) the
+    /// bar is hidden and would drop it, so it goes to stderr as is.
+    fn line(&self, text: String) {
+        if self.0.is_hidden() {
+            eprintln!("{text}");
+        } else {
+            self.0.println(text);
+        }
+    }
+}
+
 impl TrainCallback for Bar {
     fn on_start(&mut self, o: &TrainOptions) {
         let resumed = o.resume.as_ref().map(|r| format!(", resuming {}", r.display())).unwrap_or_default();
@@ -120,7 +132,7 @@ impl TrainCallback for Bar {
             Some(t) => format!("to step {t}"),
             None => format!("for {} steps", o.steps),
         };
-        self.0.println(format!(
+        self.line(format!(
             "training {} on {} {steps} (seed {}{resumed}) into {}",
             o.algo,
             o.env_id,
@@ -147,10 +159,10 @@ impl TrainCallback for Bar {
             AgentEvent::PrototypesReplaced { step, changes, .. } => ("replaced", step, changes.len()),
             AgentEvent::PrototypesProjected { step, changes } => ("projected", step, changes.len()),
         };
-        self.0.println(format!("step {step}: {n} prototypes {what} (prototype_events.jsonl)"));
+        self.line(format!("step {step}: {n} prototypes {what} (prototype_events.jsonl)"));
     }
     fn on_evaluation(&mut self, e: &Evaluation) {
-        self.0.println(format!(
+        self.line(format!(
             "step {}: eval {:.2} ± {:.2} over {} episodes (evaluations.csv)",
             e.step, e.mean, e.std, e.episodes
         ));
