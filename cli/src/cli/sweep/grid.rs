@@ -63,10 +63,10 @@ impl Variant {
 /// The grid part of sweep.json, as given.
 pub fn grid_of(a: &GridArgs) -> Grid {
     Grid {
-        envs: a.env.clone(),
-        algos: a.algos.iter().map(|a| a.to_string()).collect(),
-        seeds: a.seeds.clone(),
-        variants: a.variants.iter().map(|v| v.trim().to_string()).collect(),
+        envs: unique(&a.env),
+        algos: unique(&a.algos).iter().map(|a| a.to_string()).collect(),
+        seeds: unique(&a.seeds),
+        variants: unique(&a.variants.iter().map(|v| v.trim().to_string()).collect::<Vec<_>>()),
         steps: a.steps.map(|s| match s {
             super::super::args::Steps::N(n) => n.to_string(),
             super::super::args::Steps::Paper => "paper".into(),
@@ -88,12 +88,16 @@ pub fn expand(a: &GridArgs, root: &Path, binary: &Path, threads: u32) -> Result<
         );
     }
     let variants: Vec<Variant> = a.variants.iter().map(|v| Variant::parse(v)).collect::<Result<_>>()?;
+    // A value given twice (`--seeds 0,0`, `prototypes=10,prototypes=010`) would make two cells
+    // of one name: two processes training into one run directory. Each cell once.
+    let (envs, algos, seeds, variants) =
+        (unique(&a.env), unique(&a.algos), unique(&a.seeds), unique(&variants));
     // Checked as `reproduce` checks them; the cells pass the overrides on as `distill --hp`.
     super::super::reproduce::paper_distill_hyperparams(&a.distill_overrides)?;
     let base = vec![binary.display().to_string(), "--threads".to_string(), threads.to_string()];
     let mut cells = Vec::new();
-    for env in &a.env {
-        for &algo in a.algos.iter().filter(|a| **a != Algo::SharedPwNet) {
+    for env in &envs {
+        for &algo in algos.iter().filter(|a| **a != Algo::SharedPwNet) {
             let (hp, proto) = super::super::train::hyperparams(env, algo, None, &a.overrides)
                 .with_context(|| format!("--hp for {env} {algo}"))?;
             let steps = super::super::args::Steps::resolve(a.steps, env, hp.n_timesteps)?;
@@ -110,7 +114,7 @@ pub fn expand(a: &GridArgs, root: &Path, binary: &Path, threads: u32) -> Result<
                     Variant::Prototypes(n) => p.n_prototypes = n,
                 }
                 p.validate().with_context(|| format!("{env} protosac {}", variant.label()))?;
-                for &seed in &a.seeds {
+                for &seed in &seeds {
                     let name = cell_name(env, algo.as_str(), &variant.label(), seed);
                     let dir = Path::new("runs").join(&name);
                     let every = a.checkpoint_every.unwrap_or((steps / 10).max(1));
@@ -144,8 +148,8 @@ pub fn expand(a: &GridArgs, root: &Path, binary: &Path, threads: u32) -> Result<
                 }
             }
         }
-        if a.algos.contains(&Algo::SharedPwNet) && variants.contains(&Variant::Default) {
-            for &seed in &a.seeds {
+        if algos.contains(&Algo::SharedPwNet) && variants.contains(&Variant::Default) {
+            for &seed in &seeds {
                 let teacher = cell_name(env, Algo::Sac.as_str(), "default", seed);
                 let name = cell_name(env, Algo::SharedPwNet.as_str(), "default", seed);
                 let dir = Path::new("runs").join(&name);
@@ -177,6 +181,17 @@ pub fn expand(a: &GridArgs, root: &Path, binary: &Path, threads: u32) -> Result<
         "the grid has no cells (the variants are ProtoSAC's: add protosac to --algos)"
     );
     Ok(cells)
+}
+
+/// `values` in their first order, each once.
+fn unique<T: PartialEq + Clone>(values: &[T]) -> Vec<T> {
+    let mut out: Vec<T> = Vec::with_capacity(values.len());
+    for v in values {
+        if !out.contains(v) {
+            out.push(v.clone());
+        }
+    }
+    out
 }
 
 /// The options `train` and `distill` both take, and (`train`) `--eval-freq`.
@@ -351,4 +366,47 @@ fn check_dependencies(sweep: &Sweep) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(envs: &[&str], algos: &[Algo], seeds: &[u64], variants: &[&str]) -> GridArgs {
+        GridArgs {
+            env: envs.iter().map(|e| e.to_string()).collect(),
+            algos: algos.to_vec(),
+            seeds: seeds.to_vec(),
+            variants: variants.iter().map(|v| v.to_string()).collect(),
+            steps: Some(crate::cli::args::Steps::N(200)),
+            overrides: vec![],
+            distill_overrides: vec![],
+            out: None,
+            checkpoint_every: None,
+            eval_freq: None,
+            eval_episodes: None,
+            record: None,
+            device: None,
+            binary: None,
+        }
+    }
+
+    #[test]
+    fn a_value_given_twice_makes_each_cell_once() {
+        let a = args(
+            &["Pendulum-v1", "Pendulum-v1"],
+            &[Algo::ProtoSac, Algo::Sac, Algo::Sac, Algo::SharedPwNet],
+            &[0, 1, 0],
+            &["default", "prototypes=10", "prototypes=010", "default"],
+        );
+        let cells = expand(&a, Path::new("/sweep"), Path::new("/bin/protosac"), 1).unwrap();
+        let mut names: Vec<&str> = cells.iter().map(|c| c.name.as_str()).collect();
+        // 2 seeds x (protosac default + prototypes=10, sac, shared_pw_net).
+        assert_eq!(names.len(), 8, "{names:?}");
+        names.sort();
+        names.dedup();
+        assert_eq!(names.len(), 8, "two cells of one name");
+        let grid = grid_of(&a);
+        assert_eq!((grid.envs.len(), grid.algos.len(), grid.seeds), (1, 3, vec![0, 1]));
+    }
 }
