@@ -10,18 +10,12 @@ use inspector_explain::report::evaluations_csv::{self, EVALUATIONS_FILE};
 use inspector_explain::sweep::{CellStatus, LatestEval, Sweep, FINISHED_FILE, SWEEP_FILE};
 use serde::Serialize;
 use std::collections::BTreeMap;
-use std::io::Read;
 use std::path::{Component, Path, PathBuf};
 use std::sync::Arc;
 use std::time::SystemTime;
 
 /// A file's (size, mtime): re-read only when it changes.
 pub type Stamp = (u64, SystemTime);
-
-/// The largest evaluations.csv read (re-read whenever it grows): a row holds every episode's
-/// return and length (~25 bytes per episode), so a 1M-step run evaluated every 5k steps over
-/// 30 episodes writes ~150 KB.
-const MAX_EVALUATIONS_BYTES: u64 = 16 << 20;
 
 /// One sweep as `GET /api/sweeps` lists it.
 #[derive(Clone, Debug, Serialize)]
@@ -136,28 +130,12 @@ fn safe_relative(dir: &Path) -> bool {
 }
 
 /// The last complete row of an evaluations.csv as (step, mean, std), `None` before the first
-/// evaluation, read with the report's own reader (`report::evaluations_csv`: the header, the
-/// fields, the mean against its returns), so the dashboard and the report never disagree on a
-/// row. A trailing line without its newline (a row still being written) is left out.
+/// evaluation, read by the report's own reader (`report::evaluations_csv::latest`: the header,
+/// the fields, the mean against its returns; a row still being written left out), which
+/// `protosac sweep` reads its progress with too, so the three never disagree on a row.
 pub fn last_evaluation(path: &Path) -> Result<Option<LatestEval>, String> {
-    let what = |e: std::io::Error| format!("{}: {e}", path.display());
-    let f = std::fs::File::open(path).map_err(what)?;
-    let len = f.metadata().map_err(what)?.len();
-    if len > MAX_EVALUATIONS_BYTES {
-        return Err(format!(
-            "{}: {len} bytes, more than the {MAX_EVALUATIONS_BYTES} read for its latest row",
-            path.display()
-        ));
-    }
-    let mut bytes = Vec::new();
-    f.take(MAX_EVALUATIONS_BYTES).read_to_end(&mut bytes).map_err(what)?;
-    let Some(last_newline) = bytes.iter().rposition(|b| *b == b'\n') else {
-        return Ok(None); // not even a whole header yet
-    };
-    let text = std::str::from_utf8(&bytes[..=last_newline])
-        .map_err(|e| format!("{}: not UTF-8 text ({e})", path.display()))?;
-    let rows = evaluations_csv::parse(text, path).map_err(|e| e.to_string())?.rows;
-    Ok(rows.last().map(|r| LatestEval { step: r.step, mean: r.mean, std: r.std }))
+    let row = evaluations_csv::latest(path).map_err(|e| e.to_string())?;
+    Ok(row.map(|r| LatestEval { step: r.step, mean: r.mean, std: r.std }))
 }
 
 /// The step of a `checkpoints/step_N` model (for ordering), else None.

@@ -75,6 +75,34 @@ pub fn read(path: &Path) -> Result<Evaluations> {
     parse(&text, path)
 }
 
+/// The most bytes [`latest`] reads of an evaluations.csv (a 1M-step run evaluated every 5,000
+/// steps with 30 episodes writes about 200 KiB).
+pub const MAX_LATEST_BYTES: u64 = 16 << 20;
+
+/// The last complete row of a run's evaluations.csv (`None` before the first evaluation), for
+/// a sweep's progress display and the dashboard: every whole line read as [`parse`] reads it,
+/// a trailing line without its newline (a row still being written) left out. A file over
+/// [`MAX_LATEST_BYTES`] is refused rather than read in part.
+pub fn latest(path: &Path) -> Result<Option<EvaluationRow>> {
+    use std::io::Read;
+    let f = std::fs::File::open(path).map_err(|e| ExplainError::io(path, e))?;
+    let len = f.metadata().map_err(|e| ExplainError::io(path, e))?.len();
+    if len > MAX_LATEST_BYTES {
+        return Err(ExplainError::invalid(format!(
+            "{}: {len} bytes, more than the {MAX_LATEST_BYTES} read for its latest row",
+            path.display()
+        )));
+    }
+    let mut bytes = Vec::new();
+    f.take(MAX_LATEST_BYTES).read_to_end(&mut bytes).map_err(|e| ExplainError::io(path, e))?;
+    let Some(last_newline) = bytes.iter().rposition(|b| *b == b'\n') else {
+        return Ok(None); // not even a whole header yet
+    };
+    let text = std::str::from_utf8(&bytes[..=last_newline])
+        .map_err(|e| ExplainError::invalid(format!("{}: not UTF-8 text ({e})", path.display())))?;
+    Ok(parse(text, path)?.rows.pop())
+}
+
 /// Parses the text of an evaluations.csv; `path` only names it in errors (`path:line: …`).
 pub fn parse(text: &str, path: &Path) -> Result<Evaluations> {
     let err = |line: usize, what: String| ExplainError::invalid(format!("{}:{line}: {what}", path.display()));
@@ -153,6 +181,39 @@ fn parse_row(line: &str) -> std::result::Result<EvaluationRow, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn latest_is_the_last_whole_row_and_refuses_a_malformed_one() {
+        let dir = std::env::temp_dir().join(format!("evaluations-latest-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(EVALUATIONS_FILE);
+        let row = |step: u64, r: f64| {
+            let e = Evaluation {
+                step,
+                mean: r,
+                std: 0.0,
+                episodes: 1,
+                seed: 0,
+                returns: vec![r],
+                lengths: vec![200],
+            };
+            format_row(&e, 1.0, 0.1)
+        };
+        let write = |text: &str| std::fs::write(&path, text).unwrap();
+        write(&CSV_HEADER[..10]);
+        assert_eq!(latest(&path).unwrap(), None);
+        write(&format!("{CSV_HEADER}\n"));
+        assert_eq!(latest(&path).unwrap(), None);
+        let (a, b) = (row(1000, -900.5), row(2000, -300.25));
+        write(&format!("{CSV_HEADER}\n{a}\n{}", &b[..b.len() - 3]));
+        assert_eq!(latest(&path).unwrap().map(|r| (r.step, r.mean)), Some((1000, -900.5)));
+        write(&format!("{CSV_HEADER}\n{a}\n{b}\n"));
+        assert_eq!(latest(&path).unwrap().map(|r| (r.step, r.mean)), Some((2000, -300.25)));
+        // A mean that is not its returns' is no number to show.
+        write(&format!("{CSV_HEADER}\n{a}\n{}\n", b.replacen("-300.25", "-3.25", 1)));
+        assert!(latest(&path).unwrap_err().to_string().contains(":3:"));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn a_written_row_reads_back_exactly() {

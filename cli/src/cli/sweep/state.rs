@@ -5,13 +5,13 @@
 //! and the shell quoting the cluster backends share.
 
 use anyhow::{Context, Result};
+use inspector_core::explain::report::evaluations_csv::{self, EVALUATIONS_FILE};
 use inspector_core::explain::sweep::{Cell, CellStatus, LatestEval, Sweep, FINISHED_FILE};
 use std::os::unix::io::AsRawFd;
 use std::path::Path;
 
 /// The model file a distilled cell's run directory ends with.
 const DISTILLED_MODEL: &str = "agent.safetensors";
-const EVALUATIONS_FILE: &str = "evaluations.csv";
 
 /// An exclusive `flock` on `DIR/.sweep.lock`, held while a sweep process owns the directory.
 pub struct Lock(#[allow(dead_code)] std::fs::File);
@@ -131,16 +131,12 @@ pub fn failure_line(c: &Cell, root: &Path) -> String {
     )
 }
 
-/// The last row of an evaluations.csv (`step,mean,std,…`); nothing while there is none or the
-/// row is still being written.
+/// The last whole row of an evaluations.csv, read by the report's reader (the one the dashboard
+/// uses too); nothing while there is none, and nothing from a malformed file (its row is no
+/// number to show: `protosac report --sweep` names the file and line).
 fn latest_eval(path: &Path) -> Option<LatestEval> {
-    let text = std::fs::read_to_string(path).ok()?;
-    let line = text.strip_suffix('\n')?.lines().last()?;
-    let mut f = line.split(',');
-    let step = f.next()?.parse().ok()?;
-    let mean = f.next()?.parse().ok()?;
-    let std = f.next()?.parse().ok()?;
-    Some(LatestEval { step, mean, std })
+    let row = evaluations_csv::latest(path).ok()??;
+    Some(LatestEval { step: row.step, mean: row.mean, std: row.std })
 }
 
 /// Now as RFC 3339 in UTC, to the second.
@@ -175,4 +171,25 @@ pub fn shell_line(args: &[String]) -> String {
         })
         .collect::<Vec<_>>()
         .join(" ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn latest_eval_takes_no_number_from_a_malformed_row() {
+        let dir = std::env::temp_dir().join(format!("sweep-latest-eval-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(EVALUATIONS_FILE);
+        let header = evaluations_csv::CSV_HEADER;
+        std::fs::write(&path, format!("{header}\n1000,-200.5,0,1,1.0,0.1,-200.5,200\n")).unwrap();
+        assert_eq!(latest_eval(&path), Some(LatestEval { step: 1000, mean: -200.5, std: 0.0 }));
+        // Its mean is not its returns' mean, then a row cut to three fields.
+        for bad in ["1000,-5,0,1,1.0,0.1,-200.5,200", "1000,-5,0"] {
+            std::fs::write(&path, format!("{header}\n{bad}\n")).unwrap();
+            assert_eq!(latest_eval(&path), None, "{bad}");
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }
