@@ -166,6 +166,40 @@ fn slurm_sweep_runs_job_arrays_and_a_requeued_task_resumes() {
 }
 
 #[test]
+fn slurm_task_cancelled_in_the_queue_has_no_exit_status_of_an_earlier_attempt() {
+    let slurm = clusters::slurm();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sweep");
+    let mut args = grid(&dir, 300);
+    (args[4], args[6]) = ("sac".into(), "0".into());
+    // Held in the queue, so that it is cancelled before its script runs.
+    args.extend(
+        ["--backend", "slurm", "--slurm-extra", "#SBATCH --begin=now+1hour", "--no-wait"].map(String::from),
+    );
+    // What an earlier attempt's script left in the run directory.
+    let run_dir = dir.join("runs/Pendulum-v1-sac-default-seed0");
+    std::fs::create_dir_all(&run_dir).unwrap();
+    std::fs::write(run_dir.join("exit_code"), "75\n").unwrap();
+    let env = [("SLURM_CONF", slurm.conf.as_path())];
+    must_succeed(run(&args, &env), "submitting the held Slurm sweep");
+    let sweep = read_json(&dir.join("sweep.json"));
+    let job = sweep["cells"][0]["job_id"].as_str().unwrap().to_string();
+    assert_eq!(sweep["cells"][0]["status"], "queued", "{sweep:#}");
+    let cancel = slurm.command("scancel").arg(&job).output().unwrap();
+    assert!(cancel.status.success(), "{}", String::from_utf8_lossy(&cancel.stderr));
+    wait_until("the cancelled task gone from the queue", SWEEP_DEADLINE, || {
+        let out = slurm.command("squeue").args(["-h", "-r", "-j", &job]).output().unwrap();
+        String::from_utf8_lossy(&out.stdout).trim().is_empty()
+    });
+    let status =
+        Command::new(env!("CARGO_BIN_EXE_protosac")).args(["sweep", "status"]).arg(&dir).envs(env).output();
+    must_succeed(status.unwrap(), "sweep status");
+    let cell = &read_json(&dir.join("sweep.json"))["cells"][0];
+    assert_eq!(cell["status"], "failed", "{cell:#}");
+    assert_eq!(cell["exit_code"], serde_json::Value::Null, "an earlier attempt's exit status: {cell:#}");
+}
+
+#[test]
 fn ray_sweep_runs_the_grid_through_the_jobs_api() {
     let head = clusters::ray();
     let tmp = tempfile::tempdir().unwrap();

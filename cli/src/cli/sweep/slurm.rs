@@ -126,6 +126,17 @@ impl Slurm {
             lines.push_str(&format!("{task}\t{}\t{kind}\t{}\n", c.name, state::shell_line(&c.command)));
         }
         state::write_atomic(&index, &lines)?;
+        // A task that ends before its script runs (cancelled or failed in the queue) writes no
+        // exit status: an earlier attempt's must not be read as its own.
+        for &(_, k) in tasks {
+            let file = sweep.cells[k].run_dir(&self.root).join(EXIT_FILE);
+            match std::fs::remove_file(&file) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(e).with_context(|| format!("removing {}", file.display()))
+                }
+                _ => {}
+            }
+        }
         let task_ids: Vec<usize> = tasks.iter().map(|t| t.0).collect();
         let body = BODY
             .replace("@SWEEP_DIR@", &state::shell_line(&[self.root.display().to_string()]))
