@@ -220,6 +220,35 @@ fn ray_sweep_runs_the_grid_through_the_jobs_api() {
 }
 
 #[test]
+fn a_ray_dashboard_that_does_not_answer_leaves_the_cells_as_they_were() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("sweep");
+    // A port nothing listens on.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let address = format!("http://127.0.0.1:{port}");
+    let mut args = grid(&dir, 300);
+    (args[4], args[6]) = ("sac".into(), "0".into());
+    args.extend(["--backend", "ray", "--ray-address", &address, "--no-wait"].map(String::from));
+    // Submitting needs the dashboard: refused, with the cell written down as pending.
+    let out = run(&args, &[]);
+    assert!(!out.status.success());
+    // As if it had been submitted before the dashboard went away.
+    let mut sweep = read_json(&dir.join("sweep.json"));
+    sweep["cells"][0]["status"] = "running".into();
+    sweep["cells"][0]["job_id"] = "protosac-00000000-x-1".into();
+    std::fs::write(dir.join("sweep.json"), sweep.to_string()).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_protosac")).args(["sweep", "status"]).arg(&dir).output();
+    let text = must_succeed(out.unwrap(), "sweep status with the dashboard away");
+    assert!(text.contains("warning:") && text.contains(&address), "{text}");
+    let cell = &read_json(&dir.join("sweep.json"))["cells"][0];
+    assert_eq!(
+        (&cell["status"], &cell["job_id"]),
+        (&"running".into(), &"protosac-00000000-x-1".into()),
+        "{cell:#}"
+    );
+}
+
+#[test]
 fn ctrl_c_stops_local_cells_resumably_and_the_same_command_finishes_them() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("sweep");

@@ -24,6 +24,8 @@ pub struct Ray {
     num_cpus: f64,
     num_gpus: f64,
     agent: ureq::Agent,
+    /// Whether the dashboard's last failure was already reported (once until it answers).
+    warned: bool,
 }
 
 impl Ray {
@@ -51,6 +53,7 @@ impl Ray {
             num_cpus: a.ray_num_cpus,
             num_gpus: a.ray_num_gpus,
             agent,
+            warned: false,
         })
     }
 
@@ -104,6 +107,13 @@ impl Ray {
         Ok(())
     }
 
+    fn warn(&mut self, what: String) {
+        if !self.warned {
+            eprintln!("warning: {what} (the cells keep their status; asking again)");
+            self.warned = true;
+        }
+    }
+
     /// Copies a job's logs into its run directory.
     fn save_logs(&self, c: &Cell, id: &str) -> Result<()> {
         let (status, text) = self.request("GET", &format!("/api/jobs/{id}/logs"), None)?;
@@ -145,14 +155,31 @@ impl super::Backend for Ray {
                 continue;
             }
             let Some(id) = c.job_id.clone() else { continue };
-            let (status, text) = self.request("GET", &format!("/api/jobs/{id}"), None)?;
-            if status == 404 {
-                // The cluster does not know the job (restarted head): it ran nowhere.
-                state::job_ended(c, &self.root, None)?;
-                continue;
-            }
-            anyhow::ensure!(status == 200, "GET /api/jobs/{id}: HTTP {status}: {}", text.trim());
-            let job: serde_json::Value = serde_json::from_str(&text).context("the Jobs API's answer")?;
+            // A dashboard that does not answer now (restarting, overloaded, a network blip)
+            // leaves the cell as it was: the jobs go on, and the next look asks again.
+            let job: serde_json::Value = match self.request("GET", &format!("/api/jobs/{id}"), None) {
+                Ok((200, text)) => match serde_json::from_str(&text) {
+                    Ok(job) => job,
+                    Err(e) => {
+                        self.warn(format!("GET /api/jobs/{id}: not the Jobs API's answer ({e})"));
+                        continue;
+                    }
+                },
+                Ok((404, _)) => {
+                    // The cluster does not know the job (restarted head): it ran nowhere.
+                    state::job_ended(c, &self.root, None)?;
+                    continue;
+                }
+                Ok((status, text)) => {
+                    self.warn(format!("GET /api/jobs/{id}: HTTP {status}: {}", text.trim()));
+                    continue;
+                }
+                Err(e) => {
+                    self.warn(format!("{e:#}"));
+                    continue;
+                }
+            };
+            self.warned = false;
             let exit = job.get("driver_exit_code").and_then(|x| x.as_i64()).map(|x| x as i32);
             match job.get("status").and_then(|s| s.as_str()).unwrap_or("") {
                 "PENDING" => c.status = CellStatus::Queued,
