@@ -12,10 +12,12 @@ Numbers are little-endian: u32/u64 integers, f32 observations and actions, f64 r
 physical states, strings as u32 length + UTF-8. stdout carries nothing but frames (fd 1 is
 pointed at stderr after start-up so library prints cannot corrupt it); stderr carries Python
 tracebacks and warnings. The worker exits when stdin closes, and within a second of its
-parent's death even while busy (it watches for being re-parented).
+parent's death even while busy (it watches for being re-parented); it ignores SIGTERM and
+SIGINT, which a job scheduler or a terminal sends its parent's whole process group.
 """
 
 import os
+import signal
 import struct
 import sys
 import time
@@ -520,6 +522,13 @@ class Worker:
 
 def main():
     global gym, np
+    # The parent decides when this worker ends (stdin closed, or its death: die_with_parent).
+    # Slurm (scancel, scontrol requeue, preemption) and Ray (job stop) send SIGTERM to every
+    # process of the job, and a terminal's Ctrl-C reaches the whole foreground group: the
+    # parent stops after the current step and writes its checkpoint with this env's
+    # snapshot, which needs the worker alive until then.
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent()
     stdin = sys.stdin.buffer
     out = os.fdopen(os.dup(1), "wb")

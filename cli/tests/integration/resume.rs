@@ -12,9 +12,13 @@ use std::time::{Duration, Instant};
 
 /// The sweep cell's command shape on a tiny SAC run (1500 steps, a checkpoint every 100).
 fn args(out: &Path) -> Vec<String> {
+    args_on("Pendulum-v1", out)
+}
+
+fn args_on(env: &str, out: &Path) -> Vec<String> {
     #[rustfmt::skip]
     let a = [
-        "train", "--env", "Pendulum-v1", "--algo", "sac", "--steps", "1500", "--seed", "4",
+        "train", "--env", env, "--algo", "sac", "--steps", "1500", "--seed", "4",
         "--out", out.to_str().unwrap(), "--resume", "auto", "--save-replay-buffer",
         "--checkpoint-every", "100", "--eval-freq", "500", "--eval-episodes", "1", "--record", "none",
         "--hp", "policy_kwargs=dict(net_arch=[32, 32])", "--hp", "batch_size=32",
@@ -28,23 +32,42 @@ fn untimed(c: CheckpointConfig) -> CheckpointConfig {
 
 #[test]
 fn sigterm_exits_75_and_the_same_command_finishes_the_run_exactly() {
+    interrupted_and_continued("Pendulum-v1", false);
+}
+
+/// Slurm (`scancel`, `scontrol requeue`, preemption) and Ray (`ray job stop`) signal every
+/// process of the job, so the Gymnasium bridge's worker gets the SIGTERM too: it must outlive
+/// it, so that the step in progress completes and the sidecar holds the env's snapshot.
+#[test]
+fn sigterm_to_the_whole_process_group_of_a_bridged_env_resumes_exactly() {
+    interrupted_and_continued("gym:Pendulum-v1", true);
+}
+
+/// Trains `env` whole, and again interrupted by SIGTERM (to the run's process group when
+/// `group`, else to its pid) and continued by the same command: the two end equal.
+fn interrupted_and_continued(env: &str, group: bool) {
+    use std::os::unix::process::CommandExt;
     let dir = tempfile::tempdir().unwrap();
     let (whole, cut) = (dir.path().join("whole"), dir.path().join("cut"));
+    let args = |out: &Path| args_on(env, out);
     let a = args(&whole);
     let stdout = ok(&a.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(stdout.contains("trained 1500 steps"), "{stdout}");
 
     // Started, then SIGTERM once its first checkpoint is on disk (mid-run, mid-episode or not).
     let b = args(&cut);
-    let child = protosac_command().args(&b).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let mut command = protosac_command();
+    command.args(&b).stdout(Stdio::piped()).stderr(Stdio::piped()).process_group(0);
+    let child = command.spawn().unwrap();
     let first = cut.join("checkpoints/step_100.safetensors");
     let t = Instant::now();
     while !first.exists() {
         assert!(t.elapsed() < Duration::from_secs(120), "no first checkpoint");
         std::thread::sleep(Duration::from_millis(5));
     }
-    let pid = child.id().to_string();
-    assert!(std::process::Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    // `kill -TERM -PGID`: the run and every process it started.
+    let pid = if group { format!("-{}", child.id()) } else { child.id().to_string() };
+    assert!(std::process::Command::new("kill").args(["-TERM", "--", &pid]).status().unwrap().success());
     let out = child.wait_with_output().unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(75), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
