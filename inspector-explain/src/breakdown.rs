@@ -6,7 +6,7 @@
 //! - Shared-PW-Net's linear layer (eq. 9): contribution W_{·i}·sim_i, weight sim_i / Σ sim,
 //!   with W's column; no τ, μ or σ.
 
-use crate::error::Result;
+use crate::error::{ExplainError, Result};
 use crate::model::{Distribution, Head, HeadOutput, Model, Net, ProtoNet, Similarities};
 use serde::{Deserialize, Serialize};
 
@@ -137,18 +137,29 @@ pub struct ProtoBreakdown {
     pub order: Vec<usize>,
 }
 
-/// Eq. 8 and the prediction layer, and the counterfactual, for one (checked) state.
-pub fn proto_breakdown(net: &ProtoNet, state: &[f32]) -> ProtoBreakdown {
+/// Eq. 8 and the prediction layer, and the counterfactual, for one (checked) state; an
+/// [`ExplainError::Overflow`] naming the first quantity that is not finite (a state of 1e38
+/// overflows f_s), never a breakdown with NaN in it.
+pub fn proto_breakdown(net: &ProtoNet, state: &[f32]) -> Result<ProtoBreakdown> {
     let latent = net.latent(state);
+    ExplainError::check_finite("the latent z", &latent)?;
     let similarities = net.similarities(&latent);
+    ExplainError::check_finite("the distance to a prototype", &similarities.distance)?;
+    ExplainError::check_finite("the similarity to a prototype", &similarities.similarity)?;
     let output = net.output(&similarities, None);
+    ExplainError::check_finite("the weight of a prototype", &output.weights)?;
+    ExplainError::check_finite("the mean action before tanh", &output.mean)?;
     let action: Vec<f32> = output.mean.iter().map(|m| m.tanh()).collect();
     let (most_active, without_most_active, deviation) =
         without_most_active(net, &similarities, &output.weights, &action);
+    ExplainError::check_finite("the action without the most active prototype", &without_most_active)?;
     let mut order: Vec<usize> = (0..net.n).collect();
     order.sort_by(|&i, &j| output.weights[j].total_cmp(&output.weights[i]).then(i.cmp(&j)));
     let std = net.sampling_std(&latent, &output);
-    ProtoBreakdown {
+    if let Some(std) = &std {
+        ExplainError::check_finite("the std", std)?;
+    }
+    Ok(ProtoBreakdown {
         latent,
         similarities,
         output,
@@ -158,7 +169,7 @@ pub fn proto_breakdown(net: &ProtoNet, state: &[f32]) -> ProtoBreakdown {
         without_most_active,
         deviation,
         order,
-    }
+    })
 }
 
 /// A prototype's state-free fields: (τ, μ, σ, action mode, W column), each where its head
@@ -188,6 +199,9 @@ pub fn explain(model: &Model, model_id: &str, state: &[f32], top: Option<usize>)
     match &model.net {
         Net::Sac(net) => {
             let out = net.forward(state);
+            ExplainError::check_finite("the actor's last hidden layer", &out.latent)?;
+            ExplainError::check_finite("the mean action before tanh", &out.mean)?;
+            ExplainError::check_finite("the std", &out.std)?;
             let a: Vec<f32> = out.mean.iter().map(|m| m.tanh()).collect();
             Ok(Explanation {
                 model: model_id.to_string(),
@@ -206,7 +220,7 @@ pub fn explain(model: &Model, model_id: &str, state: &[f32], top: Option<usize>)
             })
         }
         Net::Proto(net) => {
-            let b = proto_breakdown(net, state);
+            let b = proto_breakdown(net, state)?;
             let mut order = b.order.clone();
             order.truncate(top.unwrap_or(net.n));
             let prototypes = order

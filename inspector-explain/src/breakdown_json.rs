@@ -91,7 +91,7 @@ impl JsonExplainer {
             serde_json::to_writer(&mut *out, &e).expect("writing to a Vec cannot fail");
             return Ok(());
         };
-        let b = proto_breakdown(net, state);
+        let b = proto_breakdown(net, state)?;
         let space = &model.info.action_space;
         out.push(b'{');
         out.extend_from_slice(self.model_field.as_bytes());

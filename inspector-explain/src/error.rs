@@ -20,6 +20,10 @@ pub enum ExplainError {
     /// Input that a caller (a user, a request) got wrong; the message says what and why.
     #[error("{0}")]
     Invalid(String),
+    /// A finite input whose computation leaves f32's range (a state of 1e38): the message
+    /// names the quantity. Never answered with a made-up number.
+    #[error("{0}")]
+    Overflow(String),
 }
 
 impl ExplainError {
@@ -31,6 +35,17 @@ impl ExplainError {
     }
     pub fn invalid(message: impl Into<String>) -> Self {
         ExplainError::Invalid(message.into())
+    }
+    /// [`ExplainError::Overflow`] unless every value of `values` (the quantity `what`) is finite.
+    pub fn check_finite(what: &str, values: &[f32]) -> Result<()> {
+        match values.iter().position(|v| !v.is_finite()) {
+            None => Ok(()),
+            Some(i) => Err(ExplainError::Overflow(format!(
+                "at this state {what}[{i}] is {}: the computation leaves f32's range, so there is no \
+                 explanation to give (the state's values are far outside what the model was trained on)",
+                values[i]
+            ))),
+        }
     }
 }
 

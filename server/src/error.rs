@@ -57,6 +57,9 @@ impl From<ExplainError> for ApiError {
     fn from(e: ExplainError) -> Self {
         match e {
             ExplainError::Invalid(m) => ApiError::BadRequest(m),
+            // A finite state whose computation overflows: the request is well formed, the model
+            // cannot be evaluated there (422, never a made-up number).
+            ExplainError::Overflow(m) => ApiError::Status(StatusCode::UNPROCESSABLE_ENTITY, m),
             other => ApiError::Internal(other.to_string()),
         }
     }
@@ -75,3 +78,37 @@ impl From<axum::extract::rejection::PathRejection> for ApiError {
 }
 
 pub type ApiResult<T> = Result<T, ApiError>;
+
+/// How much of a non-JSON error body [`json_errors`] reads to carry over as the message.
+const MAX_PLAIN_ERROR_BYTES: usize = 4 << 10;
+
+/// Middleware: every error answer is `{"error": …}`. The router's own errors already are; the
+/// ones axum's extractors write as plain text (a path segment that is not UTF-8 once
+/// percent-decoded, `%FF`) or empty get the JSON body here, their text as the message.
+pub async fn json_errors(req: axum::extract::Request, next: axum::middleware::Next) -> Response {
+    use axum::http::header;
+    let res = next.run(req).await;
+    let status = res.status();
+    let is_json = res
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("application/json"));
+    if !(status.is_client_error() || status.is_server_error()) || is_json {
+        return res;
+    }
+    let (parts, body) = res.into_parts();
+    let text = axum::body::to_bytes(body, MAX_PLAIN_ERROR_BYTES)
+        .await
+        .map(|b| String::from_utf8_lossy(&b).trim().to_string())
+        .unwrap_or_default();
+    let message =
+        if text.is_empty() { status.canonical_reason().unwrap_or("error").to_string() } else { text };
+    let mut out = ApiError::Status(status, message).into_response();
+    for (k, v) in parts.headers.iter() {
+        if k != header::CONTENT_TYPE && k != header::CONTENT_LENGTH {
+            out.headers_mut().insert(k.clone(), v.clone());
+        }
+    }
+    out
+}

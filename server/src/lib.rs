@@ -5,7 +5,9 @@
 //! arithmetic (memory and timings: docs/server.md, "Performance").
 
 pub mod auth;
+pub mod connections;
 pub mod error;
+pub mod hyper_errors;
 pub mod jobs;
 pub mod metrics;
 pub mod openapi;
@@ -40,6 +42,9 @@ pub struct AppState {
     pub metrics: Arc<metrics::Metrics>,
     /// `Authorization: Bearer <token>` required on /api and /explain when set.
     pub token: Option<Arc<str>>,
+    /// Without a token: the `Host` names requests may carry (DNS rebinding; see
+    /// [`auth::check_host`]); `None` answers any Host (in-process tests, `--allow-remote`).
+    pub allowed_hosts: Option<Arc<Vec<String>>>,
     pub caches: Arc<Caches>,
 }
 
@@ -86,6 +91,7 @@ impl AppState {
             jobs: Arc::new(jobs::Jobs::new()),
             metrics: metrics::Metrics::new(ROUTES),
             token: token.map(Arc::from),
+            allowed_hosts: None,
             caches: Arc::default(),
         }
     }
@@ -120,8 +126,10 @@ pub fn app(state: AppState) -> Router {
         .method_not_allowed_fallback(ops::method_not_allowed)
         .layer(middleware::from_fn_with_state(state.clone(), auth::require_token))
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
-        .layer(middleware::from_fn(ops::limit_uri));
+        .layer(middleware::from_fn(ops::limit_uri))
+        .layer(middleware::from_fn_with_state(state.clone(), auth::check_host));
     ops::with_timeout(router, REQUEST_TIMEOUT)
+        .layer(middleware::from_fn(error::json_errors))
         .layer(middleware::from_fn_with_state(state.metrics.clone(), metrics::track))
         .with_state(state)
 }
@@ -132,6 +140,13 @@ pub struct ServeOptions {
     pub addr: SocketAddr,
     pub token: Option<String>,
     pub poll: Duration,
+    /// Slow and idle clients, connection count, shutdown ([`connections`]).
+    pub limits: connections::ConnLimits,
+    /// Without a token, `Host` names accepted besides the loopback ones (`--allow-host`).
+    pub allow_hosts: Vec<String>,
+    /// Without a token, answer any `Host` (`--allow-remote`; a web page can then read the
+    /// server through DNS rebinding).
+    pub allow_remote: bool,
 }
 
 /// Checks the options that must hold before binding: a non-loopback address needs a token.
@@ -158,7 +173,10 @@ pub async fn serve(o: ServeOptions) -> anyhow::Result<()> {
     for f in registry.failures() {
         eprintln!("warning: {} not loaded: {}", f.file, f.error);
     }
-    let state = AppState::new(registry.clone(), o.token.clone());
+    let mut state = AppState::new(registry.clone(), o.token.clone());
+    if o.token.is_none() && !o.allow_remote {
+        state.allowed_hosts = Some(Arc::new(o.allow_hosts.clone()));
+    }
     let cancel = state.jobs.cancel.clone();
     tokio::spawn(registry::watch(registry.clone(), o.poll));
     let listener = tokio::net::TcpListener::bind(o.addr)
@@ -171,13 +189,13 @@ pub async fn serve(o: ServeOptions) -> anyhow::Result<()> {
         o.models.display(),
         o.poll.as_millis()
     );
-    axum::serve(listener, app(state))
-        .with_graceful_shutdown(async move {
-            shutdown_signal().await;
-            cancel.store(true, std::sync::atomic::Ordering::Relaxed);
-            eprintln!("shutting down: finishing requests in flight");
-        })
-        .await?;
+    let grace = o.limits.shutdown_grace;
+    connections::serve(listener, app(state), o.limits.clone(), async move {
+        shutdown_signal().await;
+        cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+        eprintln!("shutting down: finishing requests in flight (at most {} s)", grace.as_secs_f64());
+    })
+    .await?;
     Ok(())
 }
 

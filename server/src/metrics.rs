@@ -15,7 +15,8 @@ use std::time::Instant;
 const BUCKETS: [f64; 13] =
     [0.00005, 0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.05, 0.1, 0.5, 1.0, 5.0];
 /// Status codes counted individually; others are counted as `other`.
-const CODES: [u16; 16] = [200, 202, 204, 304, 400, 401, 404, 405, 408, 409, 413, 414, 415, 422, 429, 500];
+const CODES: [u16; 18] =
+    [200, 202, 204, 304, 400, 401, 403, 404, 405, 408, 409, 413, 414, 415, 422, 429, 500, 503];
 
 #[derive(Default)]
 struct RouteStats {
@@ -28,6 +29,8 @@ struct RouteStats {
 /// The registry of per-route metrics.
 pub struct Metrics {
     routes: HashMap<&'static str, RouteStats>,
+    /// The templates split into segments, for [`Metrics::route_of`].
+    templates: Vec<(&'static str, Vec<&'static str>)>,
     unmatched: RouteStats,
 }
 
@@ -35,8 +38,30 @@ impl Metrics {
     pub fn new(routes: &[&'static str]) -> Arc<Self> {
         Arc::new(Self {
             routes: routes.iter().map(|r| (*r, RouteStats::default())).collect(),
+            templates: routes.iter().map(|r| (*r, r.split('/').collect())).collect(),
             unmatched: Default::default(),
         })
+    }
+
+    /// The route template `path` falls under (`{x}` matches one non-empty segment), whatever
+    /// answered it: a handler, or a layer before routing (401, 403, 408, 413, 414).
+    pub fn route_of(&self, path: &str) -> Option<&'static str> {
+        let segments: Vec<&str> = path.split('/').collect();
+        self.templates
+            .iter()
+            .find(|(_, t)| {
+                t.len() == segments.len()
+                    && t.iter().zip(&segments).all(
+                        |(t, s)| {
+                            if t.starts_with('{') {
+                                !s.is_empty()
+                            } else {
+                                t == s
+                            }
+                        },
+                    )
+            })
+            .map(|(r, _)| *r)
     }
 
     fn record(&self, route: Option<&str>, status: u16, seconds: f64) {
@@ -95,12 +120,14 @@ impl Metrics {
     }
 }
 
-/// Middleware (outermost): time the request and count it under its route template, which
-/// [`tag_route`] passes out on the response (the router sets it only after this layer runs).
+/// Middleware (outermost): time the request and count it under its route template: the one
+/// the router matched ([`tag_route`] passes it out on the response), else the one its path
+/// falls under (answers of the layers before routing: auth, the URI limit, the timeout).
 pub async fn track(State(metrics): State<Arc<Metrics>>, req: Request, next: Next) -> Response {
     let start = Instant::now();
+    let fallback = metrics.route_of(req.uri().path());
     let res = next.run(req).await;
-    let route = res.extensions().get::<MatchedPath>().map(|m| m.as_str());
+    let route = res.extensions().get::<MatchedPath>().map(|m| m.as_str()).or(fallback);
     metrics.record(route, res.status().as_u16(), start.elapsed().as_secs_f64());
     res
 }

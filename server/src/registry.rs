@@ -11,7 +11,7 @@ use inspector_explain::breakdown_json::JsonExplainer;
 use inspector_explain::model_id::model_id;
 use inspector_explain::sweep::SWEEP_FILE;
 use inspector_explain::Model;
-use std::collections::{BTreeMap, HashSet};
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, RwLock};
 use std::time::SystemTime;
@@ -153,7 +153,7 @@ impl Registry {
         let mut models = BTreeMap::new();
         let mut failures = BTreeMap::new();
         let mut changed = Vec::new();
-        let mut seen: HashSet<String> = HashSet::new();
+        let mut seen: HashMap<String, String> = HashMap::new();
         let (files, sweep_dirs) = scan(&self.dir);
         for (path, st) in files {
             let rel = path.strip_prefix(&self.dir).unwrap_or(&path).to_path_buf();
@@ -168,9 +168,18 @@ impl Registry {
                 failures.insert(id.clone(), (LoadFailure { id, file, error, serving_previous: false }, st));
                 continue;
             }
-            if !seen.insert(id.clone()) {
+            let file = rel.to_string_lossy().into_owned();
+            if let Some(first) = seen.get(&id) {
+                // `a/b.safetensors` and `a:b.safetensors` are both `a:b`: the first (by path) is
+                // served, the other is reported rather than dropped without a word.
+                let error = format!(
+                    "maps to the model id `{id}`, which `{first}` already has (ids join path \
+                     components with `:`); rename one of them"
+                );
+                failures.insert(file.clone(), (LoadFailure { id, file, error, serving_previous: false }, st));
                 continue;
             }
+            seen.insert(id.clone(), file.clone());
             let previous = old.models.get(&id);
             if let Some(p) = previous.filter(|p| p.stamp == st) {
                 models.insert(id, p.clone());
@@ -184,7 +193,6 @@ impl Registry {
                 failures.insert(id, (f.clone(), *fst));
                 continue;
             }
-            let file = rel.to_string_lossy().into_owned();
             match Model::load(&path) {
                 Ok(model) => {
                     let version = previous.map(|p| p.version + 1).unwrap_or(1);
@@ -203,8 +211,8 @@ impl Registry {
                 Err(e) => {
                     let failure = LoadFailure {
                         id: id.clone(),
+                        error: relative_error(&e, &file),
                         file,
-                        error: e.to_string(),
                         serving_previous: previous.is_some(),
                     };
                     if let Some(p) = previous {
@@ -226,6 +234,17 @@ impl Registry {
         });
         self.scans.fetch_add(1, std::sync::atomic::Ordering::Release);
         changed
+    }
+}
+
+/// A load error naming the file by its path under the models directory (`file`), never by an
+/// absolute path: `/readyz` and `/api/models` show it to clients.
+fn relative_error(e: &inspector_explain::ExplainError, file: &str) -> String {
+    use inspector_explain::ExplainError as E;
+    match e {
+        E::Checkpoint { problem, .. } => format!("{file}: {problem}"),
+        E::Io { source, .. } => format!("{file}: {source}"),
+        other => format!("{file}: {other}"),
     }
 }
 

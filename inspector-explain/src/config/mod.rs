@@ -2,10 +2,12 @@
 //! (docs/checkpoint-format.md is its normative description). The trainer writes it, and the
 //! torch-free loader, the tch loader, the server and the reports read it through these types.
 //! [`algo`]: which algorithm; [`distill`]: a distilled model's settings and origin;
-//! [`image_encoder`]: the CNN of image observations.
+//! [`image_encoder`]: the CNN of image observations; [`env_spaces`]: the envs a checkpoint may
+//! name and their space sizes ([`CheckpointConfig::check`]).
 
 pub mod algo;
 pub mod distill;
+pub mod env_spaces;
 pub mod image_encoder;
 
 pub use algo::Algo;
@@ -116,4 +118,58 @@ pub struct CheckpointConfig {
 
 fn no_normalization() -> String {
     "none".into()
+}
+
+impl CheckpointConfig {
+    /// What must hold for the config to describe a model that can be explained and run: a
+    /// known env whose observation and action sizes these spaces have, bounds of one length per
+    /// space (finite, low < high, for actions), and ε > 0 (eq. 8). The loaders (torch-free and,
+    /// through `protosac eval`, the CLI's) refuse a checkpoint for the first problem found, in
+    /// words.
+    pub fn check(&self) -> Result<(), String> {
+        for (what, space) in
+            [("observation_space", &self.observation_space), ("action_space", &self.action_space)]
+        {
+            if space.low.len() != space.high.len() {
+                return Err(format!(
+                    "{what} has {} low bounds and {} high bounds",
+                    space.low.len(),
+                    space.high.len()
+                ));
+            }
+            if let Some(i) = (0..space.low.len())
+                .find(|&i| space.low[i].is_nan() || space.high[i].is_nan() || space.low[i] > space.high[i])
+            {
+                return Err(format!("{what} bound {i} is [{}, {}]", space.low[i], space.high[i]));
+            }
+        }
+        let a = &self.action_space;
+        if let Some(i) = (0..a.low.len())
+            .find(|&i| !(a.low[i].is_finite() && a.high[i].is_finite() && a.low[i] < a.high[i]))
+        {
+            return Err(format!(
+                "action_space bound {i} is [{}, {}]; actions need finite bounds with low < high",
+                a.low[i], a.high[i]
+            ));
+        }
+        let (od, ad) = (self.observation_space.dim(), self.action_space.dim());
+        match env_spaces::dims(&self.env_id) {
+            None => {
+                return Err(format!("unknown env id `{}` (known: {})", self.env_id, env_spaces::known_ids()))
+            }
+            Some((o, act)) if (o, act) != (od, ad) => {
+                return Err(format!(
+                    "{} has {o} observation and {act} action values, the config's spaces have {od} and {ad}",
+                    self.env_id
+                ))
+            }
+            Some(_) => {}
+        }
+        if let Some(eps) = self.sim_eps {
+            if !(eps.is_finite() && eps > 0.0) {
+                return Err(format!("sim_eps is {eps}; ε of eq. 8 must be a finite number > 0"));
+            }
+        }
+        Ok(())
+    }
 }

@@ -94,6 +94,8 @@ impl Model {
         let bad = |m: String| ExplainError::checkpoint(&path, m);
         let cfg: CheckpointConfig =
             serde_json::from_value(file.config.clone()).map_err(|e| bad(format!("config: {e}")))?;
+        cfg.check().map_err(|m| bad(format!("config: {m}")))?;
+        check_tensors_finite(&file).map_err(bad)?;
         if cfg.observation_normalization != "none" {
             return Err(bad(format!(
                 "unsupported observation_normalization `{}`",
@@ -318,6 +320,34 @@ impl Model {
         }
         Ok(())
     }
+}
+
+/// Tensors that record where prototypes came from, NaN where never set
+/// (docs/checkpoint-format.md); every other tensor inference reads must be finite.
+const PROVENANCE_TENSORS: [&str; 4] =
+    ["actor.source_states", "actor.source_steps", "actor.drift", "actor.nearest_states"];
+
+/// Refuses a checkpoint whose tensors hold NaN or ±inf (NaN allowed in the provenance ones),
+/// naming the tensor and the element: such a model answers every state with NaN, which the
+/// explanation would have to invent numbers for.
+fn check_tensors_finite(file: &ModelFile) -> std::result::Result<(), String> {
+    let mut names: Vec<&String> = file.tensors.keys().collect();
+    names.sort();
+    for name in names {
+        let nan_ok = PROVENANCE_TENSORS.contains(&name.as_str());
+        let t = &file.tensors[name];
+        if let Some(i) = t.data.iter().position(|v| v.is_infinite() || (!nan_ok && v.is_nan())) {
+            return Err(format!("tensor `{name}` has a non-finite value ({} at element {i})", t.data[i]));
+        }
+    }
+    Ok(())
+}
+
+/// Checks a checkpoint as every torch-free reader does ([`Model::load`]: its config and the
+/// tensors inference needs), for callers that then load it another way (`protosac eval`
+/// through tch), so both refuse the same files with the same message.
+pub fn check_checkpoint(path: &Path) -> Result<()> {
+    Model::load(path).map(|_| ())
 }
 
 /// A prototype policy restricted to some prototypes (pruning).

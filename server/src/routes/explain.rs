@@ -94,8 +94,10 @@ pub async fn explain_batch(
     let mut out = Vec::with_capacity(req.states.len());
     for (k, s) in req.states.iter().enumerate() {
         let s32: Vec<f32> = s.iter().map(|&v| v as f32).collect();
-        let e =
-            explain(&l.model, &l.id, &s32, top).map_err(|e| ApiError::bad(format!("states[{k}]: {e}")))?;
+        let e = explain(&l.model, &l.id, &s32, top).map_err(|e| {
+            let status = ApiError::from(e);
+            ApiError::Status(status.status(), format!("states[{k}]: {status}"))
+        })?;
         out.push(e);
     }
     Ok(Json(out))

@@ -414,15 +414,21 @@ async fn token_guards_api_and_explain_only() {
     assert_eq!(send(&s, "GET", "/api/models", None, None).await.status, StatusCode::UNAUTHORIZED);
     assert_eq!(send(&s, "GET", &uri, None, Some("s3cret")).await.status, StatusCode::OK);
     assert_eq!(send(&s, "GET", "/api/models", None, Some("s3cret")).await.status, StatusCode::OK);
-    for open in ["/", "/healthz", "/readyz", "/metrics", "/openapi.json"] {
+    for open in ["/", "/healthz", "/metrics", "/openapi.json"] {
         assert_eq!(send(&s, "GET", open, None, None).await.status, StatusCode::OK, "{open}");
     }
+    // /readyz lists load failures (file names): behind the token when there is one.
+    assert_eq!(send(&s, "GET", "/readyz", None, None).await.status, StatusCode::UNAUTHORIZED);
+    assert_eq!(send(&s, "GET", "/readyz", None, Some("s3cret")).await.status, StatusCode::OK);
     // Non-loopback without a token is refused before binding.
     let o = protosac_server::ServeOptions {
         models: dir.path().into(),
         addr: "0.0.0.0:0".parse().unwrap(),
         token: None,
         poll: Duration::from_secs(1),
+        limits: Default::default(),
+        allow_hosts: Vec::new(),
+        allow_remote: false,
     };
     let err = protosac_server::check_options(&o).unwrap_err().to_string();
     assert!(err.contains("needs --token"), "{err}");

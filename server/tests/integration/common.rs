@@ -94,19 +94,86 @@ impl Server {
     /// A server on the directory `models` (kept until the server is dropped), ready when this
     /// returns.
     pub fn on_dir(token: Option<&str>, models: tempfile::TempDir) -> Server {
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_protosac-serve"));
-        cmd.arg("--models").arg(models.path()).args(["--addr", "127.0.0.1:0", "--poll-ms", "500"]);
+        let args: Vec<String> = token.map(|t| vec!["--token".to_string(), t.to_string()]).unwrap_or_default();
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        Server::launch(Launch { models, args: &args, token, ..Default::default() })
+    }
+
+    /// A server as `how` says, ready (`/readyz` 200, asked with `how.token`) when this returns.
+    pub fn launch(how: Launch<'_>) -> Server {
+        let bin = env!("CARGO_BIN_EXE_protosac-serve");
+        let mut cmd = match how.fd_limit {
+            // The shell lowers the descriptor limit, then becomes the server (same pid).
+            Some(n) => {
+                let mut c = Command::new("sh");
+                c.arg("-c").arg(format!("ulimit -n {n} && exec \"$0\" \"$@\"")).arg(bin);
+                c
+            }
+            None => Command::new(bin),
+        };
+        cmd.arg("--models").arg(how.models.path()).args(["--addr", "127.0.0.1:0", "--poll-ms", "500"]);
         cmd.env_remove("PROTOSAC_TOKEN");
-        if let Some(t) = token {
-            cmd.args(["--token", t]);
+        cmd.args(how.args);
+        for (k, v) in how.env {
+            cmd.env(k, v);
         }
         let mut process = ServeProcess::spawn(cmd);
-        process.wait_ready(get_status);
-        Server { url: process.url.clone(), process, _models: models }
+        let token = how.token.map(String::from);
+        process.wait_ready(|url| {
+            let mut req = http().get(url);
+            if let Some(t) = &token {
+                req = req.header("authorization", format!("Bearer {t}"));
+            }
+            req.call().ok().map(|r| r.status().as_u16())
+        });
+        Server { url: process.url.clone(), process, _models: how.models }
+    }
+
+    /// The process (to signal it, or wait for it to exit).
+    pub fn process(&mut self) -> &mut ServeProcess {
+        &mut self.process
     }
 
     /// What the server wrote to stderr so far.
     pub fn log(&self) -> String {
         self.process.log()
     }
+}
+
+/// How [`Server::launch`] starts a server.
+pub struct Launch<'a> {
+    pub models: tempfile::TempDir,
+    /// Options after `--models DIR --addr 127.0.0.1:0 --poll-ms 500`.
+    pub args: &'a [&'a str],
+    /// Environment variables to set (PROTOSAC_TOKEN is removed unless set here).
+    pub env: &'a [(&'a str, &'a str)],
+    /// The token `/readyz` is asked with while waiting for readiness.
+    pub token: Option<&'a str>,
+    /// `ulimit -n` for the server.
+    pub fd_limit: Option<u32>,
+}
+
+impl Default for Launch<'_> {
+    fn default() -> Self {
+        Launch {
+            models: tempfile::tempdir().expect("tempdir"),
+            args: &[],
+            env: &[],
+            token: None,
+            fd_limit: None,
+        }
+    }
+}
+
+/// A models directory holding copies of the fixture checkpoints of [`MODELS`].
+pub fn fixture_dir() -> tempfile::TempDir {
+    let models = tempfile::tempdir().expect("tempdir");
+    for m in MODELS {
+        std::fs::copy(
+            fixtures().join(format!("{m}.safetensors")),
+            models.path().join(format!("{m}.safetensors")),
+        )
+        .expect("copy a fixture");
+    }
+    models
 }

@@ -7,6 +7,8 @@ mod common;
 mod serve_process;
 
 mod api;
+mod bad_checkpoints;
 mod dashboard;
+mod hardening;
 mod schema;
 mod sweeps;
