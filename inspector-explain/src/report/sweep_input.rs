@@ -83,6 +83,8 @@ pub struct SweepData {
 
 /// A done training cell's evaluations, before grouping.
 struct Seeded {
+    /// The sweep directory it comes from (for errors).
+    sweep: String,
     env: String,
     algo: Algo,
     variant: String,
@@ -177,6 +179,7 @@ pub fn read_sweeps(dirs: &[PathBuf]) -> Result<SweepData> {
                 }
                 row.evaluations = Some(evals.rows.len());
                 seeded.push(Seeded {
+                    sweep: dir.display().to_string(),
                     env: cell.env.clone(),
                     algo,
                     variant: cell.variant.clone(),
@@ -191,13 +194,15 @@ pub fn read_sweeps(dirs: &[PathBuf]) -> Result<SweepData> {
         }
         data.sweeps.push(SweepReport { dir: dir.display().to_string(), cells });
     }
-    data.curves = group(&seeded);
+    data.curves = group(&seeded)?;
     Ok(data)
 }
 
 /// One curve per (env, algo, variant): envs in order of appearance, then SAC, ProtoSAC, … and
-/// the default variant before the others (in order of appearance).
-fn group(seeded: &[Seeded]) -> Vec<LearningCurve> {
+/// the default variant before the others (in order of appearance). A seed that two cells
+/// have (two sweeps of the same grid, e.g. one on Slurm and one on Ray) is refused: the mean
+/// and std over seeds take each seed once.
+fn group(seeded: &[Seeded]) -> Result<Vec<LearningCurve>> {
     let mut envs: Vec<&str> = Vec::new();
     let mut variants: Vec<&str> = vec![DEFAULT_VARIANT];
     for s in seeded {
@@ -218,11 +223,25 @@ fn group(seeded: &[Seeded]) -> Vec<LearningCurve> {
     keys.dedup();
     keys.into_iter()
         .map(|key| {
-            let group: Vec<&Seeded> = seeded.iter().filter(|s| rank(s) == key).collect();
+            let mut group: Vec<&Seeded> = seeded.iter().filter(|s| rank(s) == key).collect();
+            group.sort_by(|a, b| (a.curve.seed, &a.curve.run).cmp(&(b.curve.seed, &b.curve.run)));
+            if let Some(w) = group.windows(2).find(|w| w[0].curve.seed == w[1].curve.seed) {
+                return Err(ExplainError::invalid(format!(
+                    "seed {} of {} {} {} is in two cells ({} in {}, {} in {}): a learning curve takes \
+                     each seed once (report each sweep of the same grid on its own)",
+                    w[0].curve.seed,
+                    w[0].env,
+                    w[0].algo,
+                    w[0].variant,
+                    w[0].curve.run,
+                    w[0].sweep,
+                    w[1].curve.run,
+                    w[1].sweep
+                )));
+            }
             let first = group[0];
-            let mut seeds: Vec<SeedCurve> = group.iter().map(|s| s.curve.clone()).collect();
-            seeds.sort_by(|a, b| (a.seed, &a.run).cmp(&(b.seed, &b.run)));
-            aggregate(&first.env, first.algo, &first.variant, &seeds)
+            let seeds: Vec<SeedCurve> = group.iter().map(|s| s.curve.clone()).collect();
+            Ok(aggregate(&first.env, first.algo, &first.variant, &seeds))
         })
         .collect()
 }

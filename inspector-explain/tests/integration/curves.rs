@@ -327,3 +327,39 @@ fn a_sweep_directory_gives_every_cell_the_done_models_and_their_curves() {
     let err = read_sweeps(&[root.join("runs")]).unwrap_err().to_string();
     assert!(err.contains("sweep.json"), "{err}");
 }
+
+#[test]
+fn two_sweeps_with_the_same_seed_of_a_cell_are_refused_not_averaged_twice() {
+    let dir = tempfile::tempdir().unwrap();
+    let (slurm, ray) = (dir.path().join("slurm"), dir.path().join("ray"));
+    let env = "Pendulum-v1";
+    let cells = vec![
+        cell(env, "sac", "default", 0, CellStatus::Done),
+        cell(env, "sac", "default", 1, CellStatus::Done),
+    ];
+    for root in [&slurm, &ray] {
+        finished_run(root, &cells[0], Some(&[(100, &[-1000.0])]));
+        finished_run(root, &cells[1], Some(&[(100, &[-800.0])]));
+        let sweep = Sweep {
+            version: SWEEP_VERSION,
+            protosac_version: "test".into(),
+            grid: Grid {
+                envs: vec![env.into()],
+                algos: vec!["sac".into()],
+                seeds: vec![0, 1],
+                variants: vec!["default".into()],
+                steps: Some("300".into()),
+                hp: vec![],
+            },
+            backend: serde_json::json!({"kind": "local"}),
+            cells: cells.clone(),
+        };
+        sweep.write(root).unwrap();
+    }
+    // Each on its own: 2 seeds.
+    assert_eq!(read_sweeps(std::slice::from_ref(&slurm)).unwrap().curves[0].n_seeds, 2);
+    // Together they would make 4 "seeds" of 2 runs each counted twice (a std too small).
+    let err = read_sweeps(&[slurm.clone(), ray.clone()]).unwrap_err().to_string();
+    assert!(err.contains("seed 0 of Pendulum-v1 sac default is in two cells"), "{err}");
+    assert!(err.contains(&slurm.display().to_string()) && err.contains(&ray.display().to_string()), "{err}");
+}
