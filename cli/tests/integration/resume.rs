@@ -10,11 +10,8 @@ use std::path::Path;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-/// The sweep cell's command shape on a tiny SAC run (1500 steps, a checkpoint every 100).
-fn args(out: &Path) -> Vec<String> {
-    args_on("Pendulum-v1", out)
-}
-
+/// The sweep cell's command shape on a tiny SAC run of `env` (1500 steps, a checkpoint every
+/// 100).
 fn args_on(env: &str, out: &Path) -> Vec<String> {
     #[rustfmt::skip]
     let a = [
