@@ -24,6 +24,9 @@ pub struct EvalArgs {
 pub fn run(a: EvalArgs) -> Result<()> {
     anyhow::ensure!(a.episodes >= 1, "--episodes must be at least 1");
     let device = parse_device(&a.device)?;
+    // The checks every torch-free reader makes (config, non-finite tensors), so `eval` refuses
+    // what `explain`, `report` and the server refuse, with the same message.
+    inspector_core::explain::model::check_checkpoint(&a.model)?;
     let config = checkpoint::read_config(&a.model)?;
     let policy = load_policy(&a.model, device)?;
     let r = evaluate(policy.as_ref(), &config.env_id, a.episodes, a.seed)?;

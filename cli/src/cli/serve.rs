@@ -9,7 +9,9 @@ use std::ffi::OsString;
 #[derive(clap::Args)]
 #[command(disable_help_flag = true)]
 pub struct ServeArgs {
-    /// Arguments for protosac-serve: --models DIR [--addr A] [--token T] [--poll-ms N]
+    /// Arguments for protosac-serve: --models DIR [--addr A] [--token-file F | --token T]
+    /// [--poll-ms N] [--allow-host NAME] [--allow-remote] [--max-connections N]
+    /// [--header-timeout-secs S] [--shutdown-grace-secs S] (`protosac-serve --help`)
     #[arg(trailing_var_arg = true, allow_hyphen_values = true, num_args = 0..)]
     args: Vec<OsString>,
 }
