@@ -147,6 +147,8 @@ pub struct ServeOptions {
     /// Without a token, answer any `Host` (`--allow-remote`; a web page can then read the
     /// server through DNS rebinding).
     pub allow_remote: bool,
+    /// Checkpoint files larger than this are refused, not read (`--max-checkpoint-mib`).
+    pub max_checkpoint_bytes: u64,
 }
 
 /// Checks the options that must hold before binding: a non-loopback address needs a token.
@@ -165,7 +167,7 @@ pub fn check_options(o: &ServeOptions) -> anyhow::Result<()> {
 /// Loads the models, starts the watcher and serves until SIGINT/SIGTERM, then drains.
 pub async fn serve(o: ServeOptions) -> anyhow::Result<()> {
     check_options(&o)?;
-    let registry = Arc::new(registry::Registry::new(o.models.clone()));
+    let registry = Arc::new(registry::Registry::with_limit(o.models.clone(), o.max_checkpoint_bytes));
     {
         let r = registry.clone();
         tokio::task::spawn_blocking(move || r.refresh()).await?;

@@ -48,6 +48,10 @@ struct Args {
     /// A request's head must arrive within this many seconds (also the idle keep-alive timeout).
     #[arg(long, default_value_t = protosac_server::connections::DEFAULT_HEADER_READ_TIMEOUT.as_secs_f64())]
     header_timeout_secs: f64,
+    /// Checkpoint files larger than this many MiB are refused (listed under /readyz), not read.
+    #[arg(long, default_value_t = protosac_server::registry::DEFAULT_MAX_CHECKPOINT_BYTES >> 20,
+          value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
+    max_checkpoint_mib: u64,
     /// After SIGINT/SIGTERM, requests in flight get this many seconds before the server exits.
     #[arg(long, default_value_t = protosac_server::connections::DEFAULT_SHUTDOWN_GRACE.as_secs_f64())]
     shutdown_grace_secs: f64,
@@ -110,6 +114,7 @@ fn main() {
             .map(|h| h.trim().trim_end_matches('.').to_ascii_lowercase())
             .collect(),
         allow_remote: a.allow_remote,
+        max_checkpoint_bytes: a.max_checkpoint_mib << 20,
     };
     let grace = opts.limits.shutdown_grace;
     let mut rt = tokio::runtime::Builder::new_multi_thread();

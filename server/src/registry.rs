@@ -54,6 +54,8 @@ struct Snapshot {
 /// The registry shared by the handlers and the watcher.
 pub struct Registry {
     pub dir: PathBuf,
+    /// Larger checkpoint files are refused ([`DEFAULT_MAX_CHECKPOINT_BYTES`]).
+    pub max_checkpoint_bytes: u64,
     inner: RwLock<Arc<Snapshot>>,
     scans: std::sync::atomic::AtomicU64,
 }
@@ -75,9 +77,23 @@ fn stamp(meta: &std::fs::Metadata) -> (u64, SystemTime) {
 /// model, and possibly large, so never loaded.
 const RESUME_SIDECAR_SUFFIX: &str = ".state.safetensors";
 
+/// The default of `--max-checkpoint-mib`: a checkpoint file larger than this is refused, not
+/// read (the server reads a whole file to take a few kilobytes of tensors from it).
+pub const DEFAULT_MAX_CHECKPOINT_BYTES: u64 = 512 << 20;
+
+/// A checkpoint file the scan found: where, what it looked like, and whether it is a regular
+/// file (after following a symlink) — only those are ever opened.
+struct Found {
+    path: PathBuf,
+    stamp: crate::sweeps::Stamp,
+    regular: bool,
+}
+
 /// Every checkpoint file under `dir` (temp files of atomic writes, which start with `.`, and
 /// resume sidecars skipped), and every directory holding a `sweep.json` (relative to `dir`).
-fn scan(dir: &Path) -> (Vec<(PathBuf, crate::sweeps::Stamp)>, Vec<PathBuf>) {
+/// A symlinked checkpoint is stamped by its target, so a changed target reloads; symlinked
+/// directories are not followed (no loops).
+fn scan(dir: &Path) -> (Vec<Found>, Vec<PathBuf>) {
     let mut out = Vec::new();
     let mut sweep_dirs = Vec::new();
     let mut stack = vec![dir.to_path_buf()];
@@ -88,25 +104,77 @@ fn scan(dir: &Path) -> (Vec<(PathBuf, crate::sweeps::Stamp)>, Vec<PathBuf>) {
             if name.starts_with('.') {
                 continue;
             }
-            let Ok(meta) = e.metadata() else { continue };
+            let Ok(file_type) = e.file_type() else { continue };
             let path = e.path();
-            if meta.is_dir() {
+            if file_type.is_dir() {
                 stack.push(path);
             } else if name.ends_with(".safetensors") && !name.ends_with(RESUME_SIDECAR_SUFFIX) {
-                out.push((path, stamp(&meta)));
+                // Follows a symlink (a dangling one is skipped, as a deleted file).
+                let Ok(meta) = std::fs::metadata(&path) else { continue };
+                out.push(Found { path, stamp: stamp(&meta), regular: meta.is_file() });
             } else if name == SWEEP_FILE {
                 sweep_dirs.push(d.strip_prefix(dir).unwrap_or(&d).to_path_buf());
             }
         }
     }
-    out.sort();
+    out.sort_by(|a, b| a.path.cmp(&b.path));
     sweep_dirs.sort();
     (out, sweep_dirs)
 }
 
+/// Reads a checkpoint without ever blocking on it: opened non-blocking (a FIFO swapped in after
+/// the scan cannot stall the watcher or shutdown), refused unless it is a regular file of at
+/// most `max_bytes`, and read no further than that (a file that grows while read).
+fn read_checkpoint(path: &Path, max_bytes: u64) -> Result<Vec<u8>, String> {
+    use std::io::Read;
+    let mut options = std::fs::OpenOptions::new();
+    options.read(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        options.custom_flags(libc::O_NONBLOCK);
+    }
+    let f = options.open(path).map_err(|e| e.to_string())?;
+    let meta = f.metadata().map_err(|e| e.to_string())?;
+    if !meta.is_file() {
+        return Err(NOT_REGULAR.into());
+    }
+    if meta.len() > max_bytes {
+        return Err(too_large(meta.len(), max_bytes));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    f.take(max_bytes + 1).read_to_end(&mut bytes).map_err(|e| e.to_string())?;
+    if bytes.len() as u64 > max_bytes {
+        return Err(too_large(bytes.len() as u64, max_bytes));
+    }
+    Ok(bytes)
+}
+
+const NOT_REGULAR: &str =
+    "not a regular file (a FIFO, a device or a socket, or a symlink to one): never read";
+
+fn too_large(len: u64, max: u64) -> String {
+    const MIB: f64 = (1u64 << 20) as f64;
+    format!(
+        "{:.1} MiB, over the limit of {:.0} MiB for a checkpoint (--max-checkpoint-mib)",
+        len as f64 / MIB,
+        max as f64 / MIB
+    )
+}
+
 impl Registry {
     pub fn new(dir: PathBuf) -> Self {
-        Self { dir, inner: RwLock::new(Arc::new(Snapshot::default())), scans: Default::default() }
+        Self::with_limit(dir, DEFAULT_MAX_CHECKPOINT_BYTES)
+    }
+
+    /// A registry that refuses checkpoint files over `max_checkpoint_bytes`.
+    pub fn with_limit(dir: PathBuf, max_checkpoint_bytes: u64) -> Self {
+        Self {
+            dir,
+            max_checkpoint_bytes,
+            inner: RwLock::new(Arc::new(Snapshot::default())),
+            scans: Default::default(),
+        }
     }
 
     fn snapshot(&self) -> Arc<Snapshot> {
@@ -155,7 +223,7 @@ impl Registry {
         let mut changed = Vec::new();
         let mut seen: HashMap<String, String> = HashMap::new();
         let (files, sweep_dirs) = scan(&self.dir);
-        for (path, st) in files {
+        for Found { path, stamp: st, regular } in files {
             let rel = path.strip_prefix(&self.dir).unwrap_or(&path).to_path_buf();
             // Its path under the directory without `.safetensors`, joined by `:` (e.g.
             // `demo:checkpoints:step_30000`): one URL path segment that never names a file.
@@ -193,7 +261,14 @@ impl Registry {
                 failures.insert(id, (f.clone(), *fst));
                 continue;
             }
-            match Model::load(&path) {
+            let loaded = if regular {
+                read_checkpoint(&path, self.max_checkpoint_bytes)
+                    .map_err(|m| format!("{file}: {m}"))
+                    .and_then(|bytes| Model::from_bytes(&path, &bytes).map_err(|e| relative_error(&e, &file)))
+            } else {
+                Err(format!("{file}: {NOT_REGULAR}"))
+            };
+            match loaded {
                 Ok(model) => {
                     let version = previous.map(|p| p.version + 1).unwrap_or(1);
                     let loaded = Loaded {
@@ -208,13 +283,9 @@ impl Registry {
                     models.insert(id.clone(), Arc::new(loaded));
                     changed.push(id);
                 }
-                Err(e) => {
-                    let failure = LoadFailure {
-                        id: id.clone(),
-                        error: relative_error(&e, &file),
-                        file,
-                        serving_previous: previous.is_some(),
-                    };
+                Err(error) => {
+                    let failure =
+                        LoadFailure { id: id.clone(), error, file, serving_previous: previous.is_some() };
                     if let Some(p) = previous {
                         models.insert(id.clone(), p.clone());
                     }

@@ -66,6 +66,12 @@ pub struct Model {
 impl Model {
     /// Loads the tensors inference needs from a SAC or ProtoSAC checkpoint.
     pub fn load(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(|e| ExplainError::io(path, e))?;
+        Self::from_bytes(path, &bytes)
+    }
+
+    /// [`Model::load`] of a file already read (the server reads with its own limits).
+    pub fn from_bytes(path: &Path, bytes: &[u8]) -> Result<Self> {
         let needed = |name: &str| {
             name.starts_with("actor.latent_pi.")
                 || name.starts_with("actor.features_extractor.")
@@ -85,7 +91,7 @@ impl Model {
                         | "actor.nearest_states"
                 )
         };
-        let file = ModelFile::read(path, needed)?;
+        let file = ModelFile::parse(path, bytes, needed)?;
         Self::from_file(file)
     }
 

@@ -429,6 +429,7 @@ async fn token_guards_api_and_explain_only() {
         limits: Default::default(),
         allow_hosts: Vec::new(),
         allow_remote: false,
+        max_checkpoint_bytes: 1 << 20,
     };
     let err = protosac_server::check_options(&o).unwrap_err().to_string();
     assert!(err.contains("needs --token"), "{err}");

@@ -25,7 +25,7 @@ fn join(header: &Value, data: &[u8]) -> Vec<u8> {
 }
 
 /// The ProtoSAC fixture with `edit` applied to its config.
-fn with_config(edit: impl Fn(&mut Value)) -> Vec<u8> {
+pub fn with_config(edit: impl Fn(&mut Value)) -> Vec<u8> {
     let (mut header, data) = split(&std::fs::read(fixtures().join(format!("{PROTO}.safetensors"))).unwrap());
     let mut config: Value = serde_json::from_str(header["__metadata__"]["config"].as_str().unwrap()).unwrap();
     edit(&mut config);
@@ -72,7 +72,7 @@ fn broken() -> Vec<(&'static str, Vec<u8>, &'static str)> {
     ]
 }
 
-fn get_json(url: &str) -> (u16, Value) {
+pub fn get_json(url: &str) -> (u16, Value) {
     let mut res = http().get(url).call().unwrap();
     let status = res.status().as_u16();
     let text = res.body_mut().read_to_string().unwrap();

@@ -12,3 +12,4 @@ mod dashboard;
 mod hardening;
 mod schema;
 mod sweeps;
+mod watcher;
