@@ -141,3 +141,26 @@ pub async fn tag_route(req: Request, next: Next) -> Response {
     }
     res
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_path_falls_under_its_route_template() {
+        let m = Metrics::new(crate::ROUTES);
+        assert_eq!(m.route_of("/api/models/run:agent/fidelity"), Some("/api/models/{id}/fidelity"));
+        assert_eq!(
+            m.route_of("/api/models/a/prototypes/3/state.png"),
+            Some("/api/models/{id}/prototypes/{i}/state.png")
+        );
+        assert_eq!(m.route_of("/explain"), Some("/explain"));
+        assert_eq!(m.route_of("/api/models//fidelity"), None);
+        assert_eq!(m.route_of("/nope"), None);
+        // A 408 of the timeout layer (no matched route on the response) counts under its route.
+        m.record(m.route_of("/api/models/a/fidelity"), 408, 60.0);
+        assert!(m
+            .render()
+            .contains(r#"protosac_http_requests_total{route="/api/models/{id}/fidelity",status="408"} 1"#));
+    }
+}
