@@ -10,6 +10,7 @@ use axum::extract::{Request, State};
 use axum::http::StatusCode;
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
+use std::sync::Arc;
 
 /// `/readyz` is protected too: its failures name the files under the models directory.
 fn protected(path: &str) -> bool {
@@ -73,8 +74,12 @@ fn is_local(name: &str) -> bool {
 /// Without a token (and without `--allow-remote`): a request whose `Host` is not local nor an
 /// `--allow-host` name gets 403. A request with no Host header passes: browsers always send
 /// one, so it cannot be a rebound page.
-pub async fn check_host(State(state): State<AppState>, req: Request, next: Next) -> Response {
-    if let Some(allowed) = &state.allowed_hosts {
+pub async fn check_host(
+    State(allowed): State<Option<Arc<Vec<String>>>>,
+    req: Request,
+    next: Next,
+) -> Response {
+    if let Some(allowed) = &allowed {
         if let Some(value) = req.headers().get("host") {
             let name = value.to_str().map(host_name).unwrap_or_default();
             if !is_local(&name) && !allowed.iter().any(|a| a.eq_ignore_ascii_case(&name)) {

@@ -5,7 +5,8 @@
 //! with an empty body and closes. hyper has no hook for that answer, so this wraps the
 //! connection's IO and, when the bytes hyper writes are exactly such an answer (one of those
 //! statuses with `content-length: 0`; every answer of the router carries a JSON body), writes
-//! the same head with `{"error": "…"}` instead. Nothing else is touched.
+//! the same head with `{"error": "…"}` instead. Nothing else is touched (vectored writes of a
+//! head and a body pass straight through).
 
 use hyper::rt::{Read, ReadBufCursor, Write};
 use std::io;
@@ -105,10 +106,25 @@ impl<T: Write + Unpin> Write for JsonErrorIo<T> {
         Pin::new(&mut this.inner).poll_shutdown(cx)
     }
 
-    /// Not vectored, so that hyper hands each answer's head over in one buffer and
-    /// [`rewrite`] sees it whole.
     fn is_write_vectored(&self) -> bool {
-        false
+        self.inner.is_write_vectored()
+    }
+
+    /// hyper hands a bodiless answer over as its head alone, so a write of one buffer is
+    /// checked as [`Self::poll_write`] does; anything else goes straight through (an answer
+    /// with a body is never hyper's own).
+    fn poll_write_vectored(
+        self: Pin<&mut Self>,
+        cx: &mut Context<'_>,
+        bufs: &[io::IoSlice<'_>],
+    ) -> Poll<io::Result<usize>> {
+        let mut nonempty = bufs.iter().filter(|b| !b.is_empty());
+        if let (Some(only), None) = (nonempty.next(), nonempty.next()) {
+            return self.poll_write(cx, only);
+        }
+        let this = self.get_mut();
+        ready!(this.poll_pending(cx))?;
+        Pin::new(&mut this.inner).poll_write_vectored(cx, bufs)
     }
 }
 

@@ -127,7 +127,8 @@ pub fn app(state: AppState) -> Router {
         .layer(middleware::from_fn_with_state(state.clone(), auth::require_token))
         .layer(DefaultBodyLimit::max(MAX_BODY_BYTES))
         .layer(middleware::from_fn(ops::limit_uri))
-        .layer(middleware::from_fn_with_state(state.clone(), auth::check_host));
+        // Its own small state: a clone of the whole AppState per request shows in profiles.
+        .layer(middleware::from_fn_with_state(state.allowed_hosts.clone(), auth::check_host));
     ops::with_timeout(router, REQUEST_TIMEOUT)
         .layer(middleware::from_fn(error::json_errors))
         .layer(middleware::from_fn_with_state(state.metrics.clone(), metrics::track))
