@@ -131,7 +131,13 @@ impl Sweep {
     pub fn read(dir: &Path) -> Result<Sweep> {
         let path = dir.join(SWEEP_FILE);
         let text = std::fs::read_to_string(&path).map_err(|e| ExplainError::io(&path, e))?;
-        let sweep: Sweep = serde_json::from_str(&text)
+        Self::from_json(&text, &path)
+    }
+
+    /// Parses the text of a sweep.json read elsewhere (the server reads it with its own limits);
+    /// `path` only names it in errors.
+    pub fn from_json(text: &str, path: &Path) -> Result<Sweep> {
+        let sweep: Sweep = serde_json::from_str(text)
             .map_err(|e| ExplainError::invalid(format!("{}: not a sweep file: {e}", path.display())))?;
         if sweep.version != SWEEP_VERSION {
             return Err(ExplainError::invalid(format!(

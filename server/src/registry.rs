@@ -122,10 +122,11 @@ fn scan(dir: &Path) -> (Vec<Found>, Vec<PathBuf>) {
     (out, sweep_dirs)
 }
 
-/// Reads a checkpoint without ever blocking on it: opened non-blocking (a FIFO swapped in after
-/// the scan cannot stall the watcher or shutdown), refused unless it is a regular file of at
-/// most `max_bytes`, and read no further than that (a file that grows while read).
-fn read_checkpoint(path: &Path, max_bytes: u64) -> Result<Vec<u8>, String> {
+/// Reads a file of the models directory without ever blocking on it: opened non-blocking (a FIFO
+/// swapped in after the scan cannot stall the watcher or shutdown), refused unless it is a
+/// regular file of at most `max_bytes`, and read no further than that (a file that grows while
+/// read). `limit` names the limit in the refusal (checkpoints here, sweep.json in `sweeps.rs`).
+pub(crate) fn read_regular_file(path: &Path, max_bytes: u64, limit: &str) -> Result<Vec<u8>, String> {
     use std::io::Read;
     let mut options = std::fs::OpenOptions::new();
     options.read(true);
@@ -140,12 +141,12 @@ fn read_checkpoint(path: &Path, max_bytes: u64) -> Result<Vec<u8>, String> {
         return Err(NOT_REGULAR.into());
     }
     if meta.len() > max_bytes {
-        return Err(too_large(meta.len(), max_bytes));
+        return Err(too_large(meta.len(), max_bytes, limit));
     }
     let mut bytes = Vec::with_capacity(meta.len() as usize);
     f.take(max_bytes + 1).read_to_end(&mut bytes).map_err(|e| e.to_string())?;
     if bytes.len() as u64 > max_bytes {
-        return Err(too_large(bytes.len() as u64, max_bytes));
+        return Err(too_large(bytes.len() as u64, max_bytes, limit));
     }
     Ok(bytes)
 }
@@ -153,13 +154,12 @@ fn read_checkpoint(path: &Path, max_bytes: u64) -> Result<Vec<u8>, String> {
 const NOT_REGULAR: &str =
     "not a regular file (a FIFO, a device or a socket, or a symlink to one): never read";
 
-fn too_large(len: u64, max: u64) -> String {
+/// How a checkpoint's limit is named in a refusal.
+const CHECKPOINT_LIMIT: &str = "for a checkpoint (--max-checkpoint-mib)";
+
+fn too_large(len: u64, max: u64, limit: &str) -> String {
     const MIB: f64 = (1u64 << 20) as f64;
-    format!(
-        "{:.1} MiB, over the limit of {:.0} MiB for a checkpoint (--max-checkpoint-mib)",
-        len as f64 / MIB,
-        max as f64 / MIB
-    )
+    format!("{:.1} MiB, over the limit of {:.0} MiB {limit}", len as f64 / MIB, max as f64 / MIB)
 }
 
 impl Registry {
@@ -262,7 +262,7 @@ impl Registry {
                 continue;
             }
             let loaded = if regular {
-                read_checkpoint(&path, self.max_checkpoint_bytes)
+                read_regular_file(&path, self.max_checkpoint_bytes, CHECKPOINT_LIMIT)
                     .map_err(|m| format!("{file}: {m}"))
                     .and_then(|bytes| Model::from_bytes(&path, &bytes).map_err(|e| relative_error(&e, &file)))
             } else {

@@ -17,6 +17,10 @@ use std::time::SystemTime;
 /// A file's (size, mtime): re-read only when it changes.
 pub type Stamp = (u64, SystemTime);
 
+/// The largest sweep.json read (a grid of thousands of cells is a few MiB); a bigger one is
+/// refused with its size rather than read, so a huge or endless file cannot exhaust memory.
+pub const MAX_SWEEP_FILE_BYTES: u64 = 16 << 20;
+
 /// One sweep as `GET /api/sweeps` lists it.
 #[derive(Clone, Debug, Serialize)]
 pub struct SweepView {
@@ -138,6 +142,17 @@ pub fn last_evaluation(path: &Path) -> Result<Option<LatestEval>, String> {
     Ok(row.map(|r| LatestEval { step: r.step, mean: r.mean, std: r.std }))
 }
 
+/// Reads and parses `file` (a sweep.json) with the watcher's own reader: only a regular file
+/// (a FIFO or a symlink to `/dev/zero` named sweep.json is refused, never read), opened
+/// non-blocking, at most [`MAX_SWEEP_FILE_BYTES`]; errors name `file`.
+fn read_sweep(file: &Path) -> Result<Sweep, String> {
+    let bytes = crate::registry::read_regular_file(file, MAX_SWEEP_FILE_BYTES, "for a sweep file")
+        .map_err(|e| format!("{}: {e}", file.display()))?;
+    let text =
+        std::str::from_utf8(&bytes).map_err(|e| format!("{}: not UTF-8 text ({e})", file.display()))?;
+    Sweep::from_json(text, file).map_err(|e| e.to_string())
+}
+
 /// The step of a `checkpoints/step_N` model (for ordering), else None.
 fn checkpoint_step(file: &Path) -> Option<u64> {
     file.file_stem()?.to_str()?.strip_prefix("step_")?.parse().ok()
@@ -164,9 +179,9 @@ pub fn scan_sweeps(
         let stamp = stamp_of(&file).unwrap_or((0, SystemTime::UNIX_EPOCH));
         let (sweep, error) = match old.files.get(rel) {
             Some(r) if r.stamp == stamp => (r.sweep.clone(), r.error.clone()),
-            previous => match Sweep::read(&dir) {
+            previous => match read_sweep(&file) {
                 Ok(s) => (Some(Arc::new(s)), None),
-                Err(e) => (previous.and_then(|r| r.sweep.clone()), Some(relative(e.to_string()))),
+                Err(e) => (previous.and_then(|r| r.sweep.clone()), Some(relative(e))),
             },
         };
         cache.files.insert(rel.clone(), SweepRead { stamp, sweep: sweep.clone(), error: error.clone() });

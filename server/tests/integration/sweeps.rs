@@ -3,10 +3,12 @@
 //! evaluations.csv, finished.json, a resume sidecar) listed by `GET /api/sweeps` grouped by
 //! cell, with each model's sweep and cell in `/api/models`; a rewritten sweep.json and a new
 //! evaluation show up on the next scan without a restart; a malformed sweep.json is reported
-//! in the listing and the server goes on serving. The registry is driven directly (its scan is
-//! what the watcher runs) and through a real `protosac-serve`.
+//! in the listing and the server goes on serving; a sweep.json that is a FIFO, a symlink to
+//! `/dev/zero` or over the size cap is refused without being read, at startup and while
+//! serving (issue 19). The registry is driven directly (its scan is what the watcher runs) and
+//! through a real `protosac-serve`.
 
-use crate::common::{fixtures, get_status, http, Server, MODELS};
+use crate::common::{fixtures, get_status, http, Launch, Server, MODELS};
 use inspector_explain::sweep::{cell_name, Cell, CellStatus, Grid, LatestEval, Sweep, SWEEP_VERSION};
 use protosac_server::registry::Registry;
 use serde_json::Value;
@@ -314,4 +316,109 @@ fn the_real_server_follows_a_sweep_while_it_runs() {
     assert_eq!(get_status(&format!("{}/api/models", server.url)), Some(200));
     assert_eq!(get_status(&format!("{}/readyz", server.url)), Some(200));
     assert!(!server.log().contains("panicked"), "{}", server.log());
+}
+
+fn mkfifo(path: &Path) {
+    let ok = std::process::Command::new("mkfifo").arg(path).status().unwrap().success();
+    assert!(ok, "mkfifo {}", path.display());
+}
+
+/// Puts a FIFO at `dir/sweep.json` the way a writer would replace the file: made beside it and
+/// renamed over it, so a scan never sees the sweep without a sweep.json.
+fn fifo_over(dir: &Path) {
+    let tmp = dir.join(".sweep.json.fifo");
+    mkfifo(&tmp);
+    std::fs::rename(&tmp, dir.join("sweep.json")).unwrap();
+}
+
+/// Three more sweep directories beside `ablation/`: `fifo/` whose sweep.json is a FIFO (a plain
+/// read blocks until a writer opens it: forever), `zero/` whose sweep.json is a symlink to
+/// `/dev/zero` (a plain read grows until memory runs out) and `big/` whose sweep.json is a
+/// sparse file over the 16 MiB cap.
+fn hostile_sweeps(root: &Path) {
+    for d in ["fifo", "zero", "big"] {
+        std::fs::create_dir_all(root.join(d)).unwrap();
+    }
+    mkfifo(&root.join("fifo/sweep.json"));
+    std::os::unix::fs::symlink("/dev/zero", root.join("zero/sweep.json")).unwrap();
+    let big = std::fs::File::create(root.join("big/sweep.json")).unwrap();
+    big.set_len(protosac_server::sweeps::MAX_SWEEP_FILE_BYTES + 1).unwrap();
+}
+
+fn sweep_named<'a>(all: &'a Value, dir: &str) -> &'a Value {
+    all.as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["dir"] == dir)
+        .unwrap_or_else(|| panic!("no sweep {dir}: {all}"))
+}
+
+fn assert_refused(all: &Value) {
+    for (dir, why) in [
+        ("fifo", "not a regular file"),
+        ("zero", "not a regular file"),
+        ("big", "over the limit of 16 MiB for a sweep file"),
+    ] {
+        let s = sweep_named(all, dir);
+        let error = s["error"].as_str().unwrap_or_else(|| panic!("{dir}: no error: {s}"));
+        assert!(error.starts_with(&format!("{dir}/sweep.json: ")) && error.contains(why), "{dir}: {s}");
+        assert_eq!(s["cells"], serde_json::json!([]), "{dir}: {s}");
+    }
+}
+
+#[test]
+fn a_sweep_json_that_is_a_fifo_dev_zero_or_too_big_is_refused_unread() {
+    let dir = sweep_models_dir();
+    hostile_sweeps(dir.path());
+    let registry = std::sync::Arc::new(Registry::new(dir.path().to_path_buf()));
+    // The scan runs on a thread of its own so that a read that blocks fails the test with a
+    // message instead of hanging it; the deadline only bounds a hung scan.
+    let (done, scanned) = std::sync::mpsc::channel();
+    let r = registry.clone();
+    std::thread::spawn(move || {
+        r.refresh();
+        let _ = done.send(());
+    });
+    scanned.recv_timeout(Duration::from_secs(60)).expect("the scan blocked on a sweep.json");
+    let all = listing(&registry);
+    assert_refused(&all);
+    assert_eq!(cell_of(sweep_named(&all, SWEEP_SUBDIR), SAC_CELL)["status"], "done", "the good sweep");
+    assert_eq!(registry.list().len(), 6, "the models are still served");
+}
+
+#[test]
+fn a_hostile_sweep_json_neither_stops_the_real_server_starting_nor_freezes_its_watcher() {
+    let dir = sweep_models_dir();
+    let root = dir.path().to_path_buf();
+    hostile_sweeps(&root);
+    // At startup: the server becomes ready (Server::launch waits for /readyz 200).
+    let mut server = Server::launch(Launch { models: dir, ..Default::default() });
+    let sweeps = format!("{}/api/sweeps", server.url);
+    assert_refused(&get_json(&sweeps));
+
+    // While serving: the good sweep's sweep.json becomes a FIFO. The watcher reports it, keeps
+    // the last good cells and still picks up what changes next.
+    let sweep_dir = root.join(SWEEP_SUBDIR);
+    fifo_over(&sweep_dir);
+    let s = wait_for(&sweeps, "the FIFO's error", |all| sweep_named(all, SWEEP_SUBDIR)["error"].is_string());
+    let s = sweep_named(&s, SWEEP_SUBDIR);
+    assert!(s["error"].as_str().unwrap().contains("not a regular file"), "{s}");
+    assert_eq!((s["serving_previous"].as_bool(), s["cells"].as_array().unwrap().len()), (Some(true), 3));
+    copy(MODELS[1], &root.join("later.safetensors"));
+    wait_for(&format!("{}/api/models", server.url), "a model added after the FIFO", |m| {
+        m.as_array().unwrap().iter().any(|m| m["id"] == "later")
+    });
+    // A good sweep.json again is read again.
+    std::fs::remove_file(sweep_dir.join("sweep.json")).unwrap();
+    initial_sweep().write(&sweep_dir).unwrap();
+    wait_for(&sweeps, "the good sweep.json again", |all| sweep_named(all, SWEEP_SUBDIR)["error"].is_null());
+    assert!(!server.log().contains("panicked"), "{}", server.log());
+
+    // SIGTERM still ends it beside the FIFOs.
+    fifo_over(&sweep_dir);
+    let pid = server.process().child.id().to_string();
+    assert!(std::process::Command::new("kill").args(["-TERM", &pid]).status().unwrap().success());
+    server
+        .process()
+        .wait_exit("protosac-serve after SIGTERM beside a FIFO sweep.json", Duration::from_secs(15));
 }
