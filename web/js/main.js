@@ -10,6 +10,7 @@ import { renderDecision } from "./decision.js";
 import { initGallery, markActive } from "./gallery.js";
 import { initPruning } from "./pruning.js";
 import { initFidelity } from "./fidelity.js";
+import { initEpisode } from "./episode.js";
 
 initToken();
 initStatus();
@@ -18,6 +19,7 @@ initModels();
 initGallery();
 initPruning();
 initFidelity();
+initEpisode();
 onExplained((e, state) => { renderDecision(e, state); markActive(e.most_active); });
 
 loadModels(true);

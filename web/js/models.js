@@ -10,6 +10,7 @@ import { buildExplorer, scheduleExplain } from "./explorer.js";
 import { loadGallery, renderNoModels, renderNoPrototypes, resetGallery } from "./gallery.js";
 import { resetPruning } from "./pruning.js";
 import { resetFidelity } from "./fidelity.js";
+import { resetEpisode } from "./episode.js";
 import { fillPicker, markSweepSelection, renderSweeps, steps, sweepKey } from "./sweeps.js";
 
 const picker = () => $("#model-select");
@@ -107,6 +108,7 @@ async function selectModel(id, opts = {}) {
   for (const box of ["tau-box", "gallery-hint", "gallery-top-box"]) $("#" + box).hidden = !proto;
   resetPruning(proto, detail);
   resetFidelity(proto, detail);
+  resetEpisode(detail);
   if (proto) loadGallery(gen); else renderNoPrototypes(detail);
   scheduleExplain(0);
 }
