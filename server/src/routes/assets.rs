@@ -57,6 +57,7 @@ pub const ASSETS: &[Asset] = &[
     asset!("gallery.js", "js/gallery.js", JS),
     asset!("pruning.js", "js/pruning.js", JS),
     asset!("fidelity.js", "js/fidelity.js", JS),
+    asset!("episode.js", "js/episode.js", JS),
 ];
 
 /// The names under `/assets/` (for the OpenAPI document).
