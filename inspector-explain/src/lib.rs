@@ -7,7 +7,8 @@
 //! - [`config`]: the checkpoint schema, typed; [`hyperparams`]: the SAC and ProtoSAC
 //!   hyperparameters it stores and the one `--hp` override path;
 //! - [`model`]: the pure-Rust forward (eq. 8–11), with [`cnn`] for image observations;
-//!   [`evaluate`]: batched deterministic evaluation;
+//!   [`evaluate`]: batched deterministic evaluation; [`episode`]: one explained episode with
+//!   its frames;
 //! - [`breakdown`]: the explanation of one state ([`breakdown_json`]: the same as JSON, fast);
 //! - [`fidelity`]: the paper's metric (Table 3) and the checks beyond it; [`pruning`]: the
 //!   pruning sweep (Figure 5);
@@ -19,6 +20,7 @@ pub mod breakdown;
 pub mod breakdown_json;
 pub mod cnn;
 pub mod config;
+pub mod episode;
 pub mod error;
 pub mod evaluate;
 pub mod fidelity;

@@ -81,6 +81,8 @@ pub const ROUTES: &[&str] = &[
     "/api/models/{id}/fidelity.svg",
     "/api/models/{id}/pruning",
     "/api/models/{id}/pruning.svg",
+    "/api/models/{id}/episode",
+    "/api/models/{id}/episode/frames/{t}",
     "/api/jobs/{id}",
 ];
 
@@ -120,6 +122,8 @@ pub fn app(state: AppState) -> Router {
         .route("/api/models/{id}/fidelity.svg", get(runs::fidelity_svg))
         .route("/api/models/{id}/pruning", post(runs::pruning_submit).get(runs::pruning_latest))
         .route("/api/models/{id}/pruning.svg", get(runs::pruning_svg))
+        .route("/api/models/{id}/episode", get(routes::episode::episode))
+        .route("/api/models/{id}/episode/frames/{t}", get(routes::episode::frame))
         .route("/api/jobs/{id}", get(runs::job))
         .route_layer(middleware::from_fn(metrics::tag_route))
         .fallback(ops::not_found)

@@ -179,7 +179,34 @@ fn build() -> Value {
     doc["components"]["schemas"]["EnvMetadata"] = env_metadata_schema;
     doc["paths"]["/assets/{file}"] = assets_path;
     doc["paths"]["/api/models/{id}/fidelity.svg"] = fidelity_svg_path;
+    episode_paths(&mut doc);
     doc
+}
+
+/// The explained-episode routes (routes/episode.rs) and their schema.
+fn episode_paths(doc: &mut Value) {
+    let number_list = json!({ "type": "array", "items": { "type": "number" } });
+    let nullable_list = json!({ "type": ["array", "null"], "items": { "type": "number" } });
+    let seed = json!({ "name": "seed", "in": "query", "required": true, "description": "The episode's reset seed", "schema": { "type": "integer", "minimum": 0, "maximum": 4294967295u64 } });
+    let max_steps = json!({ "name": "max_steps", "in": "query", "required": false, "description": "Step budget (default: the env's time limit, at most 2000); an episode cut by it is truncated", "schema": { "type": "integer", "minimum": 1, "maximum": 2000 } });
+    let step = json!({ "type": "object", "required": ["t", "state", "action", "reward", "return_so_far", "weights", "most_active", "action_without_most_active"],
+        "properties": { "t": {"type": "integer"}, "state": number_list.clone(), "action": merge(number_list, json!({ "description": "The deterministic action in env units" })),
+            "reward": {"type": "number"}, "return_so_far": {"type": "number", "description": "Sum of the rewards of steps 0..=t"},
+            "weights": merge(nullable_list.clone(), json!({ "description": "P over all prototypes in index order (null for SAC)" })),
+            "most_active": {"type": ["integer", "null"]}, "action_without_most_active": nullable_list } });
+    let episode = json!({ "type": "object", "required": ["model", "version", "env_id", "seed", "max_steps", "length", "return", "terminated", "truncated", "n_prototypes", "frames", "frame_url", "steps"],
+        "properties": { "model": {"type": "string"}, "version": {"type": "integer"}, "env_id": {"type": "string"}, "seed": {"type": "integer"}, "max_steps": {"type": "integer"},
+            "length": {"type": "integer"}, "return": {"type": "number"}, "terminated": {"type": "boolean"}, "truncated": {"type": "boolean"}, "n_prototypes": {"type": "integer", "description": "0 for SAC"},
+            "frames": {"type": "boolean"}, "frame_url": { "type": ["string", "null"], "description": "The frame route for this episode with a literal {t} for the step" },
+            "steps": { "type": "array", "items": { "$ref": "#/components/schemas/EpisodeStep" } } } });
+    let t = json!({ "name": "t", "in": "path", "required": true, "description": "The step, then .png (e.g. 12.png)", "schema": { "type": "string", "pattern": "^[0-9]+\\.png$" } });
+    let png = json!({ "description": "PNG: the env frame before step t's action (native envs: their renderer; bridged envs: the worker's rgb_array; image observations: the observation)", "content": { "image/png": { "schema": { "type": "string", "format": "binary" } } } });
+    doc["components"]["schemas"]["EpisodeStep"] = step;
+    doc["components"]["schemas"]["Episode"] = episode;
+    doc["paths"]["/api/models/{id}/episode"] = json!({ "get": op("Roll out one deterministic episode (the mean action, as eval) from this seed and explain every step: state, action, reward, return so far, weights P, most active prototype, action without it. Cached per model version, seed and max_steps",
+        vec![id_param(), seed.clone(), max_steps.clone()], json_ok("The episode", json!({ "$ref": "#/components/schemas/Episode" }))) });
+    doc["paths"]["/api/models/{id}/episode/frames/{t}"] = json!({ "get": op("The env frame at step t of the episode of this seed (and max_steps); 404 when t is past its end",
+        vec![id_param(), t, seed, max_steps], png) });
 }
 
 /// The document, serialised once.

@@ -1,6 +1,7 @@
 //! Request handlers, one module per group of routes.
 
 pub mod assets;
+pub mod episode;
 pub mod explain;
 pub mod models;
 pub mod ops;

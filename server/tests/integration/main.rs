@@ -9,6 +9,7 @@ mod serve_process;
 mod api;
 mod bad_checkpoints;
 mod dashboard;
+mod episode;
 mod hardening;
 mod schema;
 mod sweeps;
