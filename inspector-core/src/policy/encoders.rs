@@ -2,11 +2,12 @@
 //! the action encoder f_a of the critic (paper Section 4, Figure 1).
 
 use super::cnn::{features, ImageEncoder, ImageEncoderSpec};
+use super::dense_stack::{Dense, DenseStack, Trace};
 use super::mlp::{Linear, Mlp};
 use crate::checkpoint::{copy_checked, LayerSpec, TensorMap};
 use crate::error::Result;
 use crate::explain::model::Activation;
-use tch::{nn, Tensor};
+use tch::{nn, Kind, Tensor};
 
 /// f_s: Linear layers with ReLU after each hidden layer; after the last, `layernorm_tanh`
 /// (as the shared encoders of SAC-AE and DrQ): z = tanh((x − mean x) / sqrt(var x + 1e-5)),
@@ -32,6 +33,55 @@ pub const LAYERNORM_EPS: f64 = 1e-5;
 pub fn layernorm_tanh(x: &Tensor) -> Tensor {
     let h = *x.size().last().expect("rank >= 1");
     x.layer_norm([h], None::<&Tensor>, None::<&Tensor>, LAYERNORM_EPS, false).tanh()
+}
+
+/// f_s of vector observations as a [`DenseStack`] with its output activation written out:
+/// the forward and backward of the two-thread ProtoSAC update, without autograd.
+pub struct EncoderStack {
+    pub mlp: DenseStack,
+}
+
+/// What [`EncoderStack::backward`] needs of a forward pass.
+pub struct EncoderTrace {
+    mlp: Trace,
+    /// The layer norm's output x̂ (before tanh), its 1/sqrt(var + eps) [B, 1], and z.
+    normalised: Tensor,
+    rstd: Tensor,
+    z: Tensor,
+}
+
+impl EncoderStack {
+    /// Views of `params`, f_s's (weight, bias) pairs in order (the encoder's own parameters,
+    /// or a gradient buffer laid out as they are).
+    pub fn new(params: &[Tensor]) -> Self {
+        Self { mlp: DenseStack::from_linear_params(params) }
+    }
+
+    pub fn handles(&self) -> Self {
+        Self { mlp: self.mlp.handles() }
+    }
+
+    /// z = [`layernorm_tanh`](MLP(obs)) and the trace for the backward.
+    pub fn forward_traced(&self, obs: &Tensor) -> (Tensor, EncoderTrace) {
+        let (pre, mlp) = self.mlp.forward_traced(obs);
+        let h = *pre.size().last().expect("rank 2");
+        // torch's layer_norm is this kernel; it also returns the statistics the backward needs.
+        let (normalised, _mean, rstd) =
+            pre.native_layer_norm([h], None::<&Tensor>, None::<&Tensor>, LAYERNORM_EPS);
+        let z = normalised.tanh();
+        (z.shallow_clone(), EncoderTrace { mlp, normalised, rstd, z })
+    }
+
+    /// Writes ∂L/∂W and ∂L/∂b of every layer into `grads` from `g_z` = ∂L/∂z: through tanh
+    /// (1 − z²), the layer norm without affine parameters,
+    /// ∂L/∂x = rstd · (g − mean(g) − x̂ · mean(g ⊙ x̂)) over the H dimensions, and the MLP.
+    pub fn backward(&self, trace: &EncoderTrace, g_z: &Tensor, grads: &[Dense]) {
+        let g = Tensor::tanh_backward(g_z, &trace.z);
+        let mean_g = g.mean_dim(-1, true, Kind::Float);
+        let mean_gx = (&g * &trace.normalised).mean_dim(-1, true, Kind::Float);
+        let g_pre = (g - mean_g - &trace.normalised * mean_gx) * &trace.rstd;
+        self.mlp.backward(&trace.mlp, &g_pre, Some(grads), false, false);
+    }
 }
 
 impl StateEncoder {

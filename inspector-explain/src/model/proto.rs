@@ -43,6 +43,24 @@ pub struct Similarities {
     pub similarity: Vec<f32>,
 }
 
+impl Similarities {
+    /// d_i = ‖z − p_i‖₂ and sim_i = log((d_i + 1)/(d_i + ε)) (eq. 8) of latent `z` [H] to the
+    /// prototypes [N × H, row-major]: the prototype layer. ProtoSAC's two-thread training
+    /// update computes its forward with this too (inspector-core, `policy/mixture_grad.rs`).
+    pub fn of(z: &[f32], prototypes: &[f32], latent_dim: usize, sim_eps: f32) -> Self {
+        let n = prototypes.len() / latent_dim;
+        let mut distance = Vec::with_capacity(n);
+        let mut similarity = Vec::with_capacity(n);
+        for p in prototypes.chunks_exact(latent_dim) {
+            let sq: f32 = p.iter().zip(z).map(|(a, b)| (b - a) * (b - a)).sum();
+            let d = sq.max(MIN_SQ_DIST).sqrt();
+            distance.push(d);
+            similarity.push(((d + 1.0) / (d + sim_eps)).ln());
+        }
+        Similarities { distance, similarity }
+    }
+}
+
 /// The prediction layer's output for one state over the kept prototypes.
 #[derive(Clone, Debug)]
 pub struct HeadOutput {
@@ -67,15 +85,7 @@ impl ProtoNet {
 
     /// d_i = ‖z − p_i‖₂ and sim_i = log((d_i + 1)/(d_i + ε)) (eq. 8).
     pub fn similarities(&self, z: &[f32]) -> Similarities {
-        let mut distance = Vec::with_capacity(self.n);
-        let mut similarity = Vec::with_capacity(self.n);
-        for p in self.prototypes.chunks_exact(self.latent_dim) {
-            let sq: f32 = p.iter().zip(z).map(|(a, b)| (b - a) * (b - a)).sum();
-            let d = sq.max(MIN_SQ_DIST).sqrt();
-            distance.push(d);
-            similarity.push(((d + 1.0) / (d + self.sim_eps)).ln());
-        }
-        Similarities { distance, similarity }
+        Similarities::of(z, &self.prototypes, self.latent_dim, self.sim_eps)
     }
 
     /// The prediction layer over the prototypes with `keep[i]` (all when `None`); how
