@@ -11,6 +11,7 @@ mod cli;
 mod distill;
 mod gsde;
 mod image_obs;
+mod import_sb3;
 mod learning;
 mod numpy_reference;
 mod recordings;
