@@ -28,6 +28,9 @@ ENV_ID = "Pendulum-v1"
 # observation box (off the circle cos² + sin² = 1, so the mean clip and tanh's tails show).
 N_BUFFER_STATES = 200
 N_UNIFORM_STATES = 100
+# Random actions before learning: half the steps, so that a 2000-step fixture does 1000
+# gradient steps per model (the test's time is mostly these) and still learns from real data.
+LEARNING_STARTS = 1000
 # gSDE std checked on the first states only (it needs a distribution per batch, not per state).
 N_STD_STATES = 20
 
@@ -53,7 +56,7 @@ def states_and_actions(model, rng):
 
 def train(out, name, steps, seed, **kwargs):
     t0 = time.perf_counter()
-    model = SAC("MlpPolicy", ENV_ID, seed=seed, buffer_size=steps, **kwargs)
+    model = SAC("MlpPolicy", ENV_ID, seed=seed, buffer_size=steps, learning_starts=LEARNING_STARTS, **kwargs)
     model.learn(steps)
     model.save(f"{out}/{name}.zip")
     with open(f"{out}/{name}.json", "w") as f:

@@ -12,7 +12,8 @@ use inspector_core::explain::model::{Model, Net};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-/// SB3 training steps per zip (the "a few thousand"; ~20 s each on two shared cores).
+/// SB3 training steps per zip (the "a few thousand"), the first 1000 random
+/// (scripts/sb3_import_fixture.py's LEARNING_STARTS).
 const FIXTURE_STEPS: &str = "2000";
 /// Agreement asked for between our actions (and gSDE stds) and SB3's.
 const TOL: f32 = 1e-5;
@@ -57,6 +58,10 @@ fn floats(v: &serde_json::Value) -> Vec<f32> {
         .collect()
 }
 
+fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
 /// Imports `name`.zip and checks our actions (and gSDE stds) against SB3's on its states.
 fn agrees_with_sb3(name: &str, out: &Path) -> Model {
     let printed = import(&format!("{name}.zip"), "Pendulum-v1", out);
@@ -71,11 +76,15 @@ fn agrees_with_sb3(name: &str, out: &Path) -> Model {
         .chunks(1)
         .flat_map(|a| model.info.action_space.unscale(a))
         .collect();
-    close(&ours, &floats(&expected["actions"]), TOL, &format!("{name}: action vs SB3 predict"));
+    let theirs = floats(&expected["actions"]);
+    close(&ours, &theirs, TOL, &format!("{name}: action vs SB3 predict"));
+    eprintln!("{name}: max |ours − SB3 predict| over {n} states: {:e}", max_diff(&ours, &theirs));
     if let Some(k) = expected["std_states"].as_u64() {
         let Net::Sac(net) = &model.net else { panic!("a SAC model") };
         let stds: Vec<f32> = states.chunks(3).take(k as usize).flat_map(|s| net.forward(s).std).collect();
-        close(&stds, &floats(&expected["std"]), TOL, &format!("{name}: gSDE std vs SB3's"));
+        let theirs = floats(&expected["std"]);
+        close(&stds, &theirs, TOL, &format!("{name}: gSDE std vs SB3's"));
+        eprintln!("{name}: max |std − SB3's| over {k} states: {:e}", max_diff(&stds, &theirs));
     }
     model
 }
