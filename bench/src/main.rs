@@ -1,6 +1,6 @@
 //! `protosac-bench`: the benchmarks behind the README's and the issues' figures, apart from the
 //! user's `protosac` command: training throughput, learning results over seeds, recordings on
-//! vs off, the explanation server, and the Gymnasium bridge. `make bench` runs them.
+//! vs off, the explanation server (and its soak under mixed load), and the Gymnasium bridge. `make bench` runs them.
 //!
 //! Options follow `protosac`'s conventions (negative values, `--threads`, `--steps paper`,
 //! `--hp`) through the same code, `protosac_cli::cli::args` and `train::hyperparams`.
@@ -8,6 +8,7 @@
 mod anchor;
 mod bridge;
 mod serve;
+mod soak;
 mod throughput;
 mod training;
 
@@ -32,6 +33,9 @@ enum Which {
     /// Explanation server: /explain throughput vs a bare route (wrk), fidelity and pruning
     /// times, RSS with ten models.
     Serve(serve::ServeBenchArgs),
+    /// Explanation server soak: minutes of mixed load (explain, batch explain, fidelity,
+    /// pruning jobs, state.png) with checkpoint reloads; RSS flat, no 5xx, no panic.
+    Soak(soak::SoakArgs),
     /// Gymnasium bridge: Pendulum-v1 native vs bridged steps/s, cost per step vs one update,
     /// steps/s of the bridged paper envs.
     Bridge(bridge::BridgeBenchArgs),
@@ -50,6 +54,7 @@ fn main() {
     cli.threads.apply();
     let result = match cli.which {
         Which::Serve(a) => serve::run(a),
+        Which::Soak(a) => soak::run(a),
         Which::Bridge(a) => bridge::run(a),
         Which::Throughput(a) => throughput::throughput(a, cli.threads.threads),
         Which::Learn(a) => training::learn(a),

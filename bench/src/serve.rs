@@ -40,7 +40,7 @@ pub struct ServeBenchArgs {
 }
 
 /// Kills the child when dropped, so a failed benchmark leaves no server behind.
-struct Server(Child);
+pub(crate) struct Server(pub(crate) Child);
 
 impl Drop for Server {
     fn drop(&mut self) {
@@ -53,7 +53,7 @@ fn free_port() -> Result<u16> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
 }
 
-fn agent() -> ureq::Agent {
+pub(crate) fn agent() -> ureq::Agent {
     ureq::Agent::config_builder()
         .http_status_as_error(false)
         .timeout_global(Some(Duration::from_secs(120)))
@@ -76,12 +76,18 @@ fn post(url: &str, body: &str) -> Result<(u16, String)> {
 }
 
 fn start(args: &[&str], threads: Option<usize>) -> Result<(Server, String)> {
+    start_with(args, threads, Stdio::null())
+}
+
+/// Starts `protosac-serve` (built beside this binary) with `args` on a free loopback port, its
+/// stderr to `stderr`, and waits until it is ready; returns it and its base URL.
+pub(crate) fn start_with(args: &[&str], threads: Option<usize>, stderr: Stdio) -> Result<(Server, String)> {
     let exe = std::env::current_exe()?.with_file_name("protosac-serve");
     anyhow::ensure!(exe.exists(), "{} not found: run `cargo build --release`", exe.display());
     let port = free_port()?;
     let addr = format!("127.0.0.1:{port}");
     let mut cmd = Command::new(&exe);
-    cmd.args(args).args(["--addr", &addr]).stdout(Stdio::null()).stderr(Stdio::null());
+    cmd.args(args).args(["--addr", &addr]).stdout(Stdio::null()).stderr(stderr);
     if let Some(n) = threads {
         cmd.args(["--threads", &n.to_string()]);
     }
@@ -101,7 +107,7 @@ fn start(args: &[&str], threads: Option<usize>) -> Result<(Server, String)> {
     Ok((server, base))
 }
 
-fn rss_mb(server: &Server) -> Result<f64> {
+pub(crate) fn rss_mb(server: &Server) -> Result<f64> {
     let status = std::fs::read_to_string(format!("/proc/{}/status", server.0.id()))?;
     let kb: f64 = status
         .lines()
@@ -165,11 +171,13 @@ fn wrk(url: &str, a: &ServeBenchArgs) -> Result<WrkResult> {
     Ok(WrkResult { rps, p99_ms, non_2xx })
 }
 
-fn copy_models(a: &ServeBenchArgs, dir: &Path) -> Result<Vec<String>> {
-    anyhow::ensure!(!a.model.is_empty() && a.copies >= 1, "need at least one --model and --copies ≥ 1");
+/// Copies `models` round-robin into `dir` as `m0.safetensors` … until `copies` are there;
+/// returns their ids.
+pub(crate) fn copy_models(models: &[PathBuf], copies: usize, dir: &Path) -> Result<Vec<String>> {
+    anyhow::ensure!(!models.is_empty() && copies >= 1, "need at least one --model and --copies ≥ 1");
     let mut ids = Vec::new();
-    for k in 0..a.copies {
-        let src = &a.model[k % a.model.len()];
+    for k in 0..copies {
+        let src = &models[k % models.len()];
         let id = format!("m{k}");
         std::fs::copy(src, dir.join(format!("{id}.safetensors")))
             .with_context(|| format!("copying {}", src.display()))?;
@@ -187,7 +195,7 @@ pub fn run(a: ServeBenchArgs) -> Result<()> {
 }
 
 fn bench(a: &ServeBenchArgs, dir: &Path) -> Result<()> {
-    let ids = copy_models(a, dir)?;
+    let ids = copy_models(&a.model, a.copies, dir)?;
     let (server, base) = start(&["--models", &dir.to_string_lossy()], a.server_threads)?;
     let (_, models) = get(&format!("{base}/api/models"))?;
     let loaded = serde_json::from_str::<serde_json::Value>(&models)?.as_array().map(|m| m.len()).unwrap_or(0);
