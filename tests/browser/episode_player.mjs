@@ -168,7 +168,7 @@ async function main() {
       await page.click("#episode-first");
       await scrubTo(page, b);
       await checkStep(page, ep, b);
-      await page.evaluate(() => window.scrollTo(0, 0));
+      await page.evaluate(() => { document.activeElement.blur(); window.scrollTo(0, 0); });
       const shot = path.join(outDir, "episode-player.png");
       await page.locator("#episode-panel").screenshot({ path: shot });
       console.log(`     ${shot}`);
@@ -190,7 +190,7 @@ async function main() {
       const asked = [...new Set(frames.get(opt.long) || [])].sort((x, y) => x - y);
       const near = (t) => t <= PREFETCH_AHEAD || t >= long.length - 1 - PREFETCH_AHEAD;
       check(asked.length <= 2 * (PREFETCH_AHEAD + 1) && asked.every(near), `frames fetched for ${opt.long}: ${asked.join(",")}`);
-      console.log(`     ${nodes} DOM nodes in the player; frames fetched: ${asked.join(",")} of ${long.length}`);
+      console.log(`     DOM nodes in the player: ${protoNodes} (${ep.length} steps, ${ep.n_prototypes} prototypes), ${nodes} (${long.length} steps, ${long.n_prototypes} prototypes); frames fetched: ${asked.join(",")} of ${long.length}`);
     });
 
     await step(`a SAC episode (${opt.sac}): frames and actions, no prototype parts`, async () => {

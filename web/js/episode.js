@@ -19,6 +19,8 @@ const PREFETCH_AHEAD = 4;
 const FRAME_FETCHES = 2;
 /** Env frames kept as blob URLs; the least recently shown are dropped beyond it. */
 const FRAME_CACHE_SIZE = 64;
+/** A frame refused with 429 (the server's heavy pool is full) is asked again after this (its Retry-After). */
+const FRAME_RETRY_MS = 2000;
 /** Raster rows are this tall (CSS px) unless the prototypes would make it taller than… */
 const RASTER_ROW_PX = 8;
 /** …this, where rows get thinner (down to one pixel) instead. */
@@ -45,6 +47,8 @@ const player = {
   frameErrors: new Map(),
   /** Prototype index → blob URL (or a pending Promise) of its source frame. */
   protoFrames: new Map(),
+  /** No frame is asked for before this time (performance.now(), after a 429). */
+  backoffUntil: 0,
   /** A slider move waits for the next animation frame. */
   slideQueued: false,
 };
@@ -58,6 +62,7 @@ function freeBlobs() {
   player.fetching.clear();
   player.frameErrors.clear();
   player.protoFrames.clear();
+  player.backoffUntil = 0;
 }
 
 /** A new model is shown (or the shown one was reloaded): the episode of the old one goes. */
@@ -237,6 +242,9 @@ function showPrototypes(s) {
   ma.dataset.index = String(i);
   $("#episode-most-active-w").textContent = `${isLinear() ? "share" : "P"} = ${pct(s.weights[i])}`;
   $("#episode-without-head").textContent = `without #${i}`;
+  const row = $("#episode-row-marker"), k = player.ep.n_prototypes;
+  row.style.top = `${((i / k) * 100).toFixed(4)}%`;
+  row.style.height = `${(100 / k).toFixed(4)}%`;
   const full = player.maxW > 0 ? 100 / player.maxW : 0;
   const cols = $("#episode-bars").children;
   for (let j = 0; j < cols.length; j++) {
@@ -295,6 +303,7 @@ function wantFrames() {
   }
   // At most FRAME_FETCHES requests out, the current step first: a fast scrub fetches only the
   // steps it stops at, since each answer asks again for whatever step is shown then.
+  if (performance.now() < player.backoffUntil) return;
   const last = Math.min(ep.steps.length - 1, t + PREFETCH_AHEAD);
   for (let s = t; s <= last && player.fetching.size < FRAME_FETCHES; s++) {
     if (!player.frames.has(s) && !player.fetching.has(s) && !player.frameErrors.has(s)) fetchFrame(s);
@@ -311,7 +320,11 @@ async function fetchFrame(t) {
     player.frames.set(t, url);
     evictFrames();
   } catch (e) {
-    if (gen === player.gen) player.frameErrors.set(t, String(e));
+    if (gen !== player.gen) return;
+    if (e.status === 429) {
+      player.backoffUntil = performance.now() + FRAME_RETRY_MS;
+      setTimeout(() => { if (gen === player.gen) wantFrames(); }, FRAME_RETRY_MS);
+    } else player.frameErrors.set(t, String(e));
   } finally {
     if (gen === player.gen) { player.fetching.delete(t); wantFrames(); }
   }
