@@ -1,7 +1,7 @@
 // Real-browser test of the dashboard's episode player (web/js/episode.js) against a running
 // protosac-serve.
 //
-//   node tests/browser/episode_player.mjs URL PROTO_ID SAC_ID LONG_ID [--out DIR]
+//   node tests/browser/episode_player.mjs URL PROTO_ID SAC_ID LONG_ID [--auth-url URL2 --token T] [--out DIR]
 //
 // PROTO_ID: a ProtoSAC model whose episode (seed 0) has steps with different most active
 // prototypes; SAC_ID: a SAC model; LONG_ID: a ProtoSAC model with a long episode
@@ -11,6 +11,7 @@
 // step; a click on the raster, and "Load into explorer", put the step's state into the explorer,
 // which explains it; a SAC episode shows no prototype parts; a 999-step episode makes no more
 // DOM nodes than a 200-step one, and jumping to its end fetches the frames near the end only.
+// On URL2, a server started with --token T, the episode and its frames come through the token.
 // The console must stay clean. Writes DIR/episode-player.png (docs/figures/ holds one).
 // Run by server/tests/integration/dashboard.rs.
 
@@ -24,20 +25,26 @@ import { check, close, fail, json, launch, step, waitFor, waitForExplained, watc
 const PREFETCH_AHEAD = 4;
 
 function parseArgs(argv) {
-  const o = { pos: [], out: "" };
+  const o = { pos: [], out: "", authUrl: "", token: "" };
   for (let i = 0; i < argv.length; i++) {
-    if (argv[i] === "--out") { o.out = argv[++i] || fail("--out needs a value"); } else o.pos.push(argv[i]);
+    const a = argv[i], val = () => argv[++i] || fail(`${a} needs a value`);
+    if (a === "--out") o.out = val();
+    else if (a === "--auth-url") o.authUrl = val().replace(/\/+$/, "");
+    else if (a === "--token") o.token = val();
+    else if (a.startsWith("--")) fail(`unknown option ${a}`);
+    else o.pos.push(a);
   }
   const [url, proto, sac, long] = o.pos;
-  check(url && proto && sac && long, "usage: node tests/browser/episode_player.mjs URL PROTO_ID SAC_ID LONG_ID [--out DIR]");
-  return { base: url.replace(/\/+$/, ""), proto, sac, long, out: o.out };
+  check(url && proto && sac && long, "usage: node tests/browser/episode_player.mjs URL PROTO_ID SAC_ID LONG_ID [--auth-url URL2 --token T] [--out DIR]");
+  check(!o.authUrl === !o.token, "--auth-url and --token go together");
+  return { base: url.replace(/\/+$/, ""), proto, sac, long, out: o.out, authUrl: o.authUrl, token: o.token };
 }
 
-const episodeOf = (base, id, seed) => json(base, `/api/models/${encodeURIComponent(id)}/episode?seed=${seed}`);
+const episodeOf = (base, id, seed, token) => json(base, `/api/models/${encodeURIComponent(id)}/episode?seed=${seed}`, { token });
 
-/** Opens model `id` and rolls out seed `seed` in the player; waits for step 0. */
-async function rollOut(page, base, id, seed) {
-  await page.goto(`${base}/?model=${encodeURIComponent(id)}`, { waitUntil: "domcontentloaded" });
+/** Opens model `id` (through `token`, if any) and rolls out seed `seed` in the player; waits for step 0. */
+async function rollOut(page, base, id, seed, token) {
+  await page.goto(`${base}/?model=${encodeURIComponent(id)}${token ? `&token=${encodeURIComponent(token)}` : ""}`, { waitUntil: "domcontentloaded" });
   await waitFor(page, () => { const b = document.querySelector('[data-testid="breakdown"]'); return b && b.dataset.state; }, null, `${id}: the page did not load the model`);
   await page.fill("#episode-seed", String(seed));
   await page.click("#episode-rollout");
@@ -204,6 +211,16 @@ async function main() {
       check(await page.locator('[data-testid="episode-no-prototypes"]').isVisible(), "no note that a SAC model has no prototypes");
       check(await page.locator('[data-testid="episode-without-0"]').count() === 0, "a SAC model shows an action without a prototype");
     });
+
+    if (opt.authUrl) {
+      await step("behind a token: the episode, its frames and the source frames come through it", async () => {
+        const guarded = await episodeOf(opt.authUrl, opt.proto, 2, opt.token);
+        await rollOut(page, opt.authUrl, opt.proto, 2, opt.token);
+        await checkStep(page, guarded, 0);
+        await scrubTo(page, 3);
+        await checkStep(page, guarded, 3);
+      });
+    }
   } finally {
     await browser.close();
   }

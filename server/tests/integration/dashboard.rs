@@ -178,21 +178,21 @@ fn sweep_picker_in_chromium() {
 /// step), a raster click and "Load into explorer" put the step's state into the explorer, a
 /// 999-step MountainCar episode (the gSDE fixture of `shared_pw_net_and_gsde_models_in_chromium`)
 /// makes no more DOM nodes and fetches only the frames near the step shown, and a SAC episode
-/// shows no prototype parts; every value is checked against the server's episode JSON.
+/// shows no prototype parts; every value is checked against the server's episode JSON. A
+/// second server with `--token` serves the episode and its frames through the token.
 #[test]
 fn episode_player_in_chromium() {
     let root = workspace();
     require_browser_tools(&root);
     let _one_at_a_time = heavy();
     let fixtures = crate::common::fixtures();
-    let server = Server::serving(
-        None,
-        &[
-            fixtures.join("pendulum-protosac-seed0.safetensors"),
-            fixtures.join("pendulum-sac-seed0.safetensors"),
-            root.join("tests/fixtures/heads/mountaincar-protosac-gsde.safetensors"),
-        ],
-    );
+    let files = [
+        fixtures.join("pendulum-protosac-seed0.safetensors"),
+        fixtures.join("pendulum-sac-seed0.safetensors"),
+        root.join("tests/fixtures/heads/mountaincar-protosac-gsde.safetensors"),
+    ];
+    let server = Server::serving(None, &files);
+    let guarded = Server::serving(Some(TOKEN), &files[..1]);
     let out_dir =
         tempfile::Builder::new().prefix("protosac-episode-player-").tempdir().expect("tempdir").keep();
     let (ok, output) = run_node(
@@ -203,10 +203,19 @@ fn episode_player_in_chromium() {
             "pendulum-protosac-seed0",
             "pendulum-sac-seed0",
             "mountaincar-protosac-gsde",
+            "--auth-url",
+            guarded.url.as_str(),
+            "--token",
+            TOKEN,
             "--out",
             out_dir.to_str().expect("a UTF-8 path"),
         ],
     );
     println!("{output}");
-    assert!(ok && output.contains("PASS: episode player"), "{output}\n--- server stderr:\n{}", server.log());
+    assert!(
+        ok && output.contains("PASS: episode player"),
+        "{output}\n--- server stderr:\n{}\n--- server (--token) stderr:\n{}",
+        server.log(),
+        guarded.log()
+    );
 }
