@@ -30,6 +30,8 @@ enum Command {
     Inspect(cli::inspect::InspectArgs),
     /// Explain one state: prototype weights, Gaussians, action and counterfactual (JSON).
     Explain(cli::explain::ExplainArgs),
+    /// Write the deterministic policy as ONNX with its explanation outputs (and a Hugging Face repo).
+    Export(cli::export::ExportArgs),
     /// Convert a Stable-Baselines3 SAC zip (MlpPolicy, with or without gSDE) into a checkpoint.
     Import(cli::import::ImportArgs),
     /// Serve the explanation API and dashboard for a directory of checkpoints.
@@ -61,6 +63,7 @@ fn main() {
         Command::Rollout(a) => cli::rollout::run(a),
         Command::Inspect(a) => cli::inspect::run(a),
         Command::Explain(a) => cli::explain::run(a),
+        Command::Export(a) => cli::export::run(a),
         Command::Import(a) => cli::import::run(a),
         Command::Serve(a) => cli::serve::run(a),
         Command::Report(a) => cli::report::run(a),

@@ -12,6 +12,7 @@
 //! - [`breakdown`]: the explanation of one state ([`breakdown_json`]: the same as JSON, fast);
 //! - [`fidelity`]: the paper's metric (Table 3) and the checks beyond it; [`pruning`]: the
 //!   pruning sweep (Figure 5);
+//! - [`onnx`]: the deterministic policy and its explanation as an ONNX graph;
 //! - [`gallery`]: prototype listings with source states, drift and images; [`plots`]: SVGs;
 //! - [`report`]: batch fidelity reports (`protosac report`, `protosac reproduce`);
 //! - [`sweep`]: `sweep.json`, the schema of a `protosac sweep` directory.
@@ -29,6 +30,7 @@ pub mod hyperparams;
 pub mod model;
 pub mod model_file;
 pub mod model_id;
+pub mod onnx;
 pub mod plots;
 pub mod pruning;
 pub mod report;

@@ -4,6 +4,7 @@ pub mod args;
 pub mod distill;
 pub mod eval;
 pub mod explain;
+pub mod export;
 pub mod import;
 pub mod inspect;
 pub mod report;

@@ -9,6 +9,7 @@ mod serve_process;
 
 mod cli;
 mod distill;
+mod export_onnx;
 mod gsde;
 mod image_obs;
 mod import_sb3;
