@@ -6,12 +6,13 @@ Trains SB3 2.9 SAC `MlpPolicy` on Pendulum-v1 twice (plain, and with gSDE plus S
 states with `model.predict(obs, deterministic=True)` on them (the actions protosac must
 reproduce) and, for gSDE, the std SB3's distribution has at the first states. Then saves,
 untrained, the zips the import must refuse: PPO, TD3, SAC `CnnPolicy` (CarRacing-v3) and
-SAC with a Tanh activation.
+SAC with a Tanh activation, and an importable SAC [64, 64] for the other refusals.
 
-    python scripts/sb3_import_fixture.py --out DIR [--steps 2000] [--seed 0]
+    python scripts/sb3_import_fixture.py --out DIR [--steps 2000] [--seed 0] [--only trained|untrained]
 
-Writes DIR/{sac,sac_sde,ppo,td3,sac_cnn,sac_tanh}.zip and DIR/{sac,sac_sde}.json
-(`{"states": [[...]], "actions": [[...]], "std_states": k, "std": [[...]]}`), and prints one
+Writes DIR/{sac,sac_sde}.zip, DIR/{sac,sac_sde}.json (trained) and
+DIR/{ppo,td3,sac_cnn,sac_tanh,sac_untrained}.zip (untrained); the JSON files hold
+`{"states": [[...]], "actions": [[...]], "std_states": k, "std": [[...]]}`. Prints one
 JSON line with the seconds each part took.
 """
 
@@ -64,39 +65,52 @@ def train(out, name, steps, seed, **kwargs):
     return time.perf_counter() - t0
 
 
-def main():
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", required=True)
-    p.add_argument("--steps", type=int, default=2000)
-    p.add_argument("--seed", type=int, default=0)
-    a = p.parse_args()
-    # One thread: the test machine's cores are shared with builds and other tests.
-    torch.set_num_threads(1)
-    seconds = {
+def trained(out, steps, seed):
+    return {
         # rl-zoo3's Pendulum-v1 learning rate; [64, 64] rather than SB3's default [256, 256]
         # keeps the test within a minute on two shared cores (the mapping is the same).
-        "sac": train(a.out, "sac", a.steps, a.seed, learning_rate=1e-3, policy_kwargs=dict(net_arch=[64, 64])),
+        "sac": train(out, "sac", steps, seed, learning_rate=1e-3, policy_kwargs=dict(net_arch=[64, 64])),
         # gSDE with expln, its own actor / critic sizes, and a fixed entropy coefficient
         # (SB3 then saves `ent_coef_tensor` instead of `log_ent_coef`).
         "sac_sde": train(
-            a.out,
+            out,
             "sac_sde",
-            a.steps,
-            a.seed,
+            steps,
+            seed,
             learning_rate=1e-3,
             use_sde=True,
             ent_coef=0.05,
             policy_kwargs=dict(net_arch=dict(pi=[64, 32], qf=[32, 32]), use_expln=True, log_std_init=-2),
         ),
     }
+
+
+def untrained(out, seed):
+    """Zips saved untrained, which is all a refusal reads (and one importable SAC beside them)."""
     t0 = time.perf_counter()
-    # Refused ones: saved untrained, which is all the refusal reads.
-    PPO("MlpPolicy", ENV_ID, n_steps=64, batch_size=64, seed=a.seed).save(f"{a.out}/ppo.zip")
-    TD3("MlpPolicy", ENV_ID, buffer_size=1, seed=a.seed).save(f"{a.out}/td3.zip")
-    SAC("CnnPolicy", "CarRacing-v3", buffer_size=1, seed=a.seed).save(f"{a.out}/sac_cnn.zip")
+    PPO("MlpPolicy", ENV_ID, n_steps=64, batch_size=64, seed=seed).save(f"{out}/ppo.zip")
+    TD3("MlpPolicy", ENV_ID, buffer_size=1, seed=seed).save(f"{out}/td3.zip")
+    SAC("CnnPolicy", "CarRacing-v3", buffer_size=1, seed=seed).save(f"{out}/sac_cnn.zip")
     tanh = dict(activation_fn=torch.nn.Tanh)
-    SAC("MlpPolicy", ENV_ID, buffer_size=1, seed=a.seed, policy_kwargs=tanh).save(f"{a.out}/sac_tanh.zip")
-    seconds["refused"] = time.perf_counter() - t0
+    SAC("MlpPolicy", ENV_ID, buffer_size=1, seed=seed, policy_kwargs=tanh).save(f"{out}/sac_tanh.zip")
+    SAC("MlpPolicy", ENV_ID, buffer_size=1, seed=seed, policy_kwargs=dict(net_arch=[64, 64])).save(f"{out}/sac_untrained.zip")
+    return {"untrained": time.perf_counter() - t0}
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", required=True)
+    p.add_argument("--steps", type=int, default=2000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--only", choices=["trained", "untrained"], help="make one half only (the test's two tests)")
+    a = p.parse_args()
+    # One thread: the test machine's cores are shared with builds and other tests.
+    torch.set_num_threads(1)
+    seconds = {}
+    if a.only != "untrained":
+        seconds.update(trained(a.out, a.steps, a.seed))
+    if a.only != "trained":
+        seconds.update(untrained(a.out, a.seed))
     print(json.dumps({"seconds": seconds}))
 
 

@@ -18,36 +18,31 @@ const FIXTURE_STEPS: &str = "2000";
 /// Agreement asked for between our actions (and gSDE stds) and SB3's.
 const TOL: f32 = 1e-5;
 
-/// The fixture's zips and predictions, made once per test process.
-fn fixture() -> &'static Path {
-    static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| {
-        let dir = tempfile::Builder::new().prefix("sb3-import-").tempdir().unwrap().keep();
-        let out = venv_command("python")
-            .arg(script("sb3_import_fixture.py"))
-            .args(["--out", dir.to_str().unwrap(), "--steps", FIXTURE_STEPS])
-            .output()
-            .expect("run the SB3 fixture");
-        assert!(
-            out.status.success(),
-            "sb3_import_fixture.py failed (stable-baselines3 missing? `scripts/setup-venv.sh --test`):\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        eprintln!("sb3 fixture: {}", String::from_utf8_lossy(&out.stdout).trim());
-        dir
-    })
+/// Runs scripts/sb3_import_fixture.py into a directory kept for the test process.
+fn make_fixture(only: &str) -> PathBuf {
+    let dir = tempfile::Builder::new().prefix("sb3-import-").tempdir().unwrap().keep();
+    let out = venv_command("python")
+        .arg(script("sb3_import_fixture.py"))
+        .args(["--out", dir.to_str().unwrap(), "--steps", FIXTURE_STEPS, "--only", only])
+        .output()
+        .expect("run the SB3 fixture");
+    assert!(
+        out.status.success(),
+        "sb3_import_fixture.py failed (stable-baselines3 missing? `scripts/setup-venv.sh --test`):\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    eprintln!("sb3 fixture ({only}): {}", String::from_utf8_lossy(&out.stdout).trim());
+    dir
 }
 
-fn import(zip: &str, env: &str, out: &Path) -> String {
-    ok(&[
-        "import",
-        "--sb3",
-        fixture().join(zip).to_str().unwrap(),
-        "--env",
-        env,
-        "--out",
-        out.to_str().unwrap(),
-    ])
+/// The trained zips and their predictions, made once per test process.
+fn fixture() -> &'static Path {
+    static DIR: OnceLock<PathBuf> = OnceLock::new();
+    DIR.get_or_init(|| make_fixture("trained"))
+}
+
+fn import(zip: &Path, env: &str, out: &Path) -> String {
+    ok(&["import", "--sb3", zip.to_str().unwrap(), "--env", env, "--out", out.to_str().unwrap()])
 }
 
 fn floats(v: &serde_json::Value) -> Vec<f32> {
@@ -64,7 +59,7 @@ fn max_diff(a: &[f32], b: &[f32]) -> f32 {
 
 /// Imports `name`.zip and checks our actions (and gSDE stds) against SB3's on its states.
 fn agrees_with_sb3(name: &str, out: &Path) -> Model {
-    let printed = import(&format!("{name}.zip"), "Pendulum-v1", out);
+    let printed = import(&fixture().join(format!("{name}.zip")), "Pendulum-v1", out);
     assert!(printed.contains("imported SB3 SAC"), "{printed}");
     let model = Model::load(&out.join("agent.safetensors")).unwrap();
     let expected = read_json(&fixture().join(format!("{name}.json")));
@@ -168,14 +163,15 @@ fn what_the_import_cannot_hold_is_refused_in_one_line() {
         assert!(!out.join("agent.safetensors").exists(), "{e}");
         e
     };
-    let fx = fixture();
+    // Untrained zips: this test need not wait for the other's training.
+    let fx = make_fixture("untrained");
     for (zip, env, says) in [
         ("ppo.zip", "Pendulum-v1", "a PPO model"),
         ("td3.zip", "Pendulum-v1", "a TD3 model"),
         ("sac_cnn.zip", "CarRacing-v3", "CnnPolicy"),
         ("sac_tanh.zip", "Pendulum-v1", "activation_fn <class 'torch.nn.modules.activation.Tanh'>"),
         (
-            "sac.zip",
+            "sac_untrained.zip",
             "MountainCarContinuous-v0",
             "the env has 2 observation and 1 action values, the SB3 model 3 and 1",
         ),
@@ -188,22 +184,22 @@ fn what_the_import_cannot_hold_is_refused_in_one_line() {
     std::fs::write(&junk, b"not a zip").unwrap();
     assert!(refused(&junk, "Pendulum-v1").contains("not a readable zip file"));
     let cut = tmp.path().join("cut.zip");
-    let bytes = std::fs::read(fx.join("sac.zip")).unwrap();
+    let bytes = std::fs::read(fx.join("sac_untrained.zip")).unwrap();
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     assert!(refused(&cut, "Pendulum-v1").contains("cut.zip"));
     // rl-zoo3's layout with VecNormalize statistics: ENV.zip beside ENV/vecnormalize.pkl.
     let zoo = tmp.path().join("zoo");
     std::fs::create_dir_all(zoo.join("Pendulum-v1")).unwrap();
-    std::fs::copy(fx.join("sac.zip"), zoo.join("Pendulum-v1.zip")).unwrap();
+    std::fs::copy(fx.join("sac_untrained.zip"), zoo.join("Pendulum-v1.zip")).unwrap();
     std::fs::write(zoo.join("Pendulum-v1/vecnormalize.pkl"), b"stats").unwrap();
     assert!(refused(&zoo.join("Pendulum-v1.zip"), "Pendulum-v1").contains("VecNormalize statistics"));
     // An existing checkpoint is never overwritten.
-    import("sac.zip", "Pendulum-v1", &out);
+    import(&fx.join("sac_untrained.zip"), "Pendulum-v1", &out);
     let before = std::fs::read(out.join("agent.safetensors")).unwrap();
     let e = fails(&[
         "import",
         "--sb3",
-        fx.join("sac.zip").to_str().unwrap(),
+        fx.join("sac_untrained.zip").to_str().unwrap(),
         "--env",
         "Pendulum-v1",
         "--out",
