@@ -3,6 +3,7 @@ document on stdout (cli/tests/integration/recordings.rs checks it against what t
 
     python read_recording.py mcap run.mcap   # Python `mcap` (pip mcap==1.6.0)
     python read_recording.py rrd run.rrd     # rerun-sdk==0.36.3: rerun.experimental.RrdReader
+    python read_recording.py blueprint run.rrd   # the viewer layouts (blueprints) in the file
 
 A file cut short by a killed run is read up to where its reader stops: `complete` is false
 and `error` says why it stopped.
@@ -14,12 +15,23 @@ mcap: {"complete", "summary_message_count", "chunk_count", "metadata", "error",
 rrd:  {"recordings": [application ids], "error", "entities": {path: [row, ...]}}
   a row holds "step" (None for static rows) and each component's value: Scalars and BarChart
   values as lists of numbers, texts as strings, image blobs as {"png", "bytes", ...}.
+blueprint: {"blueprints": {recording id: layout}, "activations": [{"blueprint", "make_active",
+       "make_default"}] in file order (`rerun rrd print`: the viewer opens the last one made
+       active), "error"}
+  layout: {"application_id", "auto_layout", "auto_views", "timeline", "root": node}; a node is
+  {"container": "Tabs"|"Horizontal"|"Vertical"|"Grid", "name", "grid_columns", "contents": [node]}
+  or {"view": class ("TimeSeries", "BarChart", "2D", "TextLog", ...), "name", "origin",
+  "contents": [query, ...]}.
 """
 
 import base64
 import json
+import os
+import re
 import struct
+import subprocess
 import sys
+import uuid
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -109,11 +121,84 @@ def read_rrd(path):
     return out
 
 
+CONTAINER_KINDS = {1: "Tabs", 2: "Horizontal", 3: "Vertical", 4: "Grid"}
+ACTIVATION = re.compile(r'BlueprintActivationCommand\(StoreId\(Blueprint, "[^"]*", "([^"]+)"\), '
+                        r'make_active: (true|false), make_default: (true|false)\)')
+
+
+def blueprint_entities(reader, store):
+    """{entity path: {component: value}} of one blueprint store, the last row winning."""
+    entities = {}
+    for chunk in reader.stream(store=store):
+        batch = chunk.to_record_batch()
+        fields = entities.setdefault(chunk.entity_path, {})
+        for name in batch.schema.names:
+            if ":" not in name:
+                continue
+            for value in batch.column(name).to_pylist():
+                if value is not None:
+                    fields[name] = value
+    return entities
+
+
+def one(fields, component):
+    value = fields.get(component)
+    return value[0] if value else None
+
+
+def blueprint_node(entities, path):
+    """The container or view at `path` (`container/ID` or `view/ID`), children resolved."""
+    fields = entities.get("/" + path.lstrip("/"), {})
+    if path.lstrip("/").startswith("container/"):
+        kind = one(fields, "ContainerBlueprint:container_kind")
+        return {"container": CONTAINER_KINDS.get(kind, kind),
+                "name": one(fields, "ContainerBlueprint:display_name"),
+                "grid_columns": one(fields, "ContainerBlueprint:grid_columns"),
+                "contents": [blueprint_node(entities, c)
+                             for c in fields.get("ContainerBlueprint:contents") or []]}
+    contents = entities.get("/" + path.lstrip("/") + "/ViewContents", {})
+    return {"view": one(fields, "ViewBlueprint:class_identifier"),
+            "name": one(fields, "ViewBlueprint:display_name"),
+            "origin": one(fields, "ViewBlueprint:space_origin"),
+            "contents": contents.get("ViewContents:query") or []}
+
+
+def read_blueprint(path):
+    import rerun.experimental as rrx
+
+    out = {"blueprints": {}, "activations": [], "error": None}
+    try:
+        reader = rrx.RrdReader(path)
+        for store in reader.blueprints():
+            entities = blueprint_entities(reader, store)
+            viewport = entities.get("/viewport", {})
+            root = one(viewport, "ViewportBlueprint:root_container")
+            out["blueprints"][store.recording_id] = {
+                "application_id": store.application_id,
+                "auto_layout": one(viewport, "ViewportBlueprint:auto_layout"),
+                "auto_views": one(viewport, "ViewportBlueprint:auto_views"),
+                "timeline": one(entities.get("/time_panel", {}), "TimePanelBlueprint:timeline"),
+                "root": None if root is None else blueprint_node(
+                    entities, f"container/{uuid.UUID(bytes=bytes(root))}"),
+            }
+        # The activation commands are not chunks: the CLI's printer shows them in file order
+        # (`--entity /viewport` keeps the rest of the output short).
+        rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+        printed = subprocess.run([rerun, "rrd", "print", "--entity", "/viewport", path],
+                                 capture_output=True, text=True, check=True).stdout
+        out["activations"] = [{"blueprint": m[1], "make_active": m[2] == "true", "make_default": m[3] == "true"}
+                              for m in ACTIVATION.finditer(printed)]
+    except Exception as e:  # noqa: BLE001
+        out["error"] = f"{type(e).__name__}: {e}"
+    return out
+
+
 def main():
-    if len(sys.argv) != 3 or sys.argv[1] not in ("mcap", "rrd"):
+    readers = {"mcap": read_mcap, "rrd": read_rrd, "blueprint": read_blueprint}
+    if len(sys.argv) != 3 or sys.argv[1] not in readers:
         sys.exit(__doc__)
     kind, path = sys.argv[1], sys.argv[2]
-    result = read_mcap(path) if kind == "mcap" else read_rrd(path)
+    result = readers[kind](path)
     json.dump(result, sys.stdout)
 
 

@@ -4,6 +4,9 @@
 //! checked against what the trainer reported: monitor.csv, prototype_events.jsonl, the final
 //! checkpoint and the printed evaluation. Also: a killed run leaves readable files, Ctrl-C
 //! finishes them, a failing sink never stops training, and recording leaves training unchanged.
+//! The .rrd's viewer layout: `blueprint`.
+
+mod blueprint;
 
 use crate::common::{protosac_command, script, venv_command};
 use serde_json::Value;
@@ -247,6 +250,15 @@ fn protosac_recordings_hold_what_the_trainer_reported() {
     }
     let mean = rows(&rrd, "/train/eval/mean_return");
     assert!((floats(&mean[0]["Scalars:scalars"])[0] - eval_mean).abs() < 0.01);
+
+    // The layout: a first one at the start, the final one with every prototype's image (all
+    // 6 have one) by the final τ, highest first (the earlier index on a tie).
+    assert!((0..6).all(|i| !rows(&rrd, &format!("/prototypes/{i}/state")).is_empty()));
+    let mut by_tau: Vec<usize> = (0..tau.len()).collect();
+    by_tau.sort_by(|&a, &b| tau[b].total_cmp(&tau[a]));
+    let layout = read("blueprint", &run.join("run.rrd"));
+    let expected = blueprint::Expected { prototypes: true, images: &by_tau, activations: 2 };
+    blueprint::check(&layout, Some(&rrd), &expected);
 }
 
 #[test]
@@ -275,6 +287,10 @@ fn sac_recordings_hold_episodes_updates_and_eval() {
     check_rrd_episodes(&rrd, &monitor);
     assert_eq!(rows(&rrd, "/train/update/critic_loss").len(), 7);
     assert!(rrd["entities"].get("/prototypes/tau").is_none());
+    // The layout: training curves only, sent once.
+    let layout = read("blueprint", &run.join("run.rrd"));
+    let expected = blueprint::Expected { prototypes: false, images: &[], activations: 1 };
+    blueprint::check(&layout, Some(&rrd), &expected);
 }
 
 #[test]
@@ -370,6 +386,9 @@ fn sigkill_leaves_readable_partial_recordings() {
         &serde_json::json!({"entities": {"/train/episode/return": eps}}),
         &monitor[..eps.len()],
     );
+    // The layout sent at the start is in the file, without the image grid of the end.
+    let layout = read("blueprint", &run.join("run.rrd"));
+    blueprint::check(&layout, None, &blueprint::Expected { prototypes: true, images: &[], activations: 1 });
 }
 
 #[test]

@@ -1,12 +1,14 @@
 //! Training recordings: the [`Recorder`] interface the trainer reports to (on a `step`
 //! timeline, never a file format) and its sinks, [`mcap_sink`] (`run.mcap`, Foxglove) and
-//! [`rerun_sink`] (`run.rrd`). [`open`] builds a [`FanOut`] from a [`RecordSpec`]: a failing
-//! sink is stopped with one warning and training goes on; [`Recorder::finish`] (also run on
-//! drop) writes the footers. Topics, entities, flushing and cost: docs/recordings.md.
+//! [`rerun_sink`] (`run.rrd`, with the viewer layout of [`rerun_blueprint`]). [`open`] builds
+//! a [`FanOut`] from a [`RecordSpec`]: a failing sink is stopped with one warning and training
+//! goes on; [`Recorder::finish`] (also run on drop) writes the footers. Topics, entities,
+//! flushing, cost and the layout: docs/recordings.md.
 
 pub mod fanout;
 pub mod images;
 pub mod mcap_sink;
+pub mod rerun_blueprint;
 pub mod rerun_sink;
 
 pub use fanout::FanOut;

@@ -1,9 +1,11 @@
 //! The Rerun sink (`run.rrd`, open with `rerun run.rrd`, rerun-sdk 0.36.3), on the `step`
-//! timeline (entities: docs/recordings.md, "Rerun"). The SDK encodes on its own threads;
+//! timeline (entities: docs/recordings.md, "Rerun"), with the viewer layout of
+//! [`super::rerun_blueprint`] in the same file. The SDK encodes on its own threads;
 //! `RrdFile`, this module's file writer in place of the SDK's `FileSink`, writes on the SDK's
 //! forwarding thread and reports its first error at the next flush, so a full disk cannot hang
 //! training (why: docs/recordings.md, "Robustness").
 
+use super::rerun_blueprint::{self, Layout};
 use super::{
     AgentEvent, EpisodeRecord, Evaluation, PrototypeSnapshot, RecordError, Recorder, RunInfo, SourceImage,
     UpdateRecord,
@@ -16,11 +18,44 @@ use rerun::{
     AsComponents, BarChart, EncodedImage, MediaType, RecordingStream, RecordingStreamBuilder, Scalars,
     TextDocument, TextLog, TextLogLevel,
 };
+use std::collections::BTreeSet;
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
+
+/// Entity paths: a contract other tools rely on (docs/recordings.md, "Rerun"); the sink logs
+/// to them and the blueprint shows them.
+pub mod entity {
+    pub const RUN: &str = "run";
+    pub const EPISODE_RETURN: &str = "train/episode/return";
+    pub const EPISODE_LENGTH: &str = "train/episode/length";
+    pub const CRITIC_LOSS: &str = "train/update/critic_loss";
+    pub const ACTOR_LOSS: &str = "train/update/actor_loss";
+    pub const ALPHA: &str = "train/update/alpha";
+    pub const ENTROPY: &str = "train/update/entropy";
+    pub const TAU_LOSS: &str = "train/update/tau_loss";
+    pub const ORTH_LOSS: &str = "train/update/orth_loss";
+    pub const ENT_LOSS: &str = "train/update/ent_loss";
+    pub const EVAL_MEAN_RETURN: &str = "train/eval/mean_return";
+    pub const EVAL_STD_RETURN: &str = "train/eval/std_return";
+    pub const EVAL_MEAN_LENGTH: &str = "train/eval/mean_length";
+    pub const PROTOTYPE_TAU: &str = "prototypes/tau";
+    pub const PROTOTYPE_USAGE: &str = "prototypes/usage";
+    pub const PROTOTYPE_DRIFT: &str = "prototypes/drift";
+    pub const PROTOTYPE_EVENTS: &str = "prototypes/events";
+
+    /// `prototypes/{i}/{what}`: `tau`, `mu`, `sigma`, `action`.
+    pub fn prototype(i: usize, what: &str) -> String {
+        format!("prototypes/{i}/{what}")
+    }
+
+    /// `prototypes/{i}/state`: the PNG of prototype `i`'s source state.
+    pub fn prototype_state(i: usize) -> String {
+        prototype(i, "state")
+    }
+}
 
 /// How long a periodic flush may wait for the writer thread before training moves on.
 const FLUSH_TIMEOUT: Duration = Duration::from_secs(10);
@@ -31,6 +66,12 @@ pub struct RerunSink {
     rec: Option<RecordingStream>,
     /// The file writer's state, shared with the [`RrdFile`] the stream owns.
     file: Arc<Mutex<RrdState>>,
+    /// The algorithm's actor has prototypes (the layout shows them).
+    has_prototypes: bool,
+    /// τ of the latest prototype snapshot, for the final layout's image grid.
+    last_tau: Vec<f32>,
+    /// Prototypes whose source image was recorded.
+    with_image: BTreeSet<usize>,
 }
 
 /// The encoder writing `run.rrd`, and the first error it met (after which it is dropped).
@@ -140,9 +181,20 @@ impl RerunSink {
             info.start_step,
             env!("CARGO_PKG_VERSION")
         );
-        rec.log_static("run", &TextDocument::new(about).with_media_type(MediaType::markdown()))
+        rec.log_static(entity::RUN, &TextDocument::new(about).with_media_type(MediaType::markdown()))
             .map_err(rerun_err)?;
-        let mut sink = Self { path: path.into(), rec: Some(rec), file: state };
+        // The layout goes first, so a killed run's file opens with it too; it has no image
+        // grid yet (which prototypes rank highest is known at the end, see `finish`).
+        let has_prototypes = info.algo.has_prototypes();
+        rerun_blueprint::send(&rec, &Layout { prototypes: has_prototypes, images: Vec::new() })?;
+        let mut sink = Self {
+            path: path.into(),
+            rec: Some(rec),
+            file: state,
+            has_prototypes,
+            last_tau: Vec::new(),
+            with_image: BTreeSet::new(),
+        };
         // The header is on disk at once, and a write error shows here.
         sink.flush()?;
         Ok(sink)
@@ -175,24 +227,24 @@ impl Recorder for RerunSink {
 
     fn episode(&mut self, step: u64, e: &EpisodeRecord) -> Result<(), RecordError> {
         let Some(rec) = self.at(step) else { return Ok(()) };
-        log(rec, "train/episode/return", &Scalars::single(e.ret))?;
-        log(rec, "train/episode/length", &Scalars::single(e.length as f64))
+        log(rec, entity::EPISODE_RETURN, &Scalars::single(e.ret))?;
+        log(rec, entity::EPISODE_LENGTH, &Scalars::single(e.length as f64))
     }
 
     fn update(&mut self, step: u64, u: &UpdateRecord) -> Result<(), RecordError> {
         let Some(rec) = self.at(step) else { return Ok(()) };
         let values = [
-            ("critic_loss", Some(u.critic_loss)),
-            ("actor_loss", u.actor_loss),
-            ("alpha", Some(u.ent_coef)),
-            ("entropy", Some(u.entropy)),
-            ("tau_loss", u.tau_loss),
-            ("orth_loss", u.orth_loss),
-            ("ent_loss", u.ent_loss),
+            (entity::CRITIC_LOSS, Some(u.critic_loss)),
+            (entity::ACTOR_LOSS, u.actor_loss),
+            (entity::ALPHA, Some(u.ent_coef)),
+            (entity::ENTROPY, Some(u.entropy)),
+            (entity::TAU_LOSS, u.tau_loss),
+            (entity::ORTH_LOSS, u.orth_loss),
+            (entity::ENT_LOSS, u.ent_loss),
         ];
-        for (name, v) in values {
+        for (path, v) in values {
             if let Some(v) = v {
-                log(rec, format!("train/update/{name}"), &Scalars::single(v))?;
+                log(rec, path, &Scalars::single(v))?;
             }
         }
         Ok(())
@@ -200,33 +252,34 @@ impl Recorder for RerunSink {
 
     fn eval(&mut self, step: u64, e: &Evaluation) -> Result<(), RecordError> {
         let Some(rec) = self.at(step) else { return Ok(()) };
-        log(rec, "train/eval/mean_return", &Scalars::single(e.mean))?;
-        log(rec, "train/eval/std_return", &Scalars::single(e.std))?;
+        log(rec, entity::EVAL_MEAN_RETURN, &Scalars::single(e.mean))?;
+        log(rec, entity::EVAL_STD_RETURN, &Scalars::single(e.std))?;
         let mean_length = e.lengths.iter().sum::<usize>() as f64 / e.lengths.len().max(1) as f64;
-        log(rec, "train/eval/mean_length", &Scalars::single(mean_length))
+        log(rec, entity::EVAL_MEAN_LENGTH, &Scalars::single(mean_length))
     }
 
     fn prototypes(&mut self, step: u64, p: &PrototypeSnapshot) -> Result<(), RecordError> {
         let Some(rec) = self.at(step) else { return Ok(()) };
-        log(rec, "prototypes/tau", &BarChart::new(p.tau.clone()))?;
+        log(rec, entity::PROTOTYPE_TAU, &BarChart::new(p.tau.clone()))?;
         if !p.usage.is_empty() {
-            log(rec, "prototypes/usage", &BarChart::new(p.usage.clone()))?;
+            log(rec, entity::PROTOTYPE_USAGE, &BarChart::new(p.usage.clone()))?;
         }
         if let Some(drift) = &p.drift {
-            log(rec, "prototypes/drift", &BarChart::new(drift.clone()))?;
+            log(rec, entity::PROTOTYPE_DRIFT, &BarChart::new(drift.clone()))?;
         }
         for (i, tau) in p.tau.iter().enumerate() {
-            log(rec, format!("prototypes/{i}/tau"), &Scalars::single(*tau as f64))?;
+            log(rec, entity::prototype(i, "tau"), &Scalars::single(*tau as f64))?;
             if let Some(mu) = p.mu.get(i) {
-                log(rec, format!("prototypes/{i}/mu"), &scalars(mu))?;
+                log(rec, entity::prototype(i, "mu"), &scalars(mu))?;
             }
             if let Some(sigma) = p.sigma.get(i) {
-                log(rec, format!("prototypes/{i}/sigma"), &scalars(sigma))?;
+                log(rec, entity::prototype(i, "sigma"), &scalars(sigma))?;
             }
             if let Some(action) = p.mean_action.get(i) {
-                log(rec, format!("prototypes/{i}/action"), &scalars(action))?;
+                log(rec, entity::prototype(i, "action"), &scalars(action))?;
             }
         }
+        self.last_tau.clone_from(&p.tau);
         Ok(())
     }
 
@@ -246,13 +299,15 @@ impl Recorder for RerunSink {
                 c.index, c.new_source_state, c.new_source_step
             ));
         }
-        log(rec, "prototypes/events", &TextLog::new(text).with_level(TextLogLevel::INFO))
+        log(rec, entity::PROTOTYPE_EVENTS, &TextLog::new(text).with_level(TextLogLevel::INFO))
     }
 
     fn source_image(&mut self, step: u64, img: &SourceImage) -> Result<(), RecordError> {
         let Some(rec) = self.at(step) else { return Ok(()) };
         let image = EncodedImage::new(img.png.clone()).with_media_type(MediaType::png());
-        log(rec, format!("prototypes/{}/state", img.index), &image)
+        log(rec, entity::prototype_state(img.index), &image)?;
+        self.with_image.insert(img.index);
+        Ok(())
     }
 
     fn flush(&mut self) -> Result<(), RecordError> {
@@ -266,6 +321,14 @@ impl Recorder for RerunSink {
 
     fn finish(&mut self) -> Result<(), RecordError> {
         let Some(rec) = self.rec.take() else { return Ok(()) };
+        // The final layout, with the grid of the highest-τ prototypes of the last snapshot
+        // (the final checkpoint's); a failure here still lets the footer be written.
+        let images = rerun_blueprint::top_by_tau(&self.last_tau, &self.with_image);
+        let layout_sent = if self.has_prototypes && !images.is_empty() {
+            rerun_blueprint::send(&rec, &Layout { prototypes: true, images })
+        } else {
+            Ok(())
+        };
         let flushed = rec.flush_with_timeout(FLUSH_TIMEOUT);
         // Dropping the last handle closes the stream and drops its sink, which writes the
         // footer (`RrdFile::drop`); finishing here too covers a stream that outlives us.
@@ -273,6 +336,7 @@ impl Recorder for RerunSink {
         let mut state = lock(&self.file);
         state.finish();
         state.result()?;
+        layout_sent?;
         match flushed {
             Ok(()) | Err(SinkFlushError::Timeout) => Ok(()),
             Err(e) => Err(rerun_err(e)),
