@@ -19,7 +19,7 @@ const PREFETCH_AHEAD = 4;
 const FRAME_FETCHES = 2;
 /** Env frames kept as blob URLs; the least recently shown are dropped beyond it. */
 const FRAME_CACHE_SIZE = 64;
-/** A frame refused with 429 (the server's heavy pool is full) is asked again after this (its Retry-After). */
+/** A frame (or source frame) refused with 429, the server's heavy pool full, is asked again after this (its Retry-After). */
 const FRAME_RETRY_MS = 2000;
 /** Raster rows are this tall (CSS px) unless the prototypes would make it taller than… */
 const RASTER_ROW_PX = 8;
@@ -278,7 +278,9 @@ async function showProtoFrame(i) {
   } catch (e) {
     if (gen !== player.gen) return;
     player.protoFrames.delete(i);
-    if (player.ep.steps[player.t].most_active === i) { img.removeAttribute("src"); img.dataset.index = String(i); img.alt = `prototype ${i}'s source frame failed: ${e}`; }
+    const shown = () => gen === player.gen && player.ep.steps[player.t].most_active === i;
+    if (e.status === 429) { setTimeout(() => { if (shown()) showProtoFrame(i); }, FRAME_RETRY_MS); return; }
+    if (shown()) { img.removeAttribute("src"); img.dataset.index = String(i); img.alt = `prototype ${i}'s source frame failed: ${e}`; }
   }
 }
 
