@@ -6,12 +6,12 @@ Trains SB3 2.9 SAC `MlpPolicy` on Pendulum-v1 twice (plain, and with gSDE plus S
 states with `model.predict(obs, deterministic=True)` on them (the actions protosac must
 reproduce) and, for gSDE, the std SB3's distribution has at the first states. Then saves,
 untrained, the zips the import must refuse: PPO, TD3, SAC `CnnPolicy` (CarRacing-v3) and
-SAC with a Tanh activation, and an importable SAC [64, 64] for the other refusals.
+SAC with a Tanh activation, gSDE SAC with clip_mean=0, and an importable SAC [64, 64] for the other refusals.
 
     python scripts/sb3_import_fixture.py --out DIR [--steps 2000] [--seed 0] [--only trained|untrained]
 
 Writes DIR/{sac,sac_sde}.zip, DIR/{sac,sac_sde}.json (trained) and
-DIR/{ppo,td3,sac_cnn,sac_tanh,sac_untrained}.zip (untrained); the JSON files hold
+DIR/{ppo,td3,sac_cnn,sac_tanh,sac_sde_noclip,sac_untrained}.zip (untrained); the JSON files hold
 `{"states": [[...]], "actions": [[...]], "std_states": k, "std": [[...]]}`. Prints one
 JSON line with the seconds each part took.
 """
@@ -93,6 +93,9 @@ def untrained(out, seed):
     SAC("CnnPolicy", "CarRacing-v3", buffer_size=1, seed=seed).save(f"{out}/sac_cnn.zip")
     tanh = dict(activation_fn=torch.nn.Tanh)
     SAC("MlpPolicy", ENV_ID, buffer_size=1, seed=seed, policy_kwargs=tanh).save(f"{out}/sac_tanh.zip")
+    # gSDE without SB3's mean clip (clip_mean=0: `actor.mu` a plain Linear).
+    no_clip = dict(clip_mean=0.0)
+    SAC("MlpPolicy", ENV_ID, buffer_size=1, seed=seed, use_sde=True, policy_kwargs=no_clip).save(f"{out}/sac_sde_noclip.zip")
     SAC("MlpPolicy", ENV_ID, buffer_size=1, seed=seed, policy_kwargs=dict(net_arch=[64, 64])).save(f"{out}/sac_untrained.zip")
     return {"untrained": time.perf_counter() - t0}
 

@@ -170,6 +170,7 @@ fn what_the_import_cannot_hold_is_refused_in_one_line() {
         ("td3.zip", "Pendulum-v1", "a TD3 model"),
         ("sac_cnn.zip", "CarRacing-v3", "CnnPolicy"),
         ("sac_tanh.zip", "Pendulum-v1", "activation_fn <class 'torch.nn.modules.activation.Tanh'>"),
+        ("sac_sde_noclip.zip", "Pendulum-v1", "gSDE with clip_mean 0"),
         (
             "sac_untrained.zip",
             "MountainCarContinuous-v0",
