@@ -7,6 +7,7 @@ mod common;
 #[path = "../../../tests/support/serve_process.rs"]
 mod serve_process;
 
+mod bad_checkpoints;
 mod cli;
 mod distill;
 mod export_onnx;
