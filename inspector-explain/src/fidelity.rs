@@ -5,18 +5,23 @@
 //! randomisation check (Adebayo et al. 2018). Definitions: docs/report.md, "Per model".
 
 use crate::breakdown::{squared_deviation, without_most_active};
-use crate::error::Result;
+use crate::error::{ExplainError, Result};
 use crate::evaluate::{evaluate_collect, mean_std};
 use crate::model::{Model, ProtoNet, Similarities};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The most episodes one fidelity computation may run (the server's documented limit).
 pub const MAX_EPISODES: usize = 200;
 /// A randomised model "differs" when P moves by at least this much total variation on average.
 pub const RANDOMIZATION_MIN_TV: f64 = 0.1;
+/// How many visited states are scored between two looks at the cancellation flag: the
+/// per-state curves are most of the cost (5 curves × N + 1 masked actions per state), and one
+/// look per 64 states keeps it off the profile while a cancel takes effect within milliseconds.
+const CANCEL_CHECK_STATES: usize = 64;
 
 /// Mean ± std.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -123,9 +128,30 @@ fn accumulate_curve(
 
 /// Computes the fidelity report of a prototype `model` over `episodes` deterministic episodes.
 pub fn fidelity(model: &Model, episodes: usize, seed: u64) -> Result<FidelityReport> {
+    fidelity_cancellable(model, episodes, seed, &AtomicBool::new(false))
+}
+
+/// [`fidelity`], stopping early with an error once `cancel` is set (looked at after the
+/// episodes ran and every [`CANCEL_CHECK_STATES`] states of the scoring; the server sets it when
+/// every request waiting on the computation has gone). The report is the same as [`fidelity`]'s.
+pub fn fidelity_cancellable(
+    model: &Model,
+    episodes: usize,
+    seed: u64,
+    cancel: &AtomicBool,
+) -> Result<FidelityReport> {
+    let cancelled = || {
+        if cancel.load(Ordering::Relaxed) {
+            Err(ExplainError::invalid("the fidelity computation was cancelled"))
+        } else {
+            Ok(())
+        }
+    };
     let net = model.require_proto("fidelity")?;
     crate::evaluate::check_episodes(episodes, MAX_EPISODES)?;
+    cancelled()?;
     let (eval, states) = evaluate_collect(model, &model.info.env_id, episodes, seed)?;
+    cancelled()?;
     let od = model.obs_dim();
     let n = net.n;
     let n_states = states.len() / od;
@@ -140,7 +166,10 @@ pub fn fidelity(model: &Model, episodes: usize, seed: u64) -> Result<FidelityRep
         (vec![0f64; n + 1], vec![0f64; n + 1], vec![0f64; n + 1], vec![0f64; n + 1], vec![0f64; n + 1]);
     let (mut tv_sum, mut changed, mut rand_dev) = (0f64, 0usize, 0f64);
     let mut random_order: Vec<usize> = (0..n).collect();
-    for s in states.chunks_exact(od) {
+    for (i, s) in states.chunks_exact(od).enumerate() {
+        if i % CANCEL_CHECK_STATES == 0 {
+            cancelled()?;
+        }
         let z = net.latent(s);
         let sims = net.similarities(&z);
         let out = net.output(&sims, None);

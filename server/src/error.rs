@@ -5,7 +5,8 @@ use axum::response::{IntoResponse, Response};
 use axum::Json;
 use inspector_explain::ExplainError;
 
-#[derive(Debug, thiserror::Error)]
+/// Clone: one result of a shared heavy job ([`crate::heavy`]) goes to every request waiting on it.
+#[derive(Clone, Debug, thiserror::Error)]
 pub enum ApiError {
     #[error("{0}")]
     BadRequest(String),
@@ -48,6 +49,13 @@ impl IntoResponse for ApiError {
         let mut res = (status, Json(serde_json::json!({ "error": self.to_string() }))).into_response();
         if status == StatusCode::UNAUTHORIZED {
             res.headers_mut().insert("www-authenticate", axum::http::HeaderValue::from_static("Bearer"));
+        }
+        // Every 429 (a full heavy pool, a full pruning queue) says when to come back.
+        if status == StatusCode::TOO_MANY_REQUESTS {
+            res.headers_mut().insert(
+                axum::http::header::RETRY_AFTER,
+                axum::http::HeaderValue::from(crate::heavy::RETRY_AFTER_SECS),
+            );
         }
         res
     }

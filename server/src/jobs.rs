@@ -1,7 +1,13 @@
 //! Background jobs: pruning sweeps, which take seconds. A job runs on a blocking thread, at most
-//! `MAX_RUNNING` at a time; its progress and result are kept in memory, and results are cached
-//! per (model, model version, parameters): asking again returns the same job.
+//! `MAX_RUNNING` at a time and only with a worker of the heavy pool ([`crate::heavy`]), so the
+//! sweeps and the heavy requests together never run more than `--heavy-workers` computations;
+//! its progress and result are kept in memory, and results are cached per (model, model
+//! version, parameters): asking again returns the same job. `DELETE /api/jobs/{id}` cancels a
+//! job ([`Jobs::cancel`]): at once when it is queued, at its next k when it runs. Results of
+//! model versions no longer served are dropped ([`Jobs::purge`]).
 
+use crate::heavy::Heavy;
+use crate::registry::Registry;
 use inspector_explain::pruning::{pruning_sweep, PruningSweep};
 use inspector_explain::Model;
 use serde::Serialize;
@@ -30,8 +36,14 @@ pub struct PruningParams {
 pub enum JobState {
     Queued,
     Running,
-    Done { result: Arc<PruningSweep> },
-    Failed { error: String },
+    Done {
+        result: Arc<PruningSweep>,
+    },
+    Failed {
+        error: String,
+    },
+    /// By `DELETE /api/jobs/{id}` or at shutdown; a running sweep stops at its next k.
+    Cancelled,
 }
 
 pub struct Job {
@@ -42,6 +54,8 @@ pub struct Job {
     state: Mutex<JobState>,
     done: AtomicUsize,
     total: AtomicUsize,
+    /// Set to stop the sweep at its next k.
+    cancel: Arc<AtomicBool>,
 }
 
 /// A job as `GET /api/jobs/{id}` shows it.
@@ -79,8 +93,13 @@ impl Job {
         }
     }
 
+    /// Sets the state, unless the job was cancelled (a sweep stopping after a cancel must not
+    /// turn the job back into `failed`, or a late result into `done`).
     fn set(&self, s: JobState) {
-        *self.state.lock().expect("job lock") = s;
+        let mut state = self.state.lock().expect("job lock");
+        if !matches!(*state, JobState::Cancelled) {
+            *state = s;
+        }
     }
 
     pub fn result(&self) -> Option<Arc<PruningSweep>> {
@@ -90,12 +109,27 @@ impl Job {
         }
     }
 
-    fn finished(&self) -> bool {
-        matches!(&*self.state.lock().expect("job lock"), JobState::Done { .. } | JobState::Failed { .. })
+    pub fn finished(&self) -> bool {
+        matches!(
+            &*self.state.lock().expect("job lock"),
+            JobState::Done { .. } | JobState::Failed { .. } | JobState::Cancelled
+        )
     }
 
+    /// Failed or cancelled: asking for the same sweep again starts a new job.
     fn failed(&self) -> bool {
-        matches!(&*self.state.lock().expect("job lock"), JobState::Failed { .. })
+        matches!(&*self.state.lock().expect("job lock"), JobState::Failed { .. } | JobState::Cancelled)
+    }
+
+    /// Marks the job cancelled and tells its sweep to stop; false when it had already ended.
+    fn cancel(&self) -> bool {
+        let mut state = self.state.lock().expect("job lock");
+        if matches!(*state, JobState::Done { .. } | JobState::Failed { .. } | JobState::Cancelled) {
+            return false;
+        }
+        *state = JobState::Cancelled;
+        self.cancel.store(true, Ordering::Release);
+        true
     }
 }
 
@@ -108,8 +142,8 @@ pub struct Jobs {
     /// The latest finished sweep per (model, version), for `pruning.svg`.
     latest: Mutex<HashMap<(String, u64), Arc<PruningSweep>>>,
     running: Arc<Semaphore>,
-    /// Set at shutdown: running sweeps stop at their next k.
-    pub cancel: Arc<AtomicBool>,
+    /// Set at shutdown ([`Jobs::shutdown`]): no job starts after it.
+    shutting_down: AtomicBool,
 }
 
 /// Why a job could not be submitted.
@@ -131,8 +165,33 @@ impl Jobs {
             by_params: Mutex::default(),
             latest: Mutex::default(),
             running: Arc::new(Semaphore::new(MAX_RUNNING)),
-            cancel: Arc::default(),
+            shutting_down: AtomicBool::new(false),
         }
+    }
+
+    /// `DELETE /api/jobs/{id}`: `None` for an unknown job, else the job and whether this
+    /// cancelled it (false: it had already ended).
+    pub fn cancel(&self, id: u64) -> Option<(Arc<Job>, bool)> {
+        let job = self.get(id)?;
+        let cancelled = job.cancel();
+        Some((job, cancelled))
+    }
+
+    /// At shutdown: cancels every queued or running job (a running sweep stops at its next k).
+    pub fn shutdown(&self) {
+        self.shutting_down.store(true, Ordering::Release);
+        let jobs: Vec<Arc<Job>> = self.jobs.lock().expect("jobs lock").values().cloned().collect();
+        for j in jobs {
+            j.cancel();
+        }
+    }
+
+    /// Drops the cached results and the same-parameters lookup of model versions `registry` no
+    /// longer serves (the job records stay, up to `MAX_KEPT`, for `GET /api/jobs/{id}`).
+    pub fn purge(&self, registry: &Registry) {
+        use crate::caches::is_current;
+        self.latest.lock().expect("jobs lock").retain(|(id, v), _| is_current(registry, id, *v));
+        self.by_params.lock().expect("jobs lock").retain(|(id, v, _), _| is_current(registry, id, *v));
     }
 
     pub fn get(&self, id: u64) -> Option<Arc<Job>> {
@@ -146,11 +205,14 @@ impl Jobs {
     /// Starts (or finds) the sweep of `model` with `params`.
     pub fn submit(
         self: &Arc<Self>,
+        heavy: &Arc<Heavy>,
+        registry: &Registry,
         model_id: &str,
         version: u64,
         model: Arc<Model>,
         params: PruningParams,
     ) -> Result<Arc<Job>, SubmitError> {
+        self.purge(registry);
         let key = (model_id.to_string(), version, params.clone());
         if let Some(job) = self.by_params.lock().expect("jobs lock").get(&key).and_then(|id| self.get(*id)) {
             if !job.failed() {
@@ -174,16 +236,25 @@ impl Jobs {
             state: Mutex::new(JobState::Queued),
             done: AtomicUsize::new(0),
             total: AtomicUsize::new(params.ks.as_ref().map(|k| k.len()).unwrap_or(model.n_prototypes())),
+            cancel: Arc::default(),
         });
         jobs.insert(id, job.clone());
         drop(jobs);
         self.by_params.lock().expect("jobs lock").insert(key, id);
-        let this = self.clone();
+        let (this, heavy) = (self.clone(), heavy.clone());
         let j = job.clone();
         tokio::spawn(async move {
             let Ok(_permit) = this.running.clone().acquire_owned().await else { return };
+            let Some(_worker) = heavy.worker().await else { return };
+            if this.shutting_down.load(Ordering::Acquire) {
+                j.cancel();
+            }
+            // Cancelled while queued: never started.
+            if j.cancel.load(Ordering::Acquire) {
+                return;
+            }
             j.set(JobState::Running);
-            let (jb, cancel) = (j.clone(), this.cancel.clone());
+            let (jb, cancel) = (j.clone(), j.cancel.clone());
             let outcome = tokio::task::spawn_blocking(move || {
                 let progress = |done: usize, total: usize| {
                     jb.done.store(done, Ordering::Relaxed);

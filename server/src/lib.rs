@@ -5,8 +5,10 @@
 //! arithmetic (memory and timings: docs/server.md, "Performance").
 
 pub mod auth;
+pub mod caches;
 pub mod connections;
 pub mod error;
+pub mod heavy;
 pub mod hyper_errors;
 pub mod jobs;
 pub mod metrics;
@@ -20,9 +22,9 @@ use axum::extract::DefaultBodyLimit;
 use axum::middleware;
 use axum::routing::{get, post};
 use axum::Router;
-use std::collections::HashMap;
+pub use caches::Caches;
 use std::net::SocketAddr;
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Duration;
 
 /// Request bodies larger than this get 413.
@@ -31,7 +33,8 @@ pub const MAX_BODY_BYTES: usize = 1 << 20;
 pub const MAX_URI_BYTES: usize = 8 << 10;
 /// Requests taking longer than this get 408 (fidelity over the maximum episodes fits well inside).
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(60);
-/// The most states one `POST /api/models/{id}/explain` may hold.
+/// The default of `--max-batch-states`: the most states one `POST /api/models/{id}/explain`
+/// may hold.
 pub const MAX_BATCH: usize = 1024;
 
 /// Everything the handlers share.
@@ -46,18 +49,8 @@ pub struct AppState {
     /// [`auth::check_host`]); `None` answers any Host (in-process tests, `--allow-remote`).
     pub allowed_hosts: Option<Arc<Vec<String>>>,
     pub caches: Arc<Caches>,
-}
-
-/// (model id, model version, episodes, seed).
-pub type FidelityKey = (String, u64, usize, u64);
-/// (model id, model version, prototype index).
-pub type ImageKey = (String, u64, usize);
-
-/// Results that are costly to recompute, keyed by model id and version.
-#[derive(Default)]
-pub struct Caches {
-    pub fidelity: Mutex<HashMap<FidelityKey, Arc<inspector_explain::fidelity::FidelityReport>>>,
-    pub state_png: Mutex<HashMap<ImageKey, Arc<Vec<u8>>>>,
+    /// The bounded pool CPU-heavy work runs on ([`heavy::Heavy::run`]).
+    pub heavy: Arc<heavy::Heavy>,
 }
 
 /// Every route template, for the metrics registry and the OpenAPI test.
@@ -88,13 +81,31 @@ pub const ROUTES: &[&str] = &[
 
 impl AppState {
     pub fn new(registry: Arc<registry::Registry>, token: Option<String>) -> Self {
+        Self::with_limits(registry, token, heavy::HeavyLimits::default())
+    }
+
+    /// A state whose heavy work runs under `limits`.
+    pub fn with_limits(
+        registry: Arc<registry::Registry>,
+        token: Option<String>,
+        limits: heavy::HeavyLimits,
+    ) -> Self {
+        let metrics = metrics::Metrics::new(ROUTES);
+        let heavy = heavy::Heavy::new(limits);
+        let caches: Arc<Caches> = Arc::default();
+        metrics.add_source(heavy.clone());
+        metrics.add_source(Arc::new(caches::CacheMetrics {
+            caches: caches.clone(),
+            registry: registry.clone(),
+        }));
         Self {
             registry,
             jobs: Arc::new(jobs::Jobs::new()),
-            metrics: metrics::Metrics::new(ROUTES),
+            metrics,
             token: token.map(Arc::from),
             allowed_hosts: None,
-            caches: Arc::default(),
+            caches,
+            heavy,
         }
     }
 }
@@ -124,7 +135,7 @@ pub fn app(state: AppState) -> Router {
         .route("/api/models/{id}/pruning.svg", get(runs::pruning_svg))
         .route("/api/models/{id}/episode", get(routes::episode::episode))
         .route("/api/models/{id}/episode/frames/{t}", get(routes::episode::frame))
-        .route("/api/jobs/{id}", get(runs::job))
+        .route("/api/jobs/{id}", get(runs::job).delete(runs::job_cancel))
         .route_layer(middleware::from_fn(metrics::tag_route))
         .fallback(ops::not_found)
         .method_not_allowed_fallback(ops::method_not_allowed)
@@ -154,6 +165,8 @@ pub struct ServeOptions {
     pub allow_remote: bool,
     /// Checkpoint files larger than this are refused, not read (`--max-checkpoint-mib`).
     pub max_checkpoint_bytes: u64,
+    /// The heavy pool and batch size (`--heavy-workers`, `--heavy-queue`, `--max-batch-states`).
+    pub heavy: heavy::HeavyLimits,
 }
 
 /// Checks the options that must hold before binding: a non-loopback address needs a token.
@@ -180,12 +193,13 @@ pub async fn serve(o: ServeOptions) -> anyhow::Result<()> {
     for f in registry.failures() {
         eprintln!("warning: {} not loaded: {}", f.file, f.error);
     }
-    let mut state = AppState::new(registry.clone(), o.token.clone());
+    let mut state = AppState::with_limits(registry.clone(), o.token.clone(), o.heavy.clone());
     if o.token.is_none() && !o.allow_remote {
         state.allowed_hosts = Some(Arc::new(o.allow_hosts.clone()));
     }
-    let cancel = state.jobs.cancel.clone();
+    let jobs = state.jobs.clone();
     tokio::spawn(registry::watch(registry.clone(), o.poll));
+    tokio::spawn(caches::purge_every(state.clone(), o.poll));
     let listener = tokio::net::TcpListener::bind(o.addr)
         .await
         .map_err(|e| anyhow::anyhow!("cannot listen on {}: {e}", o.addr))?;
@@ -199,7 +213,7 @@ pub async fn serve(o: ServeOptions) -> anyhow::Result<()> {
     let grace = o.limits.shutdown_grace;
     connections::serve(listener, app(state), o.limits.clone(), async move {
         shutdown_signal().await;
-        cancel.store(true, std::sync::atomic::Ordering::Relaxed);
+        jobs.shutdown();
         eprintln!("shutting down: finishing requests in flight (at most {} s)", grace.as_secs_f64());
     })
     .await?;

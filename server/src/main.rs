@@ -55,6 +55,18 @@ struct Args {
     /// After SIGINT/SIGTERM, requests in flight get this many seconds before the server exits.
     #[arg(long, default_value_t = protosac_server::connections::DEFAULT_SHUTDOWN_GRACE.as_secs_f64())]
     shutdown_grace_secs: f64,
+    /// CPU-heavy computations (fidelity, batch explain, state.png, pruning sweeps) running at
+    /// once [default: one per core].
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=4096))]
+    heavy_workers: Option<u64>,
+    /// Heavy computations that may wait for a worker; beyond it requests get 429 with Retry-After.
+    #[arg(long, default_value_t = protosac_server::heavy::DEFAULT_QUEUE as u64,
+          value_parser = clap::value_parser!(u64).range(0..=1_000_000))]
+    heavy_queue: u64,
+    /// The most states one POST /api/models/{id}/explain may hold (more: 413).
+    #[arg(long, default_value_t = protosac_server::MAX_BATCH as u64,
+          value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+    max_batch_states: u64,
     /// How often to look for new or changed checkpoints, in milliseconds.
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(50..=3_600_000))]
     poll_ms: u64,
@@ -115,6 +127,14 @@ fn main() {
             .collect(),
         allow_remote: a.allow_remote,
         max_checkpoint_bytes: a.max_checkpoint_mib << 20,
+        heavy: protosac_server::heavy::HeavyLimits {
+            workers: a
+                .heavy_workers
+                .map(|n| n as usize)
+                .unwrap_or_else(protosac_server::heavy::default_workers),
+            queue: a.heavy_queue as usize,
+            max_batch_states: a.max_batch_states as usize,
+        },
     };
     let grace = opts.limits.shutdown_grace;
     let mut rt = tokio::runtime::Builder::new_multi_thread();

@@ -8,8 +8,14 @@ use axum::response::Response;
 use std::collections::HashMap;
 use std::fmt::Write;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
+
+/// Something else that writes metrics into `/metrics`: the heavy pool, the caches.
+pub trait Source: Send + Sync {
+    /// Appends its metrics in the Prometheus text format.
+    fn render(&self, out: &mut String);
+}
 
 /// Upper bounds of the latency buckets, in seconds.
 const BUCKETS: [f64; 13] =
@@ -32,6 +38,8 @@ pub struct Metrics {
     /// The templates split into segments, for [`Metrics::route_of`].
     templates: Vec<(&'static str, Vec<&'static str>)>,
     unmatched: RouteStats,
+    /// Rendered after the request metrics (not on the request path: a lock is fine).
+    sources: Mutex<Vec<Arc<dyn Source>>>,
 }
 
 impl Metrics {
@@ -40,7 +48,13 @@ impl Metrics {
             routes: routes.iter().map(|r| (*r, RouteStats::default())).collect(),
             templates: routes.iter().map(|r| (*r, r.split('/').collect())).collect(),
             unmatched: Default::default(),
+            sources: Mutex::default(),
         })
+    }
+
+    /// Adds `source` to what [`Metrics::render`] writes.
+    pub fn add_source(&self, source: Arc<dyn Source>) {
+        self.sources.lock().expect("metrics sources").push(source);
     }
 
     /// The route template `path` falls under (`{x}` matches one non-empty segment), whatever
@@ -115,6 +129,9 @@ impl Metrics {
             let _ = writeln!(out, "protosac_http_request_duration_seconds_sum{{route=\"{route}\"}} {sum}");
             let _ =
                 writeln!(out, "protosac_http_request_duration_seconds_count{{route=\"{route}\"}} {count}");
+        }
+        for source in self.sources.lock().expect("metrics sources").iter() {
+            source.render(&mut out);
         }
         out
     }

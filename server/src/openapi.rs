@@ -28,11 +28,24 @@ fn errors() -> Value {
     })
 }
 
+/// 429 of the heavy pool or the pruning queue (with `Retry-After`).
+fn busy() -> Value {
+    json!({ "description": "Busy: the heavy pool and its queue (or the pruning queue) are full; retry after Retry-After seconds",
+        "headers": { "Retry-After": { "schema": { "type": "integer" } } },
+        "content": { "application/json": { "schema": { "$ref": "#/components/schemas/Error" } } } })
+}
+
 fn merge(mut a: Value, b: Value) -> Value {
     if let (Some(a), Value::Object(b)) = (a.as_object_mut(), b) {
         a.extend(b);
     }
     a
+}
+
+/// `operation` with the heavy pool's 429 among its answers.
+fn with_busy(mut operation: Value) -> Value {
+    operation["responses"]["429"] = busy();
+    operation
 }
 
 fn op(summary: &str, params: Vec<Value>, ok: Value) -> Value {
@@ -55,10 +68,10 @@ fn build() -> Value {
                         "documented": { "type": "boolean", "description": "false: generic names" } } });
     let episodes_param = json!({ "name": "episodes", "in": "query", "required": false, "schema": { "type": "integer", "minimum": 1, "maximum": 200, "default": 30 } });
     let seed_param = json!({ "name": "seed", "in": "query", "required": false, "schema": { "type": "integer", "minimum": 0, "maximum": 4294967295u64, "default": 0 } });
-    let fidelity_svg_path = json!({ "get": op("The deletion and insertion curves of the fidelity report for these episodes and seed (computed or cached as for /fidelity), drawn as in the reports", vec![id_param(),
+    let fidelity_svg_path = json!({ "get": with_busy(op("The deletion and insertion curves of the fidelity report for these episodes and seed (computed or cached as for /fidelity), drawn as in the reports", vec![id_param(),
                 episodes_param.clone(),
                 seed_param.clone()],
-                svg.clone()) });
+                svg.clone())) });
     let assets_path = json!({ "get": { "summary": "The dashboard's stylesheet and ES modules (compiled into the binary; open like /)",
                 "parameters": [ { "name": "file", "in": "path", "required": true, "schema": { "type": "string", "enum": crate::routes::assets::names() } },
                     { "name": "If-None-Match", "in": "header", "required": false, "schema": { "type": "string" } } ],
@@ -69,7 +82,7 @@ fn build() -> Value {
         "info": {
             "title": "ProtoSAC Inspector explanation server",
             "version": env!("CARGO_PKG_VERSION"),
-            "description": "Explanations of ProtoSAC (prototype-based SAC) and SAC checkpoints: per-state breakdowns, prototype gallery, fidelity and pruning. Errors are {\"error\": \"...\"} with a 4xx status. With --token (always on a non-loopback address) /api and /explain need `Authorization: Bearer <token>`. Limits: URI 8 KiB, body 1 MiB, 1024 states per batch, fidelity ≤ 200 episodes, pruning ≤ 100 episodes per k."
+            "description": "Explanations of ProtoSAC (prototype-based SAC) and SAC checkpoints: per-state breakdowns, prototype gallery, fidelity and pruning. Errors are {\"error\": \"...\"} with a 4xx status. With --token (always on a non-loopback address) /api and /explain need `Authorization: Bearer <token>`. Limits: URI 8 KiB, body 1 MiB, 1024 states per batch (--max-batch-states) and 8 MiB per batch answer, fidelity ≤ 200 episodes, pruning ≤ 100 episodes per k. Heavy work (fidelity, batch explain, state.png, pruning) runs on a bounded pool: beyond its workers and queue, 429 with Retry-After."
         },
         "components": {
             "securitySchemes": { "bearer": { "type": "http", "scheme": "bearer" } },
@@ -93,7 +106,7 @@ fn build() -> Value {
                         "action_without_most_active": {"type": ["array", "null"], "items": {"type": "number"}}, "deviation": {"type": ["number", "null"]},
                         "n_prototypes": {"type": "integer"}, "prototypes": { "type": "array", "items": { "$ref": "#/components/schemas/PrototypeTerm" } } } },
                 "Job": { "type": "object", "required": ["id", "status", "progress"], "properties": { "id": {"type": "integer"}, "kind": {"type": "string"}, "model": {"type": "string"},
-                    "status": {"type": "string", "enum": ["queued", "running", "done", "failed"]}, "progress": {"type": "object", "properties": {"done": {"type": "integer"}, "total": {"type": "integer"}}},
+                    "status": {"type": "string", "enum": ["queued", "running", "done", "failed", "cancelled"]}, "progress": {"type": "object", "properties": {"done": {"type": "integer"}, "total": {"type": "integer"}}},
                     "result": {"type": "object", "description": "The sweep: points [{removed, kept, mean, std}], removal_order, smallest_kept_95"}, "error": {"type": "string"} } }
             }
         },
@@ -112,7 +125,7 @@ fn build() -> Value {
             "/api/models/{id}": { "get": op("A model's summary and its whole checkpoint config", vec![id_param()], json_ok("Model", json!({"type": "object"}))) },
             "/api/models/{id}/prototypes": { "get": op("Prototypes by importance descending (τ, or ‖W·i‖₂ for a linear head): importance, tau, mu, sigma, action mode or prediction_weight, source state and step, drift, image URL, gaussian URL (null without sampled per-prototype Gaussians)", vec![id_param(),
                 json!({ "name": "top", "in": "query", "required": false, "description": "At most K prototypes (more than N: all)", "schema": { "type": "integer", "minimum": 1, "maximum": 1048576 } })], json_ok("Prototypes", json!({"type": "array", "items": {"type": "object"}}))) },
-            "/api/models/{id}/prototypes/{i}/state.png": { "get": op("The prototype's source state, rendered", vec![id_param(), index_param()], json!({ "description": "PNG", "content": { "image/png": { "schema": { "type": "string", "format": "binary" } } } })) },
+            "/api/models/{id}/prototypes/{i}/state.png": { "get": with_busy(op("The prototype's source state, rendered", vec![id_param(), index_param()], json!({ "description": "PNG", "content": { "image/png": { "schema": { "type": "string", "format": "binary" } } } }))) },
             "/api/models/{id}/prototypes/{i}/gaussian.svg": { "get": op("The prototype's action Gaussian N(mu_i, sigma_i) (paper Figures 3, 4, 8); 404 for models that do not sample from per-prototype Gaussians (Shared-PW-Net, gSDE ProtoSAC)", vec![id_param(), index_param()], svg.clone()) },
             "/api/models/{id}/tau.svg": { "get": op("Every prototype's importance, sorted: τ, or ‖W·i‖₂ for a Shared-PW-Net", vec![id_param()], svg.clone()) },
             "/api/models/{id}/explain": { "post": {
@@ -121,12 +134,12 @@ fn build() -> Value {
                 "requestBody": { "required": true, "content": { "application/json": { "schema": { "type": "object", "required": ["states"], "additionalProperties": false,
                     "properties": { "states": { "type": "array", "minItems": 1, "maxItems": 1024, "items": number_list }, "top": { "type": "integer", "minimum": 1, "maximum": 1048576 } } } } } },
                 "responses": merge(json!({ "200": json_ok("One breakdown per state", json!({ "type": "array", "items": { "$ref": "#/components/schemas/Explanation" } })),
-                    "413": error_response("Body over 1 MiB"), "415": error_response("Not application/json"), "422": error_response("JSON of the wrong shape") }), errors())
+                    "413": error_response("Body over 1 MiB, more states than --max-batch-states, or an answer over 8 MiB"), "415": error_response("Not application/json"), "422": error_response("JSON of the wrong shape"), "429": busy() }), errors())
             } },
-            "/api/models/{id}/fidelity": { "get": op("Fidelity (paper Table 3) with deletion/insertion curves, top-k vs bottom-k gap and the randomisation check", vec![id_param(),
+            "/api/models/{id}/fidelity": { "get": with_busy(op("Fidelity (paper Table 3) with deletion/insertion curves, top-k vs bottom-k gap and the randomisation check", vec![id_param(),
                 episodes_param.clone(),
                 seed_param.clone()],
-                json_ok("Fidelity report", json!({"type": "object"}))) },
+                json_ok("Fidelity report", json!({"type": "object"})))) },
             "/api/models/{id}/pruning": { "get": op("The latest finished sweep of the model's current version: points [{removed, kept, mean, std}], removal_order, smallest_kept_95", vec![id_param()], json_ok("Sweep", json!({"type": "object"}))), "post": {
                 "summary": "Start a pruning sweep (paper Figure 5): remove the k least important prototypes (smallest τ, or ‖W·i‖₂ for a Shared-PW-Net), evaluate E episodes each",
                 "parameters": [id_param()],
@@ -134,11 +147,13 @@ fn build() -> Value {
                     "properties": { "episodes": { "type": "integer", "minimum": 1, "maximum": 100, "default": 30 }, "seed": { "type": "integer", "minimum": 0, "maximum": 4294967295u64 },
                         "ks": { "type": ["array", "null"], "items": { "type": "integer", "minimum": 0 }, "minItems": 1, "description": "ks to sweep (null or absent: 0 … N−1)" } } } } } },
                 "responses": merge(json!({ "202": json_ok("The job (done at once when the same sweep is cached)", json!({ "$ref": "#/components/schemas/Job" })),
-                    "413": error_response("Body over 1 MiB"), "415": error_response("Not application/json"), "422": error_response("JSON of the wrong shape"), "429": error_response("Too many sweeps queued") }), errors())
+                    "413": error_response("Body over 1 MiB"), "415": error_response("Not application/json"), "422": error_response("JSON of the wrong shape"), "429": busy() }), errors())
             } },
             "/api/models/{id}/pruning.svg": { "get": op("The latest finished sweep of the model's current version", vec![id_param()], svg) },
             "/api/jobs/{id}": { "get": op("A job's progress and result", vec![json!({ "name": "id", "in": "path", "required": true, "schema": { "type": "integer", "minimum": 0 } })],
-                json_ok("Job", json!({ "$ref": "#/components/schemas/Job" }))) }
+                json_ok("Job", json!({ "$ref": "#/components/schemas/Job" }))),
+                "delete": { "summary": "Cancel a queued or running job (a running sweep stops at its next k)", "parameters": [json!({ "name": "id", "in": "path", "required": true, "schema": { "type": "integer", "minimum": 0 } })],
+                    "responses": merge(json!({ "202": json_ok("The job, now cancelled", json!({ "$ref": "#/components/schemas/Job" })), "204": { "description": "The job had already ended (done, failed or cancelled); nothing changed" } }), errors()) } }
         },
         "security": [ {}, { "bearer": [] } ]
     });

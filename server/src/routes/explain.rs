@@ -1,16 +1,25 @@
-//! Per-state explanations: `GET /explain?state=…` and the batch `POST /api/models/{id}/explain`.
+//! Per-state explanations: `GET /explain?state=…` (on the async worker: microseconds) and the
+//! batch `POST /api/models/{id}/explain` (on the heavy pool, at most `--max-batch-states`
+//! states and [`MAX_BATCH_RESPONSE_BYTES`] of answer).
 
 use super::model;
 use crate::error::{ApiError, ApiResult};
 use crate::params::{check_range, NoParams, Query, StateParam};
-use crate::{AppState, MAX_BATCH};
+use crate::AppState;
+use axum::body::Bytes;
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path, State};
-use axum::http::header;
+use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use inspector_explain::{explain, Explanation};
+use inspector_explain::explain;
 use serde::Deserialize;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+/// The most bytes one batch answer may have (413 beyond it): 1024 states of a 30-prototype
+/// Pendulum model are ~6.4 MB. Written state by state, so an answer over it stops there.
+pub const MAX_BATCH_RESPONSE_BYTES: usize = 8 << 20;
 
 /// Picks the model named by `model=`, or the only one loaded.
 fn pick(state: &AppState, id: Option<&str>) -> ApiResult<std::sync::Arc<crate::registry::Loaded>> {
@@ -78,27 +87,64 @@ pub async fn explain_batch(
     Path(id): Path<String>,
     _: Query<NoParams>,
     body: Result<Json<BatchRequest>, JsonRejection>,
-) -> ApiResult<Json<Vec<Explanation>>> {
+) -> ApiResult<Response> {
     let l = model(&state, &id)?;
     let Json(req) = body?;
     if req.states.is_empty() {
         return Err(ApiError::bad("`states` is empty"));
     }
-    if req.states.len() > MAX_BATCH {
-        return Err(ApiError::bad(format!(
-            "`states` has {} entries; the limit is {MAX_BATCH} per request",
-            req.states.len()
-        )));
+    let max = state.heavy.limits.max_batch_states;
+    if req.states.len() > max {
+        return Err(ApiError::Status(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            format!(
+                "`states` has {} entries; the limit is {max} per request (--max-batch-states): split the batch",
+                req.states.len()
+            ),
+        ));
     }
     let top = top_of(req.top, l.model.n_prototypes())?;
-    let mut out = Vec::with_capacity(req.states.len());
-    for (k, s) in req.states.iter().enumerate() {
+    let body: Arc<Bytes> = state
+        .heavy
+        .run("batch_explain", None, move |cancel| batch_json(&l, &req.states, top, cancel))
+        .await?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], (*body).clone()).into_response())
+}
+
+/// The JSON list of the breakdowns of `states`, written state by state: refused once it
+/// passes [`MAX_BATCH_RESPONSE_BYTES`], stopped when `cancel` is set.
+fn batch_json(
+    l: &crate::registry::Loaded,
+    states: &[Vec<f64>],
+    top: Option<usize>,
+    cancel: &AtomicBool,
+) -> ApiResult<Bytes> {
+    let mut out = Vec::with_capacity(8 << 10);
+    out.push(b'[');
+    for (k, s) in states.iter().enumerate() {
+        if cancel.load(Ordering::Relaxed) {
+            return Err(ApiError::Internal("cancelled".into()));
+        }
         let s32: Vec<f32> = s.iter().map(|&v| v as f32).collect();
         let e = explain(&l.model, &l.id, &s32, top).map_err(|e| {
             let status = ApiError::from(e);
             ApiError::Status(status.status(), format!("states[{k}]: {status}"))
         })?;
-        out.push(e);
+        if k > 0 {
+            out.push(b',');
+        }
+        serde_json::to_writer(&mut out, &e).map_err(|e| ApiError::Internal(e.to_string()))?;
+        if out.len() > MAX_BATCH_RESPONSE_BYTES {
+            return Err(ApiError::Status(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                format!(
+                    "the answer would be over {} MiB (passed at states[{k}] of {}): send fewer states, or                      `top` to list fewer prototypes per state",
+                    MAX_BATCH_RESPONSE_BYTES >> 20,
+                    states.len()
+                ),
+            ));
+        }
     }
-    Ok(Json(out))
+    out.push(b']');
+    Ok(Bytes::from(out))
 }

@@ -153,22 +153,24 @@ pub async fn state_png(
 ) -> ApiResult<Response> {
     let l = proto_model(&state, &id)?;
     let i = prototype_index(&l, &i)?;
-    let key = (l.id.clone(), l.version, i);
-    let cached = state.caches.state_png.lock().expect("cache lock").get(&key).cloned();
-    let png = match cached {
+    let png = match state.caches.state_png.get(&l.id, l.version, &i) {
         Some(p) => p,
         None => {
+            // Rendering (a frame of a physics scene, or an image observation) runs on the
+            // heavy pool, shared by identical requests in flight.
+            let key = format!("state.png|{}|{}|{i}", l.id, l.version);
             let model = l.model.clone();
-            let png = tokio::task::spawn_blocking(move || gallery::state_png(&model, i))
-                .await
-                .map_err(|e| ApiError::Internal(e.to_string()))??
-                .ok_or_else(|| {
-                    ApiError::NotFound(format!(
-                        "prototype {i} of `{id}` has no source state in its checkpoint"
-                    ))
-                })?;
-            let png = Arc::new(png);
-            state.caches.state_png.lock().expect("cache lock").insert(key, png.clone());
+            let png: Arc<Vec<u8>> = state
+                .heavy
+                .run("state_png", Some(key), move |_cancel| {
+                    gallery::state_png(&model, i)?.ok_or_else(|| {
+                        ApiError::NotFound(format!(
+                            "prototype {i} of `{id}` has no source state in its checkpoint"
+                        ))
+                    })
+                })
+                .await?;
+            state.caches.state_png.insert(&state.registry, &l.id, l.version, i, png.clone());
             png
         }
     };

@@ -1,4 +1,5 @@
-//! Metrics that run episodes: fidelity (synchronous, cached) and pruning sweeps (jobs).
+//! Metrics that run episodes: fidelity (on the heavy pool, shared by identical requests in
+//! flight, cancelled when they all go, cached) and pruning sweeps (jobs, cancellable).
 
 use super::{proto_model, svg};
 use crate::error::{ApiError, ApiResult};
@@ -12,7 +13,7 @@ use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use inspector_explain::fidelity::{
-    fidelity as compute_fidelity, FidelityReport, MAX_EPISODES as MAX_FIDELITY_EPISODES,
+    fidelity_cancellable as compute_fidelity, FidelityReport, MAX_EPISODES as MAX_FIDELITY_EPISODES,
 };
 use inspector_explain::plots;
 use inspector_explain::pruning::{PruningSweep, MAX_EPISODES as MAX_PRUNING_EPISODES};
@@ -37,16 +38,17 @@ pub async fn fidelity(
         check_range(q.episodes.unwrap_or(30), "episodes", 1, MAX_FIDELITY_EPISODES as u64)? as usize;
     let seed = check_range(q.seed.unwrap_or(0), "seed", 0, u32::MAX as u64)?;
     let l = proto_model(&state, &id)?;
-    let key = (l.id.clone(), l.version, episodes, seed);
-    if let Some(r) = state.caches.fidelity.lock().expect("cache lock").get(&key) {
-        return Ok(Json(r.clone()));
+    if let Some(r) = state.caches.fidelity.get(&l.id, l.version, &(episodes, seed)) {
+        return Ok(Json(r));
     }
+    // The key names everything the report depends on: identical requests share one job.
+    let key = format!("fidelity|{}|{}|{episodes}|{seed}", l.id, l.version);
     let model = l.model.clone();
-    let report = tokio::task::spawn_blocking(move || compute_fidelity(&model, episodes, seed))
-        .await
-        .map_err(|e| ApiError::Internal(e.to_string()))??;
-    let report = Arc::new(report);
-    state.caches.fidelity.lock().expect("cache lock").insert(key, report.clone());
+    let report: Arc<FidelityReport> = state
+        .heavy
+        .run("fidelity", Some(key), move |cancel| Ok(compute_fidelity(&model, episodes, seed, cancel)?))
+        .await?;
+    state.caches.fidelity.insert(&state.registry, &l.id, l.version, (episodes, seed), report.clone());
     Ok(Json(report))
 }
 
@@ -115,7 +117,7 @@ pub async fn pruning_submit(
         }
     };
     let params = PruningParams { episodes, seed, ks };
-    match state.jobs.submit(&l.id, l.version, l.model.clone(), params) {
+    match state.jobs.submit(&state.heavy, &state.registry, &l.id, l.version, l.model.clone(), params) {
         Ok(job) => {
             let url = format!("/api/jobs/{}", job.id);
             Ok((StatusCode::ACCEPTED, [(header::LOCATION, url)], Json(job.view())).into_response())
@@ -135,6 +137,23 @@ pub async fn job(
     let n = parse_int(&id, "job id", 0, u64::MAX)?;
     let job = state.jobs.get(n).ok_or_else(|| ApiError::NotFound(format!("no job {n}")))?;
     Ok(Json(job.view()))
+}
+
+/// `DELETE /api/jobs/{id}`: cancels a queued or running job → 202 and the job (status
+/// `cancelled`; a running sweep stops at its next k); 204 when it had already ended (done,
+/// failed or cancelled: nothing changes); 404 for an unknown job.
+pub async fn job_cancel(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    _: Query<NoParams>,
+) -> ApiResult<Response> {
+    let n = parse_int(&id, "job id", 0, u64::MAX)?;
+    let (job, cancelled) = state.jobs.cancel(n).ok_or_else(|| ApiError::NotFound(format!("no job {n}")))?;
+    if cancelled {
+        Ok((StatusCode::ACCEPTED, Json(job.view())).into_response())
+    } else {
+        Ok(StatusCode::NO_CONTENT.into_response())
+    }
 }
 
 /// The latest finished sweep of the model's current version, or 404.

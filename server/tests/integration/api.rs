@@ -368,7 +368,7 @@ async fn malformed_input_gets_a_4xx_with_a_message() {
                 "application/json",
                 format!("{{\"states\": [{}]}}", vec!["[1,0,0]"; 1025].join(",")).into_bytes(),
             )),
-            400,
+            413,
             "limit is 1024",
         ),
         (
@@ -430,6 +430,7 @@ async fn token_guards_api_and_explain_only() {
         allow_hosts: Vec::new(),
         allow_remote: false,
         max_checkpoint_bytes: 1 << 20,
+        heavy: Default::default(),
     };
     let err = protosac_server::check_options(&o).unwrap_err().to_string();
     assert!(err.contains("needs --token"), "{err}");

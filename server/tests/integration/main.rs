@@ -11,6 +11,7 @@ mod bad_checkpoints;
 mod dashboard;
 mod episode;
 mod hardening;
+mod heavy_work;
 mod schema;
 mod sweeps;
 mod watcher;
