@@ -43,6 +43,8 @@ enum Command {
     /// Run a grid of envs × algos × variants × seeds here, on Slurm or on Ray (resumable).
     // Boxed: its options are many times the other variants' size (clippy::large_enum_variant).
     Sweep(Box<cli::sweep::SweepArgs>),
+    /// Write deterministic episodes as an annotated GIF or MP4: frame, most active prototype, weights.
+    Video(cli::video::VideoArgs),
 }
 
 /// The command line as parsed: the derived tree, with negative numbers accepted everywhere.
@@ -69,6 +71,7 @@ fn main() {
         Command::Report(a) => cli::report::run(a),
         Command::Reproduce(a) => cli::reproduce::run(a),
         Command::Sweep(a) => cli::sweep::run(*a),
+        Command::Video(a) => cli::video::run(a),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

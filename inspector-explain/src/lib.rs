@@ -15,7 +15,8 @@
 //! - [`onnx`]: the deterministic policy and its explanation as an ONNX graph;
 //! - [`gallery`]: prototype listings with source states, drift and images; [`plots`]: SVGs;
 //! - [`report`]: batch fidelity reports (`protosac report`, `protosac reproduce`);
-//! - [`sweep`]: `sweep.json`, the schema of a `protosac sweep` directory.
+//! - [`sweep`]: `sweep.json`, the schema of a `protosac sweep` directory;
+//! - [`video`]: videos of explained episodes (`protosac video`, the `--hub` replay GIF).
 
 pub mod breakdown;
 pub mod breakdown_json;
@@ -35,6 +36,7 @@ pub mod plots;
 pub mod pruning;
 pub mod report;
 pub mod sweep;
+pub mod video;
 
 pub use breakdown::{explain, Explanation};
 pub use config::{Algo, CheckpointConfig};

@@ -13,3 +13,4 @@ pub mod rollout;
 pub mod serve;
 pub mod sweep;
 pub mod train;
+pub mod video;

@@ -21,3 +21,4 @@ mod report;
 mod resume;
 mod server_live;
 mod sweep;
+mod video;
