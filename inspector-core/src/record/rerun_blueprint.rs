@@ -6,9 +6,10 @@
 
 use super::rerun_sink::entity;
 use super::RecordError;
+use rerun::blueprint::components::PanelState;
 use rerun::blueprint::{
-    BarChartView, Blueprint, BlueprintActivation, ContainerLike, Grid, Horizontal, Spatial2DView, Tabs,
-    TextDocumentView, TextLogView, TimePanel, TimeSeriesView, Vertical,
+    BarChartView, Blueprint, BlueprintActivation, ContainerLike, Grid, Horizontal, SelectionPanel,
+    Spatial2DView, Tabs, TextDocumentView, TextLogView, TimePanel, TimeSeriesView, Vertical,
 };
 use rerun::RecordingStream;
 use std::collections::BTreeSet;
@@ -92,9 +93,10 @@ pub fn blueprint(layout: &Layout) -> Blueprint {
         if !layout.images.is_empty() {
             let images = layout.images.iter().map(|&i| {
                 let path = entity::prototype_state(i);
-                ContainerLike::from(Spatial2DView::new(format!("prototype {i}")).with_origin(path))
+                // Short titles: a grid cell's title bar has room for a few characters.
+                ContainerLike::from(Spatial2DView::new(format!("p{i}")).with_origin(path))
             });
-            let name = format!("Top {} prototypes by τ: source states", layout.images.len());
+            let name = format!("Top {} prototypes by τ: source states (p = index)", layout.images.len());
             rows.push(
                 Grid::new(images.collect::<Vec<_>>())
                     .with_name(name)
@@ -114,10 +116,12 @@ pub fn blueprint(layout: &Layout) -> Blueprint {
     let root = Horizontal::new([training_curves(layout.prototypes), side])
         .with_column_shares(vec![CURVES_SHARE, SIDE_SHARE]);
     // Only the views above: the viewer adds no heuristic views for the other entities (they
-    // stay in the streams panel, a drag away).
+    // stay in the streams panel, a drag away). The selection panel starts collapsed, leaving
+    // its width to the views (the top bar's panel toggle opens it).
     Blueprint::new(root)
         .with_auto_layout(false)
         .with_auto_views(false)
+        .with_selection_panel(SelectionPanel::new().with_state(PanelState::Collapsed))
         .with_time_panel(TimePanel::new().with_timeline("step"))
 }
 
