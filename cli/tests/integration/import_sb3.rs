@@ -18,12 +18,12 @@ const FIXTURE_STEPS: &str = "2000";
 /// Agreement asked for between our actions (and gSDE stds) and SB3's.
 const TOL: f32 = 1e-5;
 
-/// Runs scripts/sb3_import_fixture.py into a directory kept for the test process.
-fn make_fixture(only: &str) -> PathBuf {
-    let dir = tempfile::Builder::new().prefix("sb3-import-").tempdir().unwrap().keep();
+/// Runs scripts/sb3_import_fixture.py into a new temporary directory.
+fn make_fixture(only: &str) -> tempfile::TempDir {
+    let dir = tempfile::Builder::new().prefix("sb3-import-").tempdir().unwrap();
     let out = venv_command("python")
         .arg(script("sb3_import_fixture.py"))
-        .args(["--out", dir.to_str().unwrap(), "--steps", FIXTURE_STEPS, "--only", only])
+        .args(["--out", dir.path().to_str().unwrap(), "--steps", FIXTURE_STEPS, "--only", only])
         .output()
         .expect("run the SB3 fixture");
     assert!(
@@ -35,10 +35,11 @@ fn make_fixture(only: &str) -> PathBuf {
     dir
 }
 
-/// The trained zips and their predictions, made once per test process.
+/// The trained zips and their predictions, made once per test process (kept: a static is
+/// never dropped; a few hundred KB).
 fn fixture() -> &'static Path {
     static DIR: OnceLock<PathBuf> = OnceLock::new();
-    DIR.get_or_init(|| make_fixture("trained"))
+    DIR.get_or_init(|| make_fixture("trained").keep())
 }
 
 fn import(zip: &Path, env: &str, out: &Path) -> String {
@@ -164,7 +165,8 @@ fn what_the_import_cannot_hold_is_refused_in_one_line() {
         e
     };
     // Untrained zips: this test need not wait for the other's training.
-    let fx = make_fixture("untrained");
+    let untrained = make_fixture("untrained");
+    let fx = untrained.path();
     for (zip, env, says) in [
         ("ppo.zip", "Pendulum-v1", "a PPO model"),
         ("td3.zip", "Pendulum-v1", "a TD3 model"),
