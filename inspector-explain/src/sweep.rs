@@ -146,6 +146,14 @@ impl Sweep {
                 sweep.version
             )));
         }
+        // A hand-edited file: every cell must still say what it runs.
+        if let Some(cell) = sweep.cells.iter().find(|c| c.command.is_empty()) {
+            return Err(ExplainError::invalid(format!(
+                "{}: cell `{}` has an empty command",
+                path.display(),
+                cell.name
+            )));
+        }
         Ok(sweep)
     }
 
@@ -227,6 +235,12 @@ mod tests {
         std::fs::write(dir.join(SWEEP_FILE), other.to_string()).unwrap();
         let err = Sweep::read(&dir).unwrap_err().to_string();
         assert!(err.contains("version 2"), "{err}");
+        // A hand-edited cell without a command is refused, not run.
+        let mut empty = serde_json::to_value(&sweep).unwrap();
+        empty["cells"][0]["command"] = serde_json::json!([]);
+        std::fs::write(dir.join(SWEEP_FILE), empty.to_string()).unwrap();
+        let err = Sweep::read(&dir).unwrap_err().to_string();
+        assert!(err.contains("Pendulum-v1-sac-default-seed0") && err.contains("empty command"), "{err}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

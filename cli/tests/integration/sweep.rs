@@ -96,7 +96,7 @@ fn local_sweep_runs_the_grid_and_again_does_nothing() {
 }
 
 #[test]
-fn slurm_sweep_runs_job_arrays_and_a_requeued_task_resumes() {
+fn slurm_sweep_runs_job_arrays_and_requeued_tasks_resume() {
     let slurm = clusters::slurm();
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("sweep");
@@ -115,6 +115,13 @@ fn slurm_sweep_runs_job_arrays_and_a_requeued_task_resumes() {
         assert!(matches!(c["status"].as_str(), Some("queued" | "running")), "{c:#}");
         assert!(c["job_id"].as_str().unwrap().contains('_'), "an array task id: {c:#}");
     }
+    // The cell the time-limit signal goes to below is held back until then, so that it is
+    // still training when the signal comes (2 CPUs: two cells run at a time).
+    let usr1_name = "Pendulum-v1-sac-default-seed1";
+    let usr1_job =
+        cells.iter().find(|c| c["name"] == usr1_name).unwrap()["job_id"].as_str().unwrap().to_string();
+    let hold = slurm.command("scontrol").args(["hold", &usr1_job]).output().unwrap();
+    assert!(hold.status.success(), "{}", String::from_utf8_lossy(&hold.stderr));
     // This cluster keeps no accounting: the backend must not need sacct.
     let sacct = slurm.command("sacct").output().unwrap();
     assert!(!sacct.status.success(), "the test cluster was meant to run without accounting");
@@ -141,6 +148,35 @@ fn slurm_sweep_runs_job_arrays_and_a_requeued_task_resumes() {
         slurm.command("scontrol").args(["update", &format!("JobId={job}"), "StartTime=now"]).output();
     assert!(release.unwrap().status.success());
 
+    // The time limit near: `--signal=B:USR1@LEAD` signals the batch shell alone, which is what
+    // `scancel --batch --signal=USR1` does. The script passes it to train, which checkpoints
+    // and exits 75, and the task requeues itself.
+    let unhold = slurm.command("scontrol").args(["release", &usr1_job]).output().unwrap();
+    assert!(unhold.status.success(), "{}", String::from_utf8_lossy(&unhold.stderr));
+    let usr1_dir = dir.join("runs").join(usr1_name);
+    let usr1_episodes =
+        || std::fs::read_to_string(usr1_dir.join("monitor.csv")).map(|t| t.lines().count() - 1).unwrap_or(0);
+    wait_until("two episodes of the held cell", SWEEP_DEADLINE, || usr1_episodes() >= 2);
+    assert!(!usr1_dir.join("finished.json").exists(), "the held cell finished before the signal");
+    // slurmctld may answer "Job can not be altered now, try again later" for a while.
+    let mut signalled = String::new();
+    wait_until("slurmctld taking the USR1", SWEEP_DEADLINE, || {
+        let out = slurm.command("scancel").args(["--batch", "--signal=USR1", &usr1_job]).output().unwrap();
+        signalled = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(out.status.success() || signalled.contains("try again later"), "{signalled}");
+        out.status.success()
+    });
+    wait_until("the signalled task checkpointed and requeued itself", SWEEP_DEADLINE, || {
+        let log = std::fs::read_to_string(usr1_dir.join("stderr.log")).unwrap_or_default();
+        let out =
+            slurm.command("squeue").args(["-h", "-r", "-o", "%T|%r", "-j", &usr1_job]).output().unwrap();
+        log.contains("checkpointed before the time limit: requeueing")
+            && String::from_utf8_lossy(&out.stdout).trim() == "PENDING|BeginTime"
+    });
+    let release_usr1 =
+        slurm.command("scontrol").args(["update", &format!("JobId={usr1_job}"), "StartTime=now"]).output();
+    assert!(release_usr1.unwrap().status.success());
+
     // The same command waits for everything.
     let text = must_succeed(run(&args, &env), "waiting for the Slurm sweep");
     assert!(text.contains("all 6 cells done"), "{text}");
@@ -153,6 +189,17 @@ fn slurm_sweep_runs_job_arrays_and_a_requeued_task_resumes() {
     assert!(stderr.contains("restart 1") && stderr.contains("== resuming from"), "{stderr}");
     // One run, continued: monitor.csv has one header and the episodes of 1500 steps.
     let monitor = std::fs::read_to_string(run_dir.join("monitor.csv")).unwrap();
+    assert_eq!(monitor.lines().filter(|l| l.starts_with("r,")).count(), 1, "{monitor}");
+    assert_eq!(monitor.lines().count() - 1, 1500 / 200, "{monitor}");
+    // The USR1 cell: interrupted once by its own script, resumed, one run of 1500 steps.
+    let usr1_stdout = std::fs::read_to_string(usr1_dir.join("stdout.log")).unwrap();
+    let usr1_stderr = std::fs::read_to_string(usr1_dir.join("stderr.log")).unwrap();
+    assert!(
+        usr1_stdout.contains("interrupted at step") && usr1_stdout.contains("(exit 75)"),
+        "{usr1_stdout}"
+    );
+    assert!(usr1_stderr.contains("== resuming from"), "{usr1_stderr}");
+    let monitor = std::fs::read_to_string(usr1_dir.join("monitor.csv")).unwrap();
     assert_eq!(monitor.lines().filter(|l| l.starts_with("r,")).count(), 1, "{monitor}");
     assert_eq!(monitor.lines().count() - 1, 1500 / 200, "{monitor}");
     let status = Command::new(env!("CARGO_BIN_EXE_protosac"))

@@ -232,7 +232,9 @@ pub fn run(a: SweepArgs) -> Result<()> {
                 "submitted; `protosac sweep status {}` shows the cells, the same command again waits for them",
                 root.display()
             );
-            return Ok(());
+            // A cell that failed already (at submission, or earlier and again) is an error
+            // now, not only when somebody waits for it.
+            return fail_if_any_failed(&sweep, &root);
         }
         if stop.load(Ordering::SeqCst) {
             view.finish();
@@ -248,12 +250,18 @@ pub fn run(a: SweepArgs) -> Result<()> {
     }
     view.finish();
     print!("{}", display::table(&sweep));
+    fail_if_any_failed(&sweep, &root)?;
+    println!("all {} cells done: {}", sweep.cells.len(), root.display());
+    Ok(())
+}
+
+/// An error that lists the failed cells with where to look, if there are any.
+fn fail_if_any_failed(sweep: &Sweep, root: &Path) -> Result<()> {
     let failed: Vec<_> = sweep.cells.iter().filter(|c| c.status == CellStatus::Failed).collect();
     if failed.is_empty() {
-        println!("all {} cells done: {}", sweep.cells.len(), root.display());
         return Ok(());
     }
-    let lines: Vec<String> = failed.iter().map(|c| state::failure_line(c, &root)).collect();
+    let lines: Vec<String> = failed.iter().map(|c| state::failure_line(c, root)).collect();
     anyhow::bail!(
         "{} of {} cells failed (the same command again resubmits them; they resume):\n{}",
         failed.len(),

@@ -17,6 +17,7 @@ use inspector_core::explain::sweep::{CellStatus, Sweep};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::time::{Duration, Instant};
 
 use super::state;
 
@@ -35,7 +36,13 @@ pub struct Slurm {
     signal_lead: u32,
     jobs: Option<usize>,
     warned: bool,
+    /// Tasks that left squeue after an interruption (exit 75), and since when: see `poll`.
+    vanished: HashMap<String, Instant>,
 }
+
+/// How long a task that exited 75 may be missing from squeue before its cell counts as
+/// ended: a task that requeues itself (or is requeued) leaves the listing for a moment.
+const REQUEUE_GRACE: Duration = Duration::from_secs(20);
 
 impl Slurm {
     pub fn new(a: &super::BackendArgs, root: &Path) -> Result<Slurm> {
@@ -63,6 +70,7 @@ impl Slurm {
             signal_lead: a.slurm_signal_lead,
             jobs: a.jobs,
             warned: false,
+            vanished: HashMap::new(),
         })
     }
 
@@ -330,6 +338,7 @@ impl super::Backend for Slurm {
             let job = c.job_id.clone().expect("active cells have job ids");
             match queue.get(&job) {
                 Some((s, reason)) => {
+                    self.vanished.remove(&job);
                     // A queued task whose SAC task failed would wait for ever (aftercorr).
                     if c.depends_on.as_ref().is_some_and(|d| failed.contains(d)) {
                         let _ = Command::new("scancel").arg(&job).status();
@@ -357,6 +366,16 @@ impl super::Backend for Slurm {
                         .ok()
                         .and_then(|t| t.trim().parse().ok())
                         .or_else(|| sacct_exit(&job));
+                    // Interrupted: the task may be between its end and its requeue (the Slurm
+                    // test once saw a self-requeued task marked failed), so it counts as ended
+                    // only when it stays away.
+                    if code == Some(75) {
+                        let since = *self.vanished.entry(job.clone()).or_insert_with(Instant::now);
+                        if since.elapsed() < REQUEUE_GRACE {
+                            continue;
+                        }
+                    }
+                    self.vanished.remove(&job);
                     state::job_ended(c, &self.root, code)?;
                 }
             }
