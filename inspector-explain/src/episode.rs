@@ -15,6 +15,7 @@ use crate::model::{Model, Net};
 use inspector_envs::bridge::{GymEnv, FORCE_PREFIX};
 use inspector_envs::{make_env, Env, RgbImage, NATIVE_ENV_IDS};
 use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The longest episode one rollout runs (the API's cap on `max_steps`; 2000 is twice the
 /// longest paper env's time limit).
@@ -149,13 +150,14 @@ pub fn check_max_steps(max_steps: Option<usize>, time_limit: usize) -> Result<us
 
 /// Rolls out one deterministic episode of `model` on its env, reset with `seed`, for at most
 /// `max_steps` steps (default: the env's time limit, capped at [`MAX_EPISODE_STEPS`]), with
-/// its frames when `frames` is set. `progress` is called with each step done.
+/// its frames when `frames` is set. With `cancel`, the rollout stops with an error once the
+/// flag is set (the server sets it when no request waits for the episode any more).
 pub fn rollout_episode(
     model: &Model,
     seed: u64,
     max_steps: Option<usize>,
     frames: bool,
-    mut progress: impl FnMut(usize),
+    cancel: Option<&AtomicBool>,
 ) -> Result<(Episode, EpisodeFrames)> {
     let env_id = model.info.env_id.clone();
     let mut handle = RolloutEnv::open(&env_id)?;
@@ -200,7 +202,9 @@ pub fn rollout_episode(
             most_active: explained.most_active,
             action_without_most_active: without,
         });
-        progress(steps.len());
+        if cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            return Err(ExplainError::invalid("the episode's rollout was cancelled"));
+        }
         if step.terminated || step.truncated {
             (terminated, truncated) = (step.terminated, step.truncated);
             break;
@@ -275,12 +279,12 @@ mod tests {
     #[test]
     fn an_episode_is_the_evaluation_episode_with_its_explanation() {
         let model = fixture("pendulum-protosac-seed0.safetensors");
-        let (ep, frames) = rollout_episode(&model, 3, None, true, |_| {}).unwrap();
+        let (ep, frames) = rollout_episode(&model, 3, None, true, None).unwrap();
         let eval = crate::evaluate::evaluate(&model, "Pendulum-v1", 1, 3).unwrap();
         assert_eq!(ep.length, eval.lengths[0]);
         assert!((ep.episode_return - eval.returns[0]).abs() < 1e-9);
         assert_eq!((ep.length, ep.truncated, ep.terminated), (200, true, false));
-        assert_eq!(ep, rollout_episode(&model, 3, None, false, |_| {}).unwrap().0);
+        assert_eq!(ep, rollout_episode(&model, 3, None, false, None).unwrap().0);
         let last = ep.steps.last().unwrap();
         assert!((last.return_so_far - ep.episode_return).abs() < 1e-12);
         let e = crate::explain(&model, "m", &ep.steps[10].state, None).unwrap();
@@ -294,17 +298,17 @@ mod tests {
         assert_eq!((img.width, img.height), (500, 500));
         assert!(frames.frame(&ep, 200).is_err());
         // A shorter budget cuts the episode.
-        let (short, _) = rollout_episode(&model, 3, Some(7), false, |_| {}).unwrap();
+        let (short, _) = rollout_episode(&model, 3, Some(7), false, None).unwrap();
         assert_eq!((short.length, short.truncated), (7, true));
         assert_eq!(short.steps[..], ep.steps[..7]);
-        assert!(rollout_episode(&model, 3, Some(0), false, |_| {}).is_err());
-        assert!(rollout_episode(&model, 3, Some(MAX_EPISODE_STEPS + 1), false, |_| {}).is_err());
+        assert!(rollout_episode(&model, 3, Some(0), false, None).is_err());
+        assert!(rollout_episode(&model, 3, Some(MAX_EPISODE_STEPS + 1), false, None).is_err());
     }
 
     #[test]
     fn a_sac_episode_has_no_prototype_fields() {
         let model = fixture("pendulum-sac-seed0.safetensors");
-        let (ep, _) = rollout_episode(&model, 0, Some(5), false, |_| {}).unwrap();
+        let (ep, _) = rollout_episode(&model, 0, Some(5), false, None).unwrap();
         assert_eq!(ep.n_prototypes, 0);
         assert!(ep.steps.iter().all(|s| s.weights.is_none() && s.most_active.is_none()));
     }

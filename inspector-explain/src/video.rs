@@ -464,7 +464,7 @@ fn write_as(
     }
     let mut rolled: Vec<(Episode, EpisodeFrames)> = Vec::with_capacity(opts.episodes);
     for k in 0..opts.episodes {
-        rolled.push(rollout_episode(model, opts.seed + k as u64, opts.max_steps, true, |_| {})?);
+        rolled.push(rollout_episode(model, opts.seed + k as u64, opts.max_steps, true, None)?);
         progress(VideoProgress::RolledOut { episode: k + 1, of: opts.episodes });
     }
     let total: usize = rolled.iter().map(|(e, _)| e.length).sum();

@@ -222,6 +222,10 @@ fn episode_paths(doc: &mut Value) {
         vec![id_param(), seed.clone(), max_steps.clone()], json_ok("The episode", json!({ "$ref": "#/components/schemas/Episode" }))) });
     doc["paths"]["/api/models/{id}/episode/frames/{t}"] = json!({ "get": op("The env frame at step t of the episode of this seed (and max_steps); 404 when t is past its end",
         vec![id_param(), t, seed, max_steps], png) });
+    for path in ["/api/models/{id}/episode", "/api/models/{id}/episode/frames/{t}"] {
+        doc["paths"][path]["get"]["responses"]["429"] =
+            error_response("The heavy pool and its queue are full (Retry-After says when to ask again)");
+    }
 }
 
 /// The document, serialised once.

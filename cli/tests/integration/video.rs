@@ -61,7 +61,7 @@ fn check_gif(model_path: &Path, dir: &Path, render: &dyn Fn(&[f32]) -> RgbImage)
     let (w, h) = composer.size();
     assert!(frames.iter().all(|f| (f.width, f.height) == (w, h)), "frames are {w}×{h}");
     // Episode 2 is seeded seed + 1, as eval seeds its episodes.
-    let (second, _) = rollout_episode(&model, 5, Some(12), false, |_| {}).unwrap();
+    let (second, _) = rollout_episode(&model, 5, Some(12), false, None).unwrap();
     for t in [0usize, 11] {
         let direct = fit(&render(&second.steps[t].state), PANEL, PANEL);
         let shown = env_panel(&frames[12 + t], &composer, (direct.width, direct.height));

@@ -2,8 +2,9 @@
 //! deterministic episode (inspector_explain::episode) and answers every step's state, action,
 //! reward, weights P, most active prototype and action without it;
 //! `GET /api/models/{id}/episode/frames/{t}.png?seed=S` is step t's env frame. Rollouts run on
-//! the blocking pool, at most [`MAX_CONCURRENT_ROLLOUTS`] at a time, and are cached per
-//! (model, version, seed, max_steps); a new version of a model drops its old entries.
+//! the server's bounded heavy pool (crate::heavy: identical requests in flight share one, a
+//! rollout nobody waits for any more is cancelled) and are cached per (model, version, seed,
+//! max_steps); a new version of a model drops its old entries.
 
 use super::model;
 use crate::error::{ApiError, ApiResult};
@@ -17,11 +18,7 @@ use inspector_explain::episode::{rollout_episode, Episode, EpisodeFrames, MAX_EP
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, Weak};
-use tokio::sync::Semaphore;
 
-/// Rollouts running at once (each holds a core; the 2-core machines this runs on keep one
-/// free for everything else). The other requests wait for a permit.
-pub const MAX_CONCURRENT_ROLLOUTS: usize = 2;
 /// Episodes kept in the cache (a bridged env's episode holds its frames as PNG, tens of MB for
 /// 1000 MuJoCo steps); the oldest goes first.
 pub const MAX_CACHED_EPISODES: usize = 16;
@@ -108,27 +105,28 @@ async fn episode_of(
     if let Some(e) = cached(&state.registry, &key) {
         return Ok(e);
     }
-    static PERMITS: Semaphore = Semaphore::const_new(MAX_CONCURRENT_ROLLOUTS);
-    let _permit = PERMITS.acquire().await.map_err(|e| ApiError::Internal(e.to_string()))?;
-    // Another request may have rolled it out while this one waited.
-    if let Some(e) = cached(&state.registry, &key) {
-        return Ok(e);
-    }
     let (id, version, model) = (l.id.clone(), l.version, l.model.clone());
-    let entry = tokio::task::spawn_blocking(move || -> ApiResult<CachedEpisode> {
-        let (episode, frames) = rollout_episode(&model, seed, max_steps, true, |_| {})?;
-        let frame_url = frames.available().then(|| {
-            let budget = max_steps.map(|n| format!("&max_steps={n}")).unwrap_or_default();
-            format!("/api/models/{id}/episode/frames/{{t}}.png?seed={seed}{budget}")
-        });
-        let answer =
-            EpisodeAnswer { model: &id, version, episode: &episode, frames: frames.available(), frame_url };
-        let json = serde_json::to_vec(&answer).map_err(|e| ApiError::Internal(e.to_string()))?;
-        Ok(CachedEpisode { episode, frames, json })
-    })
-    .await
-    .map_err(|e| ApiError::Internal(e.to_string()))??;
-    let entry = Arc::new(entry);
+    // The key names everything the episode depends on: identical requests share one rollout.
+    let job = format!("episode|{id}|{version}|{seed}|{max_steps:?}");
+    let entry: Arc<CachedEpisode> = state
+        .heavy
+        .run("episode", Some(job), move |cancel| {
+            let (episode, frames) = rollout_episode(&model, seed, max_steps, true, Some(cancel))?;
+            let frame_url = frames.available().then(|| {
+                let budget = max_steps.map(|n| format!("&max_steps={n}")).unwrap_or_default();
+                format!("/api/models/{id}/episode/frames/{{t}}.png?seed={seed}{budget}")
+            });
+            let answer = EpisodeAnswer {
+                model: &id,
+                version,
+                episode: &episode,
+                frames: frames.available(),
+                frame_url,
+            };
+            let json = serde_json::to_vec(&answer).map_err(|e| ApiError::Internal(e.to_string()))?;
+            Ok(CachedEpisode { episode, frames, json })
+        })
+        .await?;
     CACHE.lock().unwrap_or_else(|p| p.into_inner()).insert(&state.registry, key, entry.clone());
     Ok(entry)
 }
@@ -171,8 +169,10 @@ pub async fn frame(
         return Err(ApiError::NotFound(format!("the episode of `{id}` has no frames")));
     }
     let entry = e.clone();
-    let png = tokio::task::spawn_blocking(move || entry.frames.frame_png(&entry.episode, t as usize))
-        .await
-        .map_err(|e| ApiError::Internal(e.to_string()))??;
-    Ok(([(header::CONTENT_TYPE, "image/png")], png).into_response())
+    let job = format!("episode-frame|{}|{}|{seed}|{max_steps:?}|{t}", l.id, l.version);
+    let png: Arc<Vec<u8>> = state
+        .heavy
+        .run("episode_frame", Some(job), move |_| Ok(entry.frames.frame_png(&entry.episode, t as usize)?))
+        .await?;
+    Ok(([(header::CONTENT_TYPE, "image/png")], png.as_ref().clone()).into_response())
 }
