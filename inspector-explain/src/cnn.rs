@@ -19,6 +19,9 @@ struct Conv {
     bias: Vec<f32>,
 }
 
+/// One convolution as (spec, input channels, weight `[out, in, k, k]` row-major, bias).
+pub type ConvLayer<'a> = (&'a ConvSpec, usize, &'a [f32], &'a [f32]);
+
 /// `cnn(obs)` for image observations, the observation itself otherwise.
 pub fn features<'a>(cnn: Option<&Cnn>, obs: &'a [f32]) -> std::borrow::Cow<'a, [f32]> {
     match cnn {
@@ -58,6 +61,13 @@ impl Cnn {
             activation: Activation::Relu,
         };
         Ok(Self { spec: spec.clone(), convs, linear })
+    }
+
+    /// The convolutions in order, then the linear layer: for exporters that rebuild this
+    /// network (onnx/).
+    pub fn layers(&self) -> (Vec<ConvLayer<'_>>, &Dense) {
+        let convs = self.convs.iter().map(|c| (&c.spec, c.in_channels, &c.weight[..], &c.bias[..])).collect();
+        (convs, &self.linear)
     }
 
     /// The features of one H × W × C frame (0–255 values, row-major).

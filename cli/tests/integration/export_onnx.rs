@@ -2,7 +2,7 @@
 //! the exported policy on a few hundred states — real states of deterministic episodes and
 //! random ones — and agrees to 1e-5 with the torch-free breakdown that `protosac explain`
 //! prints (checked against the binary itself on a few states), for ProtoSAC, Shared-PW-Net,
-//! SAC and gSDE ProtoSAC and SAC; `onnx.checker.check_model` passes; the `--hub` folder's model
+//! SAC, gSDE ProtoSAC and SAC, and CarRacing-v3's CNN ProtoSAC and SAC; `onnx.checker.check_model` passes; the `--hub` folder's model
 //! card has rl-zoo3's metadata with the evaluation of the final model.
 
 use crate::common::{fails, ok, read_json, repo, script, venv_command};
@@ -69,23 +69,27 @@ fn expected(explanations: &[Explanation], prototypes: bool) -> Value {
             "action_without_most_active": without })
 }
 
-fn csv(s: &[f32]) -> String {
-    s.iter().map(|v| v.to_string()).collect::<Vec<_>>().join(",")
-}
-
 /// Exports `checkpoint`, runs it under onnxruntime against the breakdown; returns the report.
 fn check(checkpoint: &Path, dir: &Path) -> Value {
     let model = Model::load(checkpoint).unwrap();
+    let states = states(&model);
+    assert_eq!(states.len(), EPISODE_STATES + RANDOM_STATES);
+    check_on(checkpoint, &model, &states, dir)
+}
+
+fn check_on(checkpoint: &Path, model: &Model, states: &[Vec<f32>], dir: &Path) -> Value {
     let onnx = dir.join("policy.onnx");
     let printed = ok(&["export", "--model", checkpoint.to_str().unwrap(), "--onnx", onnx.to_str().unwrap()]);
     assert!(printed.contains("policy.onnx"), "{printed}");
-    let states = states(&model);
-    assert_eq!(states.len(), EPISODE_STATES + RANDOM_STATES);
     let mut explanations: Vec<Explanation> =
-        states.iter().map(|s| explain(&model, "m", s, None).unwrap()).collect();
+        states.iter().map(|s| explain(model, "m", s, None).unwrap()).collect();
     // The first states' expectations are the binary's own output.
     for (k, e) in explanations.iter_mut().take(CLI_STATES).enumerate() {
-        let cli = ok(&["explain", "--model", checkpoint.to_str().unwrap(), "--state", &csv(&states[k])]);
+        // A file rather than --state: a CarRacing frame is 27648 numbers.
+        let state_file = dir.join(format!("state{k}.json"));
+        std::fs::write(&state_file, json!(states[k]).to_string()).unwrap();
+        let state_file = state_file.to_str().unwrap();
+        let cli = ok(&["explain", "--model", checkpoint.to_str().unwrap(), "--state-file", state_file]);
         let cli: Explanation = serde_json::from_str(&cli).unwrap();
         assert_eq!(cli.action, e.action, "protosac explain and the library agree");
         *e = cli;
@@ -151,6 +155,42 @@ fn onnx_export_of_gsde_sac_clips_the_mean() {
     let checkpoint = run.join("agent.safetensors");
     assert!(Model::load(&checkpoint).unwrap().config["hyperparams"]["use_sde"] == json!(true));
     check(&checkpoint, dir.path());
+}
+
+#[test]
+fn onnx_export_of_image_observation_models_agrees_with_explain() {
+    // Tiny CarRacing-v3 runs with NatureCNN encoders, as the image-observation tests train them.
+    let dir = tempfile::tempdir().unwrap();
+    let env = "CarRacing-v3";
+    // Real frames (a few steps of one track with some gas and steering), and noise frames.
+    let mut e = inspector_core::envs::make_env(env).unwrap();
+    e.reset(Some(5)).unwrap();
+    let mut frames: Vec<Vec<f32>> =
+        (0..40).map(|k| e.step(&[((k as f32) * 0.3).sin(), 0.6, 0.0]).unwrap().obs).skip(28).collect();
+    let od = frames[0].len();
+    let mut x: u64 = 7;
+    for _ in 0..4 {
+        frames.push(
+            (0..od)
+                .map(|_| {
+                    x = x.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+                    ((x >> 56) as f32).floor()
+                })
+                .collect(),
+        );
+    }
+    for algo in ["protosac", "sac"] {
+        let run = dir.path().join(algo);
+        #[rustfmt::skip]
+        ok(&["train", "--env", env, "--algo", algo, "--steps", "140", "--seed", "3", "--threads", "1",
+             "--out", run.to_str().unwrap(), "--eval-episodes", "0", "--record", "none",
+             "--prototypes", "4", "--hp", "learning_starts=100", "--hp", "batch_size=8",
+             "--hp", "buffer_size=500", "--hp", "policy_kwargs=dict(net_arch=[32, 32])"]);
+        let checkpoint = run.join("agent.safetensors");
+        let model = Model::load(&checkpoint).unwrap();
+        assert!(model.image_encoder().is_some());
+        check_on(&checkpoint, &model, &frames, &run);
+    }
 }
 
 #[test]

@@ -56,7 +56,7 @@ pub fn output_names(model: &Model) -> Vec<&'static str> {
 }
 
 /// The ONNX model of `model`'s deterministic policy, serialised (the bytes of a `.onnx` file).
-/// Refuses, with a message saying why, what it cannot express (image observations).
+/// Refuses, with a message saying why, what it cannot express (see [`policy::build`]).
 pub fn export(model: &Model) -> Result<Vec<u8>> {
     let graph = policy::build(model)?;
     let info = &model.info;

@@ -7,6 +7,7 @@
 use super::graph::{Attr, Dim, GraphBuilder};
 use super::proto::data_type;
 use super::{outputs, INPUT};
+use crate::cnn::Cnn;
 use crate::config::Activation;
 use crate::error::{ExplainError, Result};
 use crate::model::{Dense, Head, Model, Net, ProtoNet, SacNet, LAYERNORM_EPS, SDE_CLIP_MEAN};
@@ -17,12 +18,6 @@ const MIN_SQ_DIST: f32 = 1e-30;
 
 /// The graph of `model`'s deterministic policy with its explanation outputs.
 pub fn build(model: &Model) -> Result<GraphBuilder> {
-    if model.image_encoder().is_some() {
-        return Err(ExplainError::invalid(format!(
-            "{} takes image observations (a CNN encoder): ONNX export covers vector observations only",
-            model.info.path.display()
-        )));
-    }
     let space = &model.info.action_space;
     if space.low.iter().chain(&space.high).any(|v| !v.is_finite()) {
         return Err(ExplainError::invalid(
@@ -83,9 +78,40 @@ fn dense(g: &mut GraphBuilder, x: &str, layer: &Dense, name: &str) -> String {
     }
 }
 
+/// NatureCNN's features of flat H × W × C frames ([`Cnn::forward`]): to [B, C, H, W], scaled,
+/// each convolution (no padding) with ReLU, flattened in (C, H, W) order, the linear layer.
+fn cnn_features(g: &mut GraphBuilder, obs: &str, cnn: &Cnn, prefix: &str) -> String {
+    let s = &cnn.spec;
+    let shape =
+        g.i64s(&format!("{prefix}.frame_shape"), &[-1, s.height as i64, s.width as i64, s.channels as i64]);
+    let x = g.node("Reshape", &[obs, &shape], vec![], "frame_hwc");
+    let x = g.node("Transpose", &[&x], vec![Attr::Ints("perm", vec![0, 3, 1, 2])], "frame_chw");
+    let scale = g.scalar(&format!("{prefix}.scale"), s.scale);
+    let mut x = g.node("Mul", &[&x, &scale], vec![], "frame_scaled");
+    let (convs, linear) = cnn.layers();
+    for (k, (spec, in_channels, weight, bias)) in convs.into_iter().enumerate() {
+        let name = format!("{prefix}.cnn.{}", 2 * k);
+        let (kk, st) = (spec.kernel as i64, spec.stride as i64);
+        let w = g.f32s(
+            &format!("{name}.weight"),
+            &[spec.out_channels, in_channels, spec.kernel, spec.kernel],
+            weight,
+        );
+        let b = g.f32s(&format!("{name}.bias"), &[spec.out_channels], bias);
+        let attrs = vec![Attr::Ints("kernel_shape", vec![kk, kk]), Attr::Ints("strides", vec![st, st])];
+        let y = g.node("Conv", &[&x, &w, &b], attrs, &name);
+        x = g.node("Relu", &[&y], vec![], &name);
+    }
+    let flat = g.node("Flatten", &[&x], vec![Attr::Int("axis", 1)], "cnn_flat");
+    dense(g, &flat, linear, &format!("{prefix}.linear.0"))
+}
+
 /// SAC's mean before tanh ([`SacNet::forward`]): latent_pi, the mean layer, gSDE's clip.
 fn sac_mean(g: &mut GraphBuilder, obs: &str, net: &SacNet) -> String {
-    let mut x = obs.to_string();
+    let mut x = match &net.features {
+        Some(cnn) => cnn_features(g, obs, cnn, "actor.features_extractor"),
+        None => obs.to_string(),
+    };
     for (k, layer) in net.latent_pi.layers.iter().enumerate() {
         x = dense(g, &x, layer, &format!("actor.latent_pi.{}", 2 * k));
     }
@@ -136,8 +162,11 @@ struct ProtoValues {
 
 /// f_s, eq. 8, the prediction layer and the counterfactual ([`crate::breakdown::proto_breakdown`]).
 fn proto_outputs(g: &mut GraphBuilder, obs: &str, net: &ProtoNet, space: &BoxSpace) -> Result<ProtoValues> {
-    // z = f_s(s) (ProtoNet::latent).
-    let mut z = obs.to_string();
+    // z = f_s(s) (ProtoNet::latent), from the CNN's features for image observations.
+    let mut z = match &net.cnn {
+        Some(cnn) => cnn_features(g, obs, cnn, "encoder.features_extractor"),
+        None => obs.to_string(),
+    };
     for (k, layer) in net.encoder.layers.iter().enumerate() {
         z = dense(g, &z, layer, &format!("encoder.{k}"));
     }
