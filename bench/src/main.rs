@@ -1,6 +1,7 @@
 //! `protosac-bench`: the benchmarks behind the README's and the issues' figures, apart from the
 //! user's `protosac` command: training throughput, learning results over seeds, recordings on
-//! vs off, the explanation server (and its soak under mixed load), and the Gymnasium bridge. `make bench` runs them.
+//! vs off, the explanation server (and its soak under mixed load), and the Gymnasium bridge.
+//! `make bench` runs them.
 //!
 //! Options follow `protosac`'s conventions (negative values, `--threads`, `--steps paper`,
 //! `--hp`) through the same code, `protosac_cli::cli::args` and `train::hyperparams`.

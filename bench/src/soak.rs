@@ -200,7 +200,7 @@ fn client_loop(
     stop: &AtomicBool,
     pause: Duration,
     mut body: impl FnMut(&mut Client, u64),
-) -> BTreeMap<&'static str, RouteStats> {
+) -> ClientStats {
     let mut c = Client::new(base);
     let mut round = 0;
     while Instant::now() < deadline && !stop.load(Ordering::Relaxed) {
@@ -247,6 +247,11 @@ fn pruning_round(c: &mut Client, id: &str, episodes: u64, seed: u64, cancel: boo
     }
 }
 
+/// One round of a client thread: its connection, the round number, its random stream.
+type Round = Box<dyn FnMut(&mut Client, u64, &mut ChaCha8Rng) + Send>;
+/// What a client thread hands back: its requests, by route.
+type ClientStats = BTreeMap<&'static str, RouteStats>;
+
 /// Spawns every client thread.
 fn spawn_clients(
     a: &SoakArgs,
@@ -254,17 +259,16 @@ fn spawn_clients(
     t: &Targets,
     deadline: Instant,
     stop: &Arc<AtomicBool>,
-) -> Vec<std::thread::JoinHandle<BTreeMap<&'static str, RouteStats>>> {
+) -> Vec<std::thread::JoinHandle<ClientStats>> {
     let mut handles = Vec::new();
-    let mut spawn =
-        |seed: u64, pause: Duration, body: Box<dyn FnMut(&mut Client, u64, &mut ChaCha8Rng) + Send>| {
-            let (base, stop) = (base.to_string(), stop.clone());
-            let mut body = body;
-            handles.push(std::thread::spawn(move || {
-                let mut rng = ChaCha8Rng::seed_from_u64(seed);
-                client_loop(&base, deadline, &stop, pause, |c, round| body(c, round, &mut rng))
-            }));
-        };
+    let mut spawn = |seed: u64, pause: Duration, body: Round| {
+        let (base, stop) = (base.to_string(), stop.clone());
+        let mut body = body;
+        handles.push(std::thread::spawn(move || {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            client_loop(&base, deadline, &stop, pause, |c, round| body(c, round, &mut rng))
+        }));
+    };
     let all = t.all.clone();
     spawn(
         1,
