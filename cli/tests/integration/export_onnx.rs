@@ -2,8 +2,9 @@
 //! the exported policy on a few hundred states — real states of deterministic episodes and
 //! random ones — and agrees to 1e-5 with the torch-free breakdown that `protosac explain`
 //! prints (checked against the binary itself on a few states), for ProtoSAC, Shared-PW-Net,
-//! SAC, gSDE ProtoSAC and SAC, and CarRacing-v3's CNN ProtoSAC and SAC; `onnx.checker.check_model` passes; the `--hub` folder's model
-//! card has rl-zoo3's metadata with the evaluation of the final model.
+//! SAC, gSDE ProtoSAC and SAC, and CarRacing-v3's CNN ProtoSAC and SAC;
+//! `onnx.checker.check_model` passes; the `--hub` folder's model card has rl-zoo3's metadata
+//! with the evaluation of the final model.
 
 use crate::common::{fails, ok, read_json, repo, script, venv_command};
 use inspector_core::explain::{evaluate, explain, Explanation, Model};
