@@ -170,8 +170,17 @@ impl<'a> Composer<'a> {
                 }
             }
             let bars = self.panel(2);
-            caption_above(&mut img, bars, &format!("WEIGHTS P ({})", weights.len()));
-            weight_bars(&mut img, bars, weights, top);
+            // One scale for the whole episode (its largest weight), so bars compare across
+            // frames and 60 near-uniform weights of 0.02 are still visible.
+            let scale = episode
+                .steps
+                .iter()
+                .filter_map(|s| s.weights.as_ref())
+                .flatten()
+                .fold(0.0f32, |m, &w| m.max(w))
+                .max(f32::MIN_POSITIVE);
+            caption_above(&mut img, bars, &format!("P 0-{scale:.2} ({})", weights.len()));
+            weight_bars(&mut img, bars, weights, top, scale);
             let without = step.action_without_most_active.as_deref().unwrap_or(&[]);
             draw_text(&mut img, x0, line, &format!("WITHOUT #{top} {}", numbers(without)), TEXT_SCALE, TEXT);
             line += LINE_H as i64;
@@ -266,9 +275,9 @@ pub fn fit(src: &RgbImage, w: u32, h: u32) -> RgbImage {
     out
 }
 
-/// One bar per prototype, height P_i on a 0–1 scale (grid lines at 0.25, 0.5, 0.75), the most
-/// active in red.
-fn weight_bars(img: &mut RgbImage, r: Rect, weights: &[f32], top: usize) {
+/// One bar per prototype, height P_i / `scale` of the panel (grid lines at quarters of it), the
+/// most active in red.
+fn weight_bars(img: &mut RgbImage, r: Rect, weights: &[f32], top: usize, scale: f32) {
     fill(img, r, PANEL_BG);
     const PAD: u32 = 6;
     let inner_h = r.h - 2 * PAD;
@@ -287,7 +296,7 @@ fn weight_bars(img: &mut RgbImage, r: Rect, weights: &[f32], top: usize) {
         if x + bar_w > r.x + r.w {
             break;
         }
-        let bh = (p.clamp(0.0, 1.0) * inner_h as f32).round() as u32;
+        let bh = ((p / scale).clamp(0.0, 1.0) * inner_h as f32).round() as u32;
         let color = if i == top { BAR_ACTIVE } else { BAR };
         fill(img, Rect { x, y: bottom - bh, w: bar_w, h: bh }, color);
     }
