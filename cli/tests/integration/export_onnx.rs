@@ -211,7 +211,8 @@ fn export_hub_lays_out_a_model_repository_with_rl_zoo3_metadata() {
         "5",
     ]);
     assert!(printed.contains("mean_reward"), "{printed}");
-    for f in ["README.md", "policy.onnx", "results.json", "pendulum-protosac-seed0.safetensors"] {
+    for f in ["README.md", "policy.onnx", "results.json", "replay.gif", "pendulum-protosac-seed0.safetensors"]
+    {
         assert!(hub.join(f).is_file(), "{f} missing in {}", hub.display());
     }
     assert_eq!(
@@ -264,6 +265,11 @@ print(json.dumps({"meta": meta, "body": text[m.end():]}))
     let body = card["body"].as_str().unwrap();
     assert!(body.contains("# **ProtoSAC** agent playing **Pendulum-v1**"), "{body}");
     assert!(body.contains("action_without_most_active"), "{body}");
+    // The replay: the evaluation's first episode (seed 5), every step a frame (Pendulum-v1's
+    // time limit is 200), shown on the card.
+    let replay = inspector_core::explain::video::read_gif(&hub.join("replay.gif")).unwrap();
+    assert_eq!(replay.len(), r.lengths[0], "one frame per step");
+    assert!(body.contains("](replay.gif)"), "{body}");
     // The hub's ONNX file is the one `--onnx` writes.
     let alone = dir.path().join("alone.onnx");
     ok(&["export", "--model", checkpoint.to_str().unwrap(), "--onnx", alone.to_str().unwrap()]);

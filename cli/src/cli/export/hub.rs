@@ -2,14 +2,15 @@
 //! `push_to_hub` lays one out before uploading (rl_zoo3/push_to_hub.py with huggingface_sb3's
 //! `_generate_metadata` and `_evaluate_agent`): README.md, a model card whose YAML front matter
 //! has `library_name`, `tags` and a `model-index` with `mean_reward` "M +/- S" over a
-//! deterministic evaluation of the final model, `results.json` with that evaluation, and the
-//! files themselves (the checkpoint, the ONNX policy). Uploading needs the network and is left
-//! to `huggingface-cli upload`.
+//! deterministic evaluation of the final model, `results.json` with that evaluation, the
+//! files themselves (the checkpoint, the ONNX policy) and `replay.gif`, one explained episode
+//! (`protosac video`'s GIF). Uploading needs the network and is left to `huggingface-cli upload`.
 
 use super::file_name;
 use anyhow::{Context, Result};
 use inspector_core::checkpoint::write_atomic;
 use inspector_core::explain::evaluate::{self, EvalResult};
+use inspector_core::explain::video::{write_episode_gif, VideoOptions, DEFAULT_FPS};
 use inspector_core::explain::{onnx, Algo, Model};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -97,8 +98,21 @@ pub fn write(
         "lengths": eval.lengths,
     });
     write_atomic(&dir.join(RESULTS_NAME), format!("{results:#}\n").as_bytes())?;
-    let files = vec![checkpoint_name, onnx_name, RESULTS_NAME.to_string()];
-    let card = model_card(model, &eval, opts, &files);
+    let mut files = vec![checkpoint_name, onnx_name, RESULTS_NAME.to_string()];
+    // As huggingface_sb3's `_generate_replay`: one deterministic episode (here the evaluation's
+    // first, seed `seed`), and a repository without it rather than none when it fails.
+    let replay = VideoOptions { seed: opts.seed, episodes: 1, max_steps: None, fps: DEFAULT_FPS };
+    let replay_written = match write_episode_gif(model, &replay, &dir.join(REPLAY_NAME), |_| {}) {
+        Ok(_) => {
+            files.push(REPLAY_NAME.to_string());
+            true
+        }
+        Err(e) => {
+            eprintln!("warning: no {REPLAY_NAME} in {} (the card goes without it): {e}", dir.display());
+            false
+        }
+    };
+    let card = model_card(model, &eval, opts, &files, replay_written);
     write_atomic(&dir.join("README.md"), card.as_bytes())?;
     let mut listed = vec!["README.md".to_string()];
     listed.extend(files);
@@ -107,6 +121,8 @@ pub fn write(
 
 /// huggingface_sb3's name for the evaluation file.
 const RESULTS_NAME: &str = "results.json";
+/// The replay's file name (huggingface_sb3's is replay.mp4; a GIF needs no ffmpeg).
+pub const REPLAY_NAME: &str = "replay.gif";
 
 /// A YAML scalar: JSON's string syntax is YAML's double-quoted one, so any text is safe.
 fn yaml_str(s: &str) -> String {
@@ -137,7 +153,7 @@ pub fn front_matter(model: &Model, eval: &EvalResult) -> String {
     y
 }
 
-fn model_card(model: &Model, eval: &EvalResult, opts: &HubOptions, files: &[String]) -> String {
+fn model_card(model: &Model, eval: &EvalResult, opts: &HubOptions, files: &[String], replay: bool) -> String {
     let info = &model.info;
     let (name, env) = (algo_name(info.algo), &info.env_id);
     let (checkpoint, onnx_file) = (&files[0], &files[1]);
@@ -159,6 +175,13 @@ fn model_card(model: &Model, eval: &EvalResult, opts: &HubOptions, files: &[Stri
         )
         .unwrap(),
         None => s.push_str("A plain SAC actor (no prototypes): the ONNX file returns the action.\n"),
+    }
+    if replay {
+        writeln!(
+            s,
+            "\n![One deterministic episode: the env, the most active prototype's source state, the weights]({REPLAY_NAME})"
+        )
+        .unwrap();
     }
     writeln!(s, "\n## Evaluation\n").unwrap();
     writeln!(
@@ -186,6 +209,15 @@ fn model_card(model: &Model, eval: &EvalResult, opts: &HubOptions, files: &[Stri
     )
     .unwrap();
     writeln!(s, "- `{RESULTS_NAME}`: the evaluation above.").unwrap();
+    if replay {
+        writeln!(
+            s,
+            "- `{REPLAY_NAME}`: episode 0 of the evaluation (seed {}), each frame the env, the most active \
+             prototype's source state and the weights (`protosac video`).",
+            opts.seed
+        )
+        .unwrap();
+    }
     let zeros = vec!["0.0"; model.obs_dim()].join(", ");
     writeln!(
         s,
