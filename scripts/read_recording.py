@@ -21,7 +21,8 @@ blueprint: {"blueprints": {recording id: layout}, "activations": [{"blueprint", 
   layout: {"application_id", "auto_layout", "auto_views", "timeline", "root": node}; a node is
   {"container": "Tabs"|"Horizontal"|"Vertical"|"Grid", "name", "grid_columns", "contents": [node]}
   or {"view": class ("TimeSeries", "BarChart", "2D", "TextLog", ...), "name", "origin",
-  "contents": [query, ...]}.
+  "contents": [query, ...], "time_range": a time series' x range, {"start", "end"} (None:
+  unbounded), or None when the view has none}.
 """
 
 import base64
@@ -157,10 +158,12 @@ def blueprint_node(entities, path):
                 "contents": [blueprint_node(entities, c)
                              for c in fields.get("ContainerBlueprint:contents") or []]}
     contents = entities.get("/" + path.lstrip("/") + "/ViewContents", {})
+    time_axis = entities.get("/" + path.lstrip("/") + "/TimeAxis", {})
     return {"view": one(fields, "ViewBlueprint:class_identifier"),
             "name": one(fields, "ViewBlueprint:display_name"),
             "origin": one(fields, "ViewBlueprint:space_origin"),
-            "contents": contents.get("ViewContents:query") or []}
+            "contents": contents.get("ViewContents:query") or [],
+            "time_range": one(time_axis, "TimeAxis:view_range")}
 
 
 def read_blueprint(path):

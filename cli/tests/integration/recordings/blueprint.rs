@@ -52,6 +52,17 @@ fn views(node: &Value, out: &mut Vec<View>) {
     }
 }
 
+/// The views of class `class` under `node`.
+fn nodes_of<'a>(node: &'a Value, class: &str, out: &mut Vec<&'a Value>) {
+    match node["contents"].as_array() {
+        Some(children) if node.get("container").is_some() => {
+            children.iter().for_each(|c| nodes_of(c, class, out));
+        }
+        _ if node["view"] == class => out.push(node),
+        _ => {}
+    }
+}
+
 /// The containers of kind `kind` under `node`.
 fn containers<'a>(node: &'a Value, kind: &str, out: &mut Vec<&'a Value>) {
     if node.get("container").is_some() {
@@ -83,6 +94,14 @@ pub fn check(blueprint: &Value, rrd: Option<&Value>, expected: &Expected) {
     let mut all = Vec::new();
     views(&layout["root"], &mut all);
     let of_class = |class: &str| -> Vec<&View> { all.iter().filter(|v| v.0 == class).collect() };
+    // Time series over the whole run (unbounded both ends), not the viewer's default of the
+    // cursor ± 1000 steps on longer timelines.
+    let mut series = Vec::new();
+    nodes_of(&layout["root"], "TimeSeries", &mut series);
+    assert!(!series.is_empty());
+    for s in &series {
+        assert_eq!(s["time_range"], serde_json::json!({"start": null, "end": null}), "{s}");
+    }
     let plotted: BTreeSet<&str> =
         of_class("TimeSeries").iter().flat_map(|v| v.3.iter().map(String::as_str)).collect();
     let mut curves = vec!["return", "critic_loss", "actor_loss", "alpha"];
