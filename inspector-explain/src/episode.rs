@@ -305,6 +305,28 @@ mod tests {
         assert!(rollout_episode(&model, 3, Some(MAX_EPISODE_STEPS + 1), false, None).is_err());
     }
 
+    /// Through the bridge the frames are the worker's rgb_array images, captured during the
+    /// rollout, and they show the episode's states.
+    #[test]
+    fn a_bridged_episode_captures_the_workers_frames() {
+        let mut bridged = fixture("pendulum-protosac-seed0.safetensors");
+        bridged.info.env_id = "gym:Pendulum-v1".into();
+        let (ep, frames) = rollout_episode(&bridged, 2, Some(6), true, None).unwrap();
+        assert!(matches!(&frames, EpisodeFrames::Captured(f) if f.len() == 6));
+        // Gymnasium seeds its own generator (not the native port's): deterministic for a seed.
+        let (again, _) = rollout_episode(&bridged, 2, Some(6), false, None).unwrap();
+        assert_eq!(again, ep);
+        let env = make_env("Pendulum-v1").unwrap();
+        for t in [0, 5] {
+            let shown = frames.frame(&ep, t).unwrap();
+            let drawn = env.render_obs(&ep.steps[t].state).unwrap();
+            let diff = shown.mean_abs_diff(&drawn).expect("same size");
+            assert!(diff.iter().all(|d| *d < 2.0), "step {t}: {diff:?}");
+            let png = frames.frame_png(&ep, t).unwrap();
+            assert_eq!(RgbImage::from_png(&png).unwrap(), shown);
+        }
+    }
+
     #[test]
     fn a_sac_episode_has_no_prototype_fields() {
         let model = fixture("pendulum-sac-seed0.safetensors");
