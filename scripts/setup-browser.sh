@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
-# Installs (when missing) what the browser tests need: Debian's chromium and wrk (for the
-# server benchmark), and npm's playwright-core into tests/browser/node_modules. Idempotent.
+# Installs (when missing) what the browser tests need: Debian's chromium, wrk (for the
+# server benchmark) and ffmpeg (`protosac video`'s MP4 path, which the video test takes when
+# ffmpeg is there), and npm's playwright-core into tests/browser/node_modules. Idempotent.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 need=()
 [ -x /usr/bin/chromium ] || need+=(chromium)
 command -v wrk >/dev/null 2>&1 || need+=(wrk)
+command -v ffmpeg >/dev/null 2>&1 || need+=(ffmpeg)
 if [ ${#need[@]} -gt 0 ]; then
   echo "setup: apt-get install ${need[*]}" >&2
   SUDO=""; [ "$(id -u)" = 0 ] || SUDO=sudo
