@@ -14,7 +14,11 @@
 //!   one, sets the job's cancellation flag, which the work checks between episodes and states
 //!   (`inspector_explain::fidelity::fidelity_cancellable`, `pruning::pruning_sweep`); a job not
 //!   yet started is skipped;
-//! - counters per kind for `/metrics` ([`Heavy::render`]).
+//! - large answers (a batch explain's megabytes) reserve their bytes from a budget of answer
+//!   bytes in flight ([`Heavy::reserve_answer`], [`DEFAULT_ANSWER_BUDGET_BYTES`]) and hold the
+//!   reservation until the answer has been written out ([`HeldBody`]); beyond it 429, so many
+//!   slow clients cannot make the server hold many big answers at once;
+//! - counters per kind for `/metrics`.
 //!
 //! Use from a handler (the closure runs on a blocking thread and gets the cancellation flag):
 //! ```ignore
@@ -23,6 +27,7 @@
 //! ```
 
 use crate::error::{ApiError, ApiResult};
+use axum::body::Bytes;
 use std::any::Any;
 use std::collections::{BTreeMap, HashMap};
 use std::fmt::Write;
@@ -34,6 +39,13 @@ use tokio::sync::{watch, OwnedSemaphorePermit, Semaphore};
 pub const DEFAULT_QUEUE: usize = 32;
 /// The `Retry-After` (seconds) of a 429: about one heavy job's time at the defaults.
 pub const RETRY_AFTER_SECS: u64 = 2;
+/// Answer bytes that reserved answers may hold at once (written out or waiting to be).
+pub const DEFAULT_ANSWER_BUDGET_BYTES: usize = 32 << 20;
+/// The budget's unit: reservations are rounded up to whole KiB.
+const BUDGET_UNIT: usize = 1 << 10;
+/// A held answer is handed to hyper in slices of this size, so hyper asks for the next one only
+/// once it has room to write it, and the reservation lives until the answer is nearly sent.
+const HELD_CHUNK_BYTES: usize = 64 << 10;
 
 /// The bounds of heavy work (options of `protosac-serve`).
 #[derive(Clone, Debug)]
@@ -44,11 +56,18 @@ pub struct HeavyLimits {
     pub queue: usize,
     /// The most states one batch explain may hold (`--max-batch-states`; more: 413).
     pub max_batch_states: usize,
+    /// Answer bytes reserved answers may hold at once ([`Heavy::reserve_answer`]).
+    pub answer_budget_bytes: usize,
 }
 
 impl Default for HeavyLimits {
     fn default() -> Self {
-        Self { workers: default_workers(), queue: DEFAULT_QUEUE, max_batch_states: crate::MAX_BATCH }
+        Self {
+            workers: default_workers(),
+            queue: DEFAULT_QUEUE,
+            max_batch_states: crate::MAX_BATCH,
+            answer_budget_bytes: DEFAULT_ANSWER_BUDGET_BYTES,
+        }
     }
 }
 
@@ -93,6 +112,8 @@ struct InFlight {
 pub struct Heavy {
     pub limits: HeavyLimits,
     workers: Arc<Semaphore>,
+    /// The answer budget, in [`BUDGET_UNIT`]s.
+    answers: Arc<Semaphore>,
     inflight: Mutex<InFlight>,
     next_id: AtomicU64,
     running: AtomicUsize,
@@ -105,6 +126,7 @@ impl Heavy {
         let limits = HeavyLimits { workers: limits.workers.max(1), ..limits };
         Arc::new(Self {
             workers: Arc::new(Semaphore::new(limits.workers)),
+            answers: Arc::new(Semaphore::new(limits.answer_budget_bytes.div_ceil(BUDGET_UNIT))),
             limits,
             inflight: Mutex::default(),
             next_id: AtomicU64::new(1),
@@ -235,6 +257,34 @@ impl Heavy {
         });
     }
 
+    /// Whether an answer of about `bytes` could be reserved now (a look before computing it).
+    pub fn answer_room(&self, bytes: usize) -> bool {
+        self.answers.available_permits() >= bytes.div_ceil(BUDGET_UNIT)
+    }
+
+    /// Reserves `bytes` of the answer budget for `body`, or 429 when the answers in flight hold
+    /// it: the reservation ends when the returned body is dropped (written out, or the client
+    /// gone).
+    pub fn reserve_answer(&self, kind: &'static str, body: Bytes) -> ApiResult<HeldBody> {
+        let units = body.len().div_ceil(BUDGET_UNIT).max(1);
+        let permit = u32::try_from(units)
+            .ok()
+            .and_then(|n| self.answers.clone().try_acquire_many_owned(n).ok())
+            .ok_or_else(|| self.answer_busy(kind, body.len()))?;
+        Ok(HeldBody { rest: body, _permit: permit })
+    }
+
+    /// The 429 of a full answer budget, counted as a refusal of `kind`.
+    pub fn answer_busy(&self, kind: &'static str, bytes: usize) -> ApiError {
+        self.stats(kind).rejected.fetch_add(1, Ordering::Relaxed);
+        ApiError::TooManyRequests(format!(
+            "the server is busy: answers in flight hold its budget of {} MiB; this one is {:.1} MiB; \
+             retry after {RETRY_AFTER_SECS} s",
+            self.limits.answer_budget_bytes >> 20,
+            bytes as f64 / (1 << 20) as f64
+        ))
+    }
+
     /// A worker of the pool, for work that manages its own lifetime (a pruning job): waits
     /// for one, however long the queue.
     pub async fn worker(&self) -> Option<OwnedSemaphorePermit> {
@@ -287,6 +337,38 @@ impl crate::metrics::Source for Heavy {
         let _ = writeln!(out, "# HELP protosac_heavy_workers The pool's workers (--heavy-workers).");
         let _ = writeln!(out, "# TYPE protosac_heavy_workers gauge");
         let _ = writeln!(out, "protosac_heavy_workers {}", self.limits.workers);
+    }
+}
+
+/// An answer body holding its reservation of the answer budget until it is dropped; it hands
+/// out its bytes in [`HELD_CHUNK_BYTES`] slices (no copies).
+pub struct HeldBody {
+    rest: Bytes,
+    _permit: OwnedSemaphorePermit,
+}
+
+impl http_body::Body for HeldBody {
+    type Data = Bytes;
+    type Error = std::convert::Infallible;
+
+    fn poll_frame(
+        mut self: std::pin::Pin<&mut Self>,
+        _cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Result<http_body::Frame<Bytes>, Self::Error>>> {
+        if self.rest.is_empty() {
+            return std::task::Poll::Ready(None);
+        }
+        let n = self.rest.len().min(HELD_CHUNK_BYTES);
+        let chunk = self.rest.split_to(n);
+        std::task::Poll::Ready(Some(Ok(http_body::Frame::data(chunk))))
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.rest.is_empty()
+    }
+
+    fn size_hint(&self) -> http_body::SizeHint {
+        http_body::SizeHint::with_exact(self.rest.len() as u64)
     }
 }
 
@@ -364,6 +446,35 @@ mod tests {
         assert_eq!(*a.await.unwrap().unwrap(), 7);
         assert_eq!(*b.await.unwrap().unwrap(), 7);
         assert_eq!(runs.load(Ordering::SeqCst), 1);
+    }
+
+    #[test]
+    fn held_answers_stay_within_the_budget_until_dropped() {
+        let h = Heavy::new(HeavyLimits { answer_budget_bytes: 3 << 20, ..Default::default() });
+        let mib = |n: usize| Bytes::from(vec![7u8; n << 20]);
+        let a = h.reserve_answer("t", mib(2)).unwrap();
+        assert!(!h.answer_room(2 << 20));
+        let busy = h.reserve_answer("t", mib(2)).err().unwrap();
+        assert_eq!(busy.status(), axum::http::StatusCode::TOO_MANY_REQUESTS);
+        let small = h.reserve_answer("t", mib(1)).unwrap();
+        drop(a);
+        assert!(h.answer_room(2 << 20));
+        drop(small);
+        // The body hands out every byte, in slices, and then ends.
+        let mut body = h.reserve_answer("t", mib(3)).unwrap();
+        let (mut n, waker) = (0, std::task::Waker::noop());
+        let mut cx = std::task::Context::from_waker(waker);
+        use http_body::Body;
+        while let std::task::Poll::Ready(Some(Ok(frame))) = std::pin::Pin::new(&mut body).poll_frame(&mut cx)
+        {
+            let chunk = frame.into_data().unwrap();
+            assert!(chunk.len() <= HELD_CHUNK_BYTES && chunk.iter().all(|&b| b == 7));
+            n += chunk.len();
+        }
+        assert_eq!(n, 3 << 20);
+        assert!(body.is_end_stream() && !h.answer_room(1));
+        drop(body);
+        assert!(h.answer_room(3 << 20));
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -67,6 +67,11 @@ struct Args {
     #[arg(long, default_value_t = protosac_server::MAX_BATCH as u64,
           value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
     max_batch_states: u64,
+    /// MiB that large answers (batch explains) waiting to be written may hold at once; beyond
+    /// it 429 with Retry-After.
+    #[arg(long, default_value_t = (protosac_server::heavy::DEFAULT_ANSWER_BUDGET_BYTES >> 20) as u64,
+          value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
+    answer_budget_mib: u64,
     /// How often to look for new or changed checkpoints, in milliseconds.
     #[arg(long, default_value_t = 1000, value_parser = clap::value_parser!(u64).range(50..=3_600_000))]
     poll_ms: u64,
@@ -134,6 +139,7 @@ fn main() {
                 .unwrap_or_else(protosac_server::heavy::default_workers),
             queue: a.heavy_queue as usize,
             max_batch_states: a.max_batch_states as usize,
+            answer_budget_bytes: (a.answer_budget_mib as usize) << 20,
         },
     };
     let grace = opts.limits.shutdown_grace;

@@ -1,6 +1,7 @@
 //! Per-state explanations: `GET /explain?state=…` (on the async worker: microseconds) and the
 //! batch `POST /api/models/{id}/explain` (on the heavy pool, at most `--max-batch-states`
-//! states and [`MAX_BATCH_RESPONSE_BYTES`] of answer).
+//! states and [`MAX_BATCH_RESPONSE_BYTES`] of answer, the answer held within the heavy pool's
+//! answer budget until written).
 
 use super::model;
 use crate::error::{ApiError, ApiResult};
@@ -104,11 +105,25 @@ pub async fn explain_batch(
         ));
     }
     let top = top_of(req.top, l.model.n_prototypes())?;
+    // A look at the answer budget before computing (the first state's answer times the count),
+    // so a server whose budget is held refuses without doing the work.
+    let one = explain(&l.model, &l.id, &req.states[0].iter().map(|&v| v as f32).collect::<Vec<_>>(), top)
+        .ok()
+        .and_then(|e| serde_json::to_vec(&e).ok())
+        .map_or(0, |v| v.len() + 1);
+    // An answer larger than the whole answer budget could never be held: the cap is then that.
+    let cap = MAX_BATCH_RESPONSE_BYTES.min(state.heavy.limits.answer_budget_bytes);
+    let estimate = (one * req.states.len()).min(cap);
+    if !state.heavy.answer_room(estimate) {
+        return Err(state.heavy.answer_busy("batch_explain", estimate));
+    }
     let body: Arc<Bytes> = state
         .heavy
-        .run("batch_explain", None, move |cancel| batch_json(&l, &req.states, top, cancel))
+        .run("batch_explain", None, move |cancel| batch_json(&l, &req.states, top, estimate, cap, cancel))
         .await?;
-    Ok(([(header::CONTENT_TYPE, "application/json")], (*body).clone()).into_response())
+    // Held until written out: the answers waiting for slow clients stay within the budget.
+    let held = state.heavy.reserve_answer("batch_explain", (*body).clone())?;
+    Ok(([(header::CONTENT_TYPE, "application/json")], axum::body::Body::new(held)).into_response())
 }
 
 /// The JSON list of the breakdowns of `states`, written state by state: refused once it
@@ -117,9 +132,13 @@ fn batch_json(
     l: &crate::registry::Loaded,
     states: &[Vec<f64>],
     top: Option<usize>,
+    estimate: usize,
+    cap: usize,
     cancel: &AtomicBool,
 ) -> ApiResult<Bytes> {
-    let mut out = Vec::with_capacity(8 << 10);
+    // Sized once from the estimate (+1/8 for numbers printed longer than the first state's):
+    // growing by doubling would copy megabytes and hold up to twice the answer.
+    let mut out = Vec::with_capacity(estimate + estimate / 8 + 2);
     out.push(b'[');
     for (k, s) in states.iter().enumerate() {
         if cancel.load(Ordering::Relaxed) {
@@ -134,12 +153,12 @@ fn batch_json(
             out.push(b',');
         }
         serde_json::to_writer(&mut out, &e).map_err(|e| ApiError::Internal(e.to_string()))?;
-        if out.len() > MAX_BATCH_RESPONSE_BYTES {
+        if out.len() > cap {
             return Err(ApiError::Status(
                 StatusCode::PAYLOAD_TOO_LARGE,
                 format!(
                     "the answer would be over {} MiB (passed at states[{k}] of {}): send fewer states, or                      `top` to list fewer prototypes per state",
-                    MAX_BATCH_RESPONSE_BYTES >> 20,
+                    (cap >> 20).max(1),
                     states.len()
                 ),
             ));

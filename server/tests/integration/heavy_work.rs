@@ -263,9 +263,7 @@ fn batch_explain_over_its_limits_is_refused_with_413() {
         post_json(&s, &path, &format!("{{\"states\": [{}], \"top\": 2}}", vec!["[1,0,0.5]"; 1300].join(",")));
     assert_eq!(status, 200);
     assert_eq!(v.as_array().unwrap().len(), 1300);
-    // A body over 1 MiB: 413 before anything is parsed.
-    let (status, _) = post_json(&s, &path, &" ".repeat(2 << 20));
-    assert_eq!(status, 413);
+    // (A body over 1 MiB gets 413 before it is parsed: api.rs's malformed-input battery.)
     assert_eq!(heavy_metric(&s, "started", "batch_explain"), 2.0);
 }
 
