@@ -376,6 +376,38 @@ fn open_fds(server: &Server) -> Option<usize> {
     Some(std::fs::read_dir(format!("/proc/{}/fd", server.0.id())).ok()?.count())
 }
 
+/// What else a sample line shows, to tell a leak from memory that fills to a bound: the
+/// anonymous part of the RSS (`/proc/PID/smaps_rollup`; the rest is the binary's pages), the
+/// server's threads, and its cache and heavy-work gauges from `/metrics`.
+fn diagnostics(server: &Server, base: &str) -> String {
+    let pid = server.0.id();
+    let field = |file: &str, key: &str| {
+        std::fs::read_to_string(format!("/proc/{pid}/{file}"))
+            .ok()?
+            .lines()
+            .find_map(|l| l.strip_prefix(key))
+            .and_then(|v| v.split_whitespace().next().map(String::from))
+    };
+    let anon = field("smaps_rollup", "Anonymous:").and_then(|kb| kb.parse::<f64>().ok());
+    let threads = field("status", "Threads:").unwrap_or_else(|| "?".into());
+    let metrics = serve::agent()
+        .get(&format!("{base}/metrics"))
+        .call()
+        .ok()
+        .and_then(|mut r| r.body_mut().read_to_string().ok())
+        .unwrap_or_default();
+    let gauges: Vec<String> = metrics
+        .lines()
+        .filter_map(|l| {
+            l.strip_prefix("protosac_cache_entries{cache=\"").or(l.strip_prefix("protosac_heavy_jobs_"))
+        })
+        .filter(|l| !l.contains("_total"))
+        .map(|l| l.replace("\"}", ""))
+        .collect();
+    let anon = anon.map_or("?".into(), |kb| format!("{:.1} MB", kb / 1024.0));
+    format!("anon {anon}  threads {threads}  {}", gauges.join("  "))
+}
+
 /// One RSS sample: seconds since the load started, MB, open descriptors.
 struct Sample {
     at_s: f64,
@@ -507,10 +539,11 @@ fn soak(a: &SoakArgs, dir: &Path) -> Result<()> {
                 fds: open_fds(&server),
             };
             println!(
-                "  {:>5.0} s  RSS {:>6.1} MB  fds {}",
+                "  {:>5.0} s  RSS {:>6.1} MB  fds {}  {}",
                 s.at_s,
                 s.rss_mb,
-                s.fds.map_or("?".into(), |n| n.to_string())
+                s.fds.map_or("?".into(), |n| n.to_string()),
+                diagnostics(&server, &base)
             );
             samples.push(s);
             next += Duration::from_secs(a.sample_secs);
