@@ -11,7 +11,9 @@ use std::ffi::OsString;
 pub struct ServeArgs {
     /// Arguments for protosac-serve: --models DIR [--addr A] [--token-file F | --token T]
     /// [--poll-ms N] [--allow-host NAME] [--allow-remote] [--max-connections N]
-    /// [--header-timeout-secs S] [--shutdown-grace-secs S] (`protosac-serve --help`)
+    /// [--header-timeout-secs S] [--shutdown-grace-secs S] [--max-checkpoint-mib N]
+    /// [--heavy-workers N] [--heavy-queue N] [--max-batch-states N] [--answer-budget-mib N]
+    /// (`protosac-serve --help`)
     #[arg(trailing_var_arg = true, allow_hyphen_values = true, num_args = 0..)]
     args: Vec<OsString>,
 }
