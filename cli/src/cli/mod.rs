@@ -13,4 +13,5 @@ pub mod rollout;
 pub mod serve;
 pub mod sweep;
 pub mod train;
+pub mod utc;
 pub mod video;

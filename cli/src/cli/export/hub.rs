@@ -91,7 +91,7 @@ pub fn write(
         "std_reward": eval.std,
         "is_deterministic": true,
         "n_eval_episodes": opts.episodes,
-        "eval_datetime": utc_iso8601(std::time::SystemTime::now()),
+        "eval_datetime": crate::cli::utc::rfc3339(std::time::SystemTime::now()),
         // Beyond huggingface_sb3's fields: what makes the evaluation repeatable.
         "seed": opts.seed,
         "returns": eval.returns,
@@ -240,21 +240,4 @@ fn model_card(model: &Model, eval: &EvalResult, opts: &HubOptions, files: &[Stri
     )
     .unwrap();
     s
-}
-
-/// `time` as ISO 8601 in UTC (`2026-12-15T15:25:20Z`), as `eval_datetime`.
-fn utc_iso8601(time: std::time::SystemTime) -> String {
-    let secs = time.duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0) as i64;
-    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
-    // Days to a civil date (H. Hinnant's `civil_from_days`).
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    format!("{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}Z", rem / 3600, rem % 3600 / 60, rem % 60)
 }
